@@ -1,0 +1,1 @@
+"""Results and benchmark loading, statistics and plots. Reads files; imports nothing of ours."""

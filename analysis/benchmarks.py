@@ -1,0 +1,63 @@
+"""Benchmark JSON files -> the README performance table (one row per measured entry)."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+BENCH_DIR = pathlib.Path(__file__).resolve().parent / "benchmarks"
+BEGIN, END = "<!-- perf-table:begin -->", "<!-- perf-table:end -->"
+
+
+def load(bench_dir=BENCH_DIR) -> list[dict]:
+    out = []
+    for path in sorted(pathlib.Path(bench_dir).glob("*.json")):
+        record = json.loads(path.read_text())
+        record["_file"] = path.name
+        out.append(record)
+    return out
+
+
+def _rows(record: dict) -> list[list[str]]:
+    env, kind = record["env"], record["benchmark"]
+    where = f"{env['card']} ({env['date']}, jax {env['jax']}, mujoco {env['mujoco']})"
+    rows = []
+    for e in record["entries"]:
+        if kind == "physics":
+            cfg = record["config"]
+            what = (f"physics `{record['task']}`, {cfg['substeps']}x{cfg['timestep']} s "
+                    f"substeps, {cfg['solver_iterations']}/{cfg['ls_iterations']} iters")
+            rows.append([what, f"{e['num_envs']:,} envs",
+                         f"{e['ctrl_steps_per_s']:,.0f} ctrl steps/s", where])
+        elif kind == "stability":
+            rows.append([f"stability `{e['task']}`",
+                         f"{e['num_envs']:,} envs x {e['ctrl_steps']:,} steps",
+                         f"{e['nan_resets']} NaN resets", where])
+        elif kind == "expert":
+            rows.append([f"scripted expert `{e['task']}`", f"{e['starts']} starts",
+                         f"{e['success_rate']:.0%} success", where])
+    return rows
+
+
+def table(bench_dir=BENCH_DIR) -> str:
+    lines = ["| benchmark | size | result | card, date, versions |", "|---|---|---|---|"]
+    for record in load(bench_dir):
+        for row in _rows(record):
+            lines.append("| " + " | ".join(row) + " |")
+    if len(lines) == 2:
+        lines.append("| (no benchmark files yet) | | | |")
+    return "\n".join(lines)
+
+
+def update_readme(readme: pathlib.Path, bench_dir=BENCH_DIR) -> bool:
+    """Rewrites the table between the markers; -> True when the file changed."""
+    text = readme.read_text()
+    if BEGIN not in text or END not in text:
+        raise ValueError(f"{readme} lacks the markers {BEGIN} ... {END}")
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    new = f"{head}{BEGIN}\n{table(bench_dir)}\n{END}{tail}"
+    changed = new != text
+    if changed:
+        readme.write_text(new)
+    return changed

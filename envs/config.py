@@ -1,0 +1,58 @@
+"""Flat, frozen env configuration; `envs.make(name, **overrides)` validates overrides here."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Everything static about one env. Changing a field means a new jit compile."""
+
+    ctrl_dt: float = 0.1  # 10 Hz control, as on the robot
+    timestep: float = 0.01  # physics step; substeps = ctrl_dt / timestep, scanned
+    solver_iterations: int = 4
+    ls_iterations: int = 6
+    privileged: bool = False  # add the object pose to obs["state"]
+    episode_length: int = 100  # control steps; enforced by wrappers / the training loop
+    palm_height: float = 0.25  # palm origin height for in-hand tasks (palm up)
+    reset_offset: float = 0.01  # in-hand: uniform xy offset of the object on the palm (m)
+    finger_noise: float = 0.05  # in-hand: uniform noise on the initial finger targets (rad)
+    table_extent: float = 0.12  # pick-up/reposition: object xy uniform in +-extent (m)
+    wrist_step: float = 0.02  # pick-up: wrist target moves at most this per control step
+    reward_scales: tuple[tuple[str, float], ...] = ()  # overrides of the task's scales
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.ctrl_dt / self.timestep))
+
+    def validate(self) -> "EnvConfig":
+        def need(ok: bool, field: str, allowed: str):
+            if not ok:
+                raise ValueError(f"{field}={getattr(self, field)!r}; allowed: {allowed}")
+
+        need(self.timestep > 0 and abs(self.substeps * self.timestep - self.ctrl_dt) < 1e-9,
+             "timestep", "a positive divisor of ctrl_dt (e.g. 0.01, 0.02, 0.025)")
+        need(self.ctrl_dt > 0, "ctrl_dt", "> 0 seconds")
+        need(1 <= self.solver_iterations <= 100, "solver_iterations", "1..100")
+        need(1 <= self.ls_iterations <= 100, "ls_iterations", "1..100")
+        need(self.episode_length >= 1, "episode_length", ">= 1 control steps")
+        need(0.1 <= self.palm_height <= 0.4, "palm_height", "0.1..0.4 m")
+        need(0 <= self.reset_offset <= 0.03, "reset_offset", "0..0.03 m")
+        need(0 <= self.finger_noise <= 0.5, "finger_noise", "0..0.5 rad")
+        need(0 <= self.table_extent <= 0.18, "table_extent", "0..0.18 m")
+        need(0 < self.wrist_step <= 0.05, "wrist_step", "0..0.05 m")
+        return self
+
+
+FIELDS = tuple(f.name for f in dataclasses.fields(EnvConfig))
+
+
+def make_config(**overrides: Any) -> EnvConfig:
+    unknown = sorted(set(overrides) - set(FIELDS))
+    if unknown:
+        raise ValueError(f"unknown env override(s) {unknown}; allowed: {', '.join(FIELDS)}")
+    if isinstance(overrides.get("reward_scales"), dict):
+        overrides["reward_scales"] = tuple(sorted(overrides["reward_scales"].items()))
+    return EnvConfig(**overrides).validate()

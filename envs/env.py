@@ -1,0 +1,232 @@
+"""The hand/arm env: Brax `Env` interface over MJX, unbatched and vmappable.
+
+One class serves every task; the task's kind selects reset, action mapping, reward and
+success. `state.pipeline_state` is the `mjx.Data`; `env.mj_model` / `env.mjx_model` give the
+physics models. A NaN in the physics never leaves `step`: that env is reset in place,
+`done` is raised and `metrics["nan_reset"]` counts it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import Env, State
+from mujoco import mjx
+
+from envs import rewards, scene
+from envs.config import EnvConfig
+from envs.tasks import Task, quat_to_mat
+
+
+# Pick-up episodes start with the hand open above the table (abduction, MCP, PIP, DIP).
+PICKUP_START_FINGERS = (0.0, 0.3, 0.2, 0.1)
+PICKUP_START_WRIST = (0.0, 0.0, 0.2)
+
+
+def _quat_mul(a, b):
+    w1, x1, y1, z1 = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    w2, x2, y2, z2 = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return jnp.stack([
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    ], -1)
+
+
+def _yaw_quat(yaw):
+    return jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw, jnp.sin(yaw / 2)], -1)
+
+
+class HandEnv(Env):
+    """REBOOT hand/arm scene for one task. Build through `envs.make`."""
+
+    def __init__(self, task: Task, config: EnvConfig):
+        self.task = task
+        self.config = config
+        self._mj_model = scene.load_model(task.object, config.timestep,
+                                          config.solver_iterations, config.ls_iterations)
+        self._mjx_model = mjx.put_model(self._mj_model)
+        m = self._mj_model
+        d0 = mujoco.MjData(m)
+        mujoco.mj_forward(m, d0)
+        self._data0 = mjx.put_data(m, d0)
+        jid = lambda n: m.jnt_qposadr[m.joint(n).id]
+        self._wrist_q = np.array([jid(n) for n in ("wrist_x", "wrist_y", "wrist_z",
+                                                    "wrist_roll")])
+        finger_joints = [f"{f}_{j}" for f in scene.FINGER_NAMES
+                         for j in ("abd", "flex0", "flex1", "flex2")]
+        self._finger_q = np.array([jid(n) for n in finger_joints])
+        self._finger_u = np.array([m.actuator(n).id for n in finger_joints])
+        self._wrist_u = np.array([m.actuator(n).id for n in ("wrist_x", "wrist_y", "wrist_z",
+                                                             "wrist_roll")])
+        self._obj_q = jid("object")
+        self._obj_v = m.jnt_dofadr[m.joint("object").id]
+        self._obj_body = m.body("object").id
+        self._palm_body = m.body("palm").id
+        self._palm_site = m.site("palm_center").id
+        self._finger_lo = m.actuator_ctrlrange[self._finger_u, 0]
+        self._finger_hi = m.actuator_ctrlrange[self._finger_u, 1]
+        self._wrist_lo = m.actuator_ctrlrange[self._wrist_u, 0]
+        self._wrist_hi = m.actuator_ctrlrange[self._wrist_u, 1]
+        self._rest_height = scene.OBJECT_SPECS[task.object].rest_height
+        self._neutral = np.array(list(scene.NEUTRAL_FINGERS) * 3 + list(scene.NEUTRAL_THUMB))
+        self._open = np.array(list(PICKUP_START_FINGERS) * 4)
+        self._scales = rewards.scales(task, config.reward_scales)
+        self._obs_size = len(self._finger_q) + 5 + task.action_size + (
+            10 if config.privileged else 0)
+
+    # --- Brax Env interface -------------------------------------------------------------
+    @property
+    def observation_size(self):
+        return {"state": (self._obs_size,)}
+
+    @property
+    def action_size(self) -> int:
+        return self.task.action_size
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    @property
+    def mj_model(self) -> mujoco.MjModel:
+        return self._mj_model
+
+    @property
+    def mjx_model(self) -> mjx.Model:
+        return self._mjx_model
+
+    @property
+    def dt(self) -> float:
+        return self.config.ctrl_dt
+
+    @property
+    def episode_length(self) -> int:
+        return self.config.episode_length
+
+    def reset(self, rng: jax.Array) -> State:
+        rng, key = jax.random.split(rng)
+        data = self._initial_data(key)
+        action = jnp.zeros(self.action_size)
+        info = {"rng": rng, "t": jnp.zeros((), jnp.int32), "prev_action": action}
+        meas = self._measure(data)
+        info.update(rewards.initial_info(self.task, meas))
+        obs = self._obs(data, action)
+        metrics = rewards.initial_metrics(self.task, self._scales, meas)
+        metrics["nan_reset"] = jnp.zeros(())
+        return State(data, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        action = jnp.clip(action, -1.0, 1.0)
+        data = state.pipeline_state
+        data = data.replace(ctrl=self._ctrl(data.ctrl, action))
+
+        def substep(d, _):
+            return mjx.step(self._mjx_model, d), None
+
+        data, _ = jax.lax.scan(substep, data, None, length=self.config.substeps)
+        meas = self._measure(data)
+        reward, done, metrics, new_info = rewards.evaluate(
+            self.task, self._scales, meas, state.info)
+        obs = self._obs(data, action)
+        info = {**state.info, **new_info, "t": state.info["t"] + 1, "prev_action": action}
+
+        bad = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)))
+        fresh = self.reset(state.info["rng"])
+        pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(bad, x, y), a, b)
+        data = pick(fresh.pipeline_state, data)
+        obs = pick(fresh.obs, obs)
+        info = pick({**fresh.info, "rng": jax.random.split(state.info["rng"])[0]}, info)
+        reward = jnp.where(bad | ~jnp.isfinite(reward), 0.0, reward)
+        metrics = pick(fresh.metrics, {**metrics, "nan_reset": bad.astype(jnp.float32)})
+        metrics["nan_reset"] = bad.astype(jnp.float32)
+        done = jnp.where(bad, 1.0, done)
+        return state.replace(pipeline_state=data, obs=obs, reward=reward, done=done,
+                             metrics=metrics, info=info)
+
+    # --- pieces ---------------------------------------------------------------------------
+    def _ctrl(self, ctrl: jax.Array, action: jax.Array) -> jax.Array:
+        fingers = action[-16:]
+        finger_ctrl = self._finger_lo + (fingers + 1.0) * 0.5 * (self._finger_hi -
+                                                                 self._finger_lo)
+        ctrl = ctrl.at[self._finger_u].set(finger_ctrl)
+        if self.task.kind != "inhand":
+            wrist = ctrl[self._wrist_u[:3]] + action[:3] * self.config.wrist_step
+            wrist = jnp.clip(wrist, self._wrist_lo[:3], self._wrist_hi[:3])
+            ctrl = ctrl.at[self._wrist_u[:3]].set(wrist)
+        return ctrl
+
+    def finger_action(self, targets) -> jax.Array:
+        """Finger joint targets (rad, 16) -> the [-1, 1] action entries that command them."""
+        return 2.0 * (jnp.asarray(targets) - self._finger_lo) / (
+            self._finger_hi - self._finger_lo) - 1.0
+
+    def _initial_data(self, key: jax.Array) -> mjx.Data:
+        m, cfg = self._mj_model, self.config
+        k_yaw, k_xy, k_flip, k_f = jax.random.split(key, 4)
+        yaw = jax.random.uniform(k_yaw, (), minval=0.0, maxval=2 * math.pi)
+        qpos = jnp.asarray(m.qpos0, dtype=jnp.float32)
+        if self.task.kind == "inhand":
+            wrist = jnp.array([0.0, 0.0, cfg.palm_height, math.pi])
+            fingers = jnp.asarray(self._neutral) + jax.random.uniform(
+                k_f, (16,), minval=-cfg.finger_noise, maxval=cfg.finger_noise)
+            fingers = jnp.clip(fingers, self._finger_lo, self._finger_hi)
+            xy = jax.random.uniform(k_xy, (2,), minval=-cfg.reset_offset,
+                                    maxval=cfg.reset_offset)
+            z = cfg.palm_height + scene.PALM_FACE + self._rest_height + 0.002
+            quat = _yaw_quat(yaw)
+        else:
+            wrist = jnp.array([*PICKUP_START_WRIST, 0.0])
+            fingers = jnp.asarray(self._open, dtype=jnp.float32)
+            xy = jax.random.uniform(k_xy, (2,), minval=-cfg.table_extent,
+                                    maxval=cfg.table_extent)
+            z = self._rest_height + 0.001
+            flip = jax.random.bernoulli(k_flip).astype(jnp.float32) * math.pi
+            flip_q = jnp.stack([jnp.cos(flip / 2), jnp.sin(flip / 2), 0.0 * flip, 0.0 * flip])
+            quat = _quat_mul(_yaw_quat(yaw), flip_q)
+        qpos = qpos.at[self._wrist_q].set(wrist).at[self._finger_q].set(fingers)
+        pos = jnp.concatenate([xy, jnp.full((1,), z, dtype=jnp.float32)])
+        qpos = qpos.at[self._obj_q:self._obj_q + 3].set(pos)
+        qpos = qpos.at[self._obj_q + 3:self._obj_q + 7].set(quat)
+        ctrl = jnp.zeros(m.nu).at[self._wrist_u].set(wrist).at[self._finger_u].set(fingers)
+        # Kinematics only: enough for observations and success; the first `mjx.step` runs
+        # the full forward pass anyway, and skipping it here halves the compile time.
+        data = self._data0.replace(qpos=qpos, ctrl=ctrl)
+        data = mjx.kinematics(self._mjx_model, data)
+        return mjx.com_pos(self._mjx_model, data)
+
+    def _measure(self, data: mjx.Data) -> dict:
+        """Quantities the reward, success and observation need, named once."""
+        palm_rot = data.xmat[self._palm_body]
+        palm_c = data.site_xpos[self._palm_site]
+        obj_pos = data.xpos[self._obj_body]
+        obj_com = data.xipos[self._obj_body]
+        rel = palm_rot.T @ (obj_com - palm_c)
+        return {
+            "obj_pos": obj_pos,
+            "obj_com": obj_com,
+            "obj_quat": data.xquat[self._obj_body],
+            "obj_vel": data.qvel[self._obj_v:self._obj_v + 3],
+            "palm_center": palm_c,
+            "palm_normal": -palm_rot[:, 2],  # outward normal of the palm face (world)
+            "obj_in_palm_frame": jnp.array([rel[0], rel[1], -rel[2]]),  # z = height over face
+            "rest_height": self._rest_height,
+        }
+
+    def _obs(self, data: mjx.Data, action: jax.Array) -> dict:
+        roll = data.qpos[self._wrist_q[3]]
+        parts = [data.qpos[self._finger_q], data.qpos[self._wrist_q[:3]],
+                 jnp.stack([jnp.sin(roll), jnp.cos(roll)]), action]
+        if self.config.privileged:
+            palm_c = data.site_xpos[self._palm_site]
+            parts += [data.xipos[self._obj_body] - palm_c, data.xquat[self._obj_body],
+                      data.qvel[self._obj_v:self._obj_v + 3]]
+        return {"state": jnp.concatenate(parts).astype(jnp.float32)}
+
+
+__all__ = ["HandEnv", "quat_to_mat"]

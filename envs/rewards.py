@@ -1,0 +1,108 @@
+"""Ground-truth rewards and success, as named, scaled terms (each logged in metrics).
+
+In-hand tasks (the upper bound that learned VICE rewards are judged against):
+  orientation = -angle_error / 180            (per step, in [-1, 0])
+  progress    = previous angle - current angle (degrees per control step)
+  success     = 1 when the success criterion holds
+  drop        = 1 on the step the object leaves the palm (the episode terminates)
+Pick-up tasks: reach = -|object - palm centre| (m), lift = clip(height, 0, 0.1) / 0.1, success.
+reposition_valve (appendix D): distance = |object_xy - table centre| (m) with scale -10, so a
+100-step episode scores -10 * sum of distances: an episode that brings the valve from the
+usual 5-15 cm to the centre within a few seconds and keeps it there scores about -20, while
+leaving it where it started scores about -100. Success: within 2 cm of the centre.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from envs.tasks import SUCCESS_DEG, Task, angle_error_deg
+
+DEFAULT_SCALES = {
+    "inhand": {"orientation": 1.0, "progress": 0.1, "success": 1.0, "drop": -20.0},
+    "pickup": {"reach": 1.0, "lift": 1.0, "success": 1.0},
+    "reposition": {"distance": -10.0},
+}
+
+# In-palm region, in the palm frame (x along the fingers, z = height above the palm face).
+IN_PALM_XY = (0.08, 0.07)
+IN_PALM_Z = (-0.005, 0.08)
+DROP_XY = 0.12
+DROP_Z = (-0.03, 0.15)
+REST_SPEED = 0.05  # m/s: "rests in the palm"
+LIFT_HEIGHT = 0.10  # pick-up success: object centre at least this high above the table ...
+HOLD_DISTANCE = 0.07  # ... and this close to the palm centre
+CENTRE_TOLERANCE = 0.02
+
+
+def scales(task: Task, overrides: tuple[tuple[str, float], ...]) -> dict[str, float]:
+    out = dict(DEFAULT_SCALES[task.kind])
+    for name, value in overrides:
+        if name not in out:
+            raise ValueError(f"reward_scales key {name!r} is not a term of task "
+                             f"{task.name!r}; allowed: {', '.join(out)}")
+        out[name] = float(value)
+    return out
+
+
+def _inhand(task: Task, meas: dict, info: dict):
+    rel = meas["obj_in_palm_frame"]
+    angle = angle_error_deg(task.name, meas["obj_quat"])
+    in_palm = ((jnp.abs(rel[0]) < IN_PALM_XY[0]) & (jnp.abs(rel[1]) < IN_PALM_XY[1])
+               & (rel[2] > IN_PALM_Z[0]) & (rel[2] < IN_PALM_Z[1]))
+    held = ((jnp.abs(rel[0]) < DROP_XY) & (jnp.abs(rel[1]) < DROP_XY)
+            & (rel[2] > DROP_Z[0]) & (rel[2] < DROP_Z[1]))
+    resting = jnp.linalg.norm(meas["obj_vel"]) < REST_SPEED
+    success = (angle <= SUCCESS_DEG) & in_palm & resting
+    dropped = ~held
+    prev = info.get("prev_angle", angle)
+    terms = {"orientation": -angle / 180.0, "progress": prev - angle,
+             "success": success.astype(jnp.float32), "drop": dropped.astype(jnp.float32)}
+    metrics = {"success": success.astype(jnp.float32), "angle_error": angle,
+               "in_palm": in_palm.astype(jnp.float32)}
+    return terms, metrics, dropped, {"prev_angle": angle}
+
+
+def _pickup(task: Task, meas: dict, info: dict):
+    com = meas["obj_com"]
+    dist = jnp.linalg.norm(com - meas["palm_center"])
+    height = com[2] - meas["rest_height"]
+    success = (com[2] >= LIFT_HEIGHT) & (dist <= HOLD_DISTANCE)
+    terms = {"reach": -dist, "lift": jnp.clip(height, 0.0, 0.1) / 0.1,
+             "success": success.astype(jnp.float32)}
+    metrics = {"success": success.astype(jnp.float32), "palm_distance": dist,
+               "height": height}
+    return terms, metrics, jnp.zeros((), bool), {}
+
+
+def _reposition(task: Task, meas: dict, info: dict):
+    dist = jnp.linalg.norm(meas["obj_com"][:2])
+    success = dist < CENTRE_TOLERANCE
+    terms = {"distance": dist}
+    metrics = {"success": success.astype(jnp.float32), "centre_distance": dist}
+    return terms, metrics, jnp.zeros((), bool), {}
+
+
+_KINDS = {"inhand": _inhand, "pickup": _pickup, "reposition": _reposition}
+
+
+def evaluate(task: Task, scale: dict[str, float], meas: dict, info: dict):
+    """-> (reward, done, metrics incl. reward/<term>, info updates)."""
+    terms, metrics, done, new_info = _KINDS[task.kind](task, meas, info)
+    weighted = {k: scale[k] * v for k, v in terms.items()}
+    reward = sum(weighted.values())
+    metrics = {**metrics, **{f"reward/{k}": v for k, v in weighted.items()}}
+    return reward, done.astype(jnp.float32), metrics, new_info
+
+
+def initial_info(task: Task, meas: dict) -> dict:
+    if task.kind == "inhand":
+        return {"prev_angle": angle_error_deg(task.name, meas["obj_quat"])}
+    return {}
+
+
+def initial_metrics(task: Task, scale: dict[str, float], meas: dict) -> dict:
+    """Metrics of the reset state, with the same keys as `evaluate` (Brax wrappers need it)."""
+    _, _, metrics, _ = evaluate(task, scale, meas, initial_info(task, meas))
+    return {k: jnp.zeros_like(v) if k.startswith("reward/") else v
+            for k, v in metrics.items()}

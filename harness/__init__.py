@@ -1,0 +1,1 @@
+"""Wiring: configs, rollouts, benchmarks, the REBOOT loop, checkpoints, export and the CLI."""

@@ -1,0 +1,119 @@
+"""Benchmarks: each writes one JSON file under analysis/benchmarks/ (card, date, versions).
+
+physics    control steps/s of a random-action rollout at several batch sizes
+stability  NaN resets over a long random-action rollout (physical sanity at scale)
+expert     scripted pick-up success over many random starts per object
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import re
+import time
+
+import jax
+import numpy as np
+
+import envs
+from harness.rollout import make_random_rollout
+from harness.versions import environment
+
+DEFAULT_OUT = pathlib.Path(__file__).resolve().parent.parent / "analysis" / "benchmarks"
+
+
+def _env_record(env) -> dict:
+    c = env.config
+    return {"timestep": c.timestep, "substeps": c.substeps, "solver": "Newton",
+            "cone": "pyramidal", "solver_iterations": c.solver_iterations,
+            "ls_iterations": c.ls_iterations,
+            "contacts": _ncon(env)}
+
+
+def _ncon(env) -> int:
+    from mujoco import mjx
+    d = mjx.make_data(env.mjx_model)
+    return int(d._impl.contact.dist.shape[0])
+
+
+def _write(record: dict, out_dir, stem: str) -> pathlib.Path:
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    card = re.sub(r"[^A-Za-z0-9]+", "-", record["env"]["card"]).strip("-").lower()
+    path = out_dir / f"{stem}-{card}-{record['env']['date']}.json"
+    n = 1
+    while path.exists():  # never overwrite an earlier measurement
+        n += 1
+        path = out_dir / f"{stem}-{card}-{record['env']['date']}-{n}.json"
+    path.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+    return path
+
+
+def _timed(fn, *args):
+    jax.block_until_ready(fn(*args))  # compile + warm up
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    return out, time.perf_counter() - t0
+
+
+def physics(task: str = "valve_pose_a", sizes=(1024, 4096, 16384), steps: int = 100,
+            out_dir=DEFAULT_OUT, log=print, **overrides) -> pathlib.Path:
+    env = envs.make(task, **overrides)
+    entries = []
+    for n in sizes:
+        t0 = time.perf_counter()
+        fn = make_random_rollout(env, int(n), int(steps))
+        out, secs = _timed(fn, jax.random.PRNGKey(0))
+        compile_s = time.perf_counter() - t0 - secs
+        rate = n * steps / secs
+        entries.append({"num_envs": int(n), "ctrl_steps": int(steps), "seconds": secs,
+                        "ctrl_steps_per_s": rate,
+                        "physics_steps_per_s": rate * env.config.substeps,
+                        "compile_and_first_run_s": compile_s,
+                        "nan_resets": int(out["nan_resets"])})
+        log(f"physics {task} envs={n}: {rate:,.0f} ctrl steps/s "
+            f"({rate * env.config.substeps:,.0f} physics steps/s), nan resets "
+            f"{int(out['nan_resets'])}")
+    record = {"benchmark": "physics", "task": task, "obs": "state", "env": environment(),
+              "config": _env_record(env), "overrides": overrides, "entries": entries}
+    return _write(record, out_dir, f"physics-{task}")
+
+
+def stability(tasks=("valve_pose_a",), num_envs: int = 256, steps: int = 10_000,
+              chunk: int = 1000, out_dir=DEFAULT_OUT, log=print, **overrides) -> pathlib.Path:
+    entries = []
+    for task in tasks:
+        env = envs.make(task, **overrides)
+        fn = make_random_rollout(env, num_envs, chunk)
+        nans, ended, t0 = 0, 0, time.perf_counter()
+        finite = True
+        for i in range(max(1, steps // chunk)):
+            out = jax.block_until_ready(fn(jax.random.PRNGKey(i)))
+            nans += int(out["nan_resets"])
+            ended += int(out["episodes_ended"])
+            finite &= bool(out["obs_finite"])
+        done = max(1, steps // chunk) * chunk
+        entries.append({"task": task, "num_envs": num_envs, "ctrl_steps": done,
+                        "nan_resets": nans, "episodes_ended": ended, "obs_finite": finite,
+                        "seconds": time.perf_counter() - t0})
+        log(f"stability {task}: {num_envs} envs x {done} steps, nan resets {nans}, "
+            f"episodes ended {ended}")
+        env_rec = _env_record(env)
+    record = {"benchmark": "stability", "env": environment(), "config": env_rec,
+              "overrides": overrides, "entries": entries}
+    return _write(record, out_dir, "stability")
+
+
+def expert(objects=("valve", "tpipe", "football"), starts: int = 100, out_dir=DEFAULT_OUT,
+           log=print, **overrides) -> pathlib.Path:
+    from envs.expert_rollout import evaluate_expert
+
+    entries = []
+    for obj in objects:
+        rate, per_start = evaluate_expert(f"pickup_{obj}", starts, seed=0, **overrides)
+        entries.append({"task": f"pickup_{obj}", "starts": starts, "success_rate": rate,
+                        "failures": [int(i) for i in np.flatnonzero(~per_start)]})
+        log(f"expert pickup_{obj}: success {rate:.2f} over {starts} random starts")
+    record = {"benchmark": "expert", "env": environment(), "overrides": overrides,
+              "entries": entries}
+    return _write(record, out_dir, "expert")

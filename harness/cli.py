@@ -1,0 +1,94 @@
+"""`reboot` command line. Sub-commands grow with the issues (train, sweep, export, deploy)."""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+
+def _overrides(pairs: list[str]) -> dict:
+    out = {}
+    for pair in pairs or []:
+        if "=" not in pair:
+            raise SystemExit(f"--set {pair!r}: expected KEY=VALUE (env override)")
+        key, value = pair.split("=", 1)
+        for cast in (int, float):
+            try:
+                value = cast(value)
+                break
+            except ValueError:
+                continue
+        else:
+            if value in ("true", "false", "True", "False"):
+                value = value.lower() == "true"
+        out[key] = value
+    return out
+
+
+def _parser() -> argparse.ArgumentParser:
+    import envs
+
+    p = argparse.ArgumentParser(prog="reboot", description=__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    q = sub.add_parser("quickstart", help="random-policy rollout of every task (CPU ok)")
+    q.add_argument("--envs", type=int, default=8)
+    q.add_argument("--steps", type=int, default=20)
+
+    sub.add_parser("tasks", help="list the tasks")
+
+    b = sub.add_parser("bench", help="benchmarks; each writes JSON under analysis/benchmarks")
+    b.add_argument("what", choices=["physics", "stability", "expert"])
+    b.add_argument("--task", default="valve_pose_a", choices=envs.TASKS)
+    b.add_argument("--tasks", nargs="+", choices=envs.TASKS, default=None)
+    b.add_argument("--sizes", type=int, nargs="+", default=[1024, 4096, 16384])
+    b.add_argument("--steps", type=int, default=None,
+                   help="control steps (physics: 100; stability: 10000)")
+    b.add_argument("--envs", type=int, default=256, help="stability: batch size")
+    b.add_argument("--starts", type=int, default=100, help="expert: starts per object")
+    b.add_argument("--out", type=pathlib.Path, default=None)
+    b.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
+                   help=f"env overrides: {', '.join(envs.OVERRIDES)}")
+
+    t = sub.add_parser("perf-table", help="print or write the README performance table")
+    t.add_argument("--write", type=pathlib.Path, default=None)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.cmd == "tasks":
+        import envs
+        for name in envs.TASKS:
+            print(f"{name:18s} {envs.TASK_SPECS[name].description}")
+        return 0
+    if args.cmd == "quickstart":
+        from harness.quickstart import quickstart
+        quickstart(num_envs=args.envs, steps=args.steps)
+        return 0
+    if args.cmd == "perf-table":
+        from analysis import benchmarks
+        if args.write:
+            changed = benchmarks.update_readme(args.write)
+            print(f"{args.write}: {'updated' if changed else 'already current'}")
+        else:
+            print(benchmarks.table())
+        return 0
+    if args.cmd == "bench":
+        from harness import bench
+        kw = {"out_dir": args.out or bench.DEFAULT_OUT, **_overrides(args.set)}
+        try:
+            if args.what == "physics":
+                path = bench.physics(args.task, args.sizes, args.steps or 100, **kw)
+            elif args.what == "stability":
+                path = bench.stability(tuple(args.tasks or [args.task]), args.envs,
+                                       args.steps or 10_000, **kw)
+            else:
+                path = bench.expert(starts=args.starts, **kw)
+        except ValueError as e:  # bad overrides: one clear line, nothing written
+            print(f"reboot bench: {e}", file=sys.stderr)
+            return 2
+        print(f"wrote {path}")
+        return 0
+    return 1

@@ -1,0 +1,42 @@
+"""The CLI: a tiny physics benchmark writes JSON; bad input is one line and writes nothing."""
+
+import json
+
+import pytest
+
+from analysis import benchmarks
+from harness import cli
+
+
+def test_bench_physics_writes_json(tmp_path, capsys):
+    assert cli.main(["bench", "physics", "--task", "valve_pose_a", "--sizes", "4",
+                     "--steps", "3", "--out", str(tmp_path)]) == 0
+    files = list(tmp_path.glob("physics-valve_pose_a-*.json"))
+    assert len(files) == 1
+    record = json.loads(files[0].read_text())
+    assert record["entries"][0]["num_envs"] == 4
+    assert record["entries"][0]["ctrl_steps_per_s"] > 0
+    for key in ("card", "date", "jax", "mujoco", "mujoco_mjx"):
+        assert record["env"][key]
+    assert record["config"]["substeps"] == 10
+
+
+def test_bench_bad_override_is_one_clear_line(tmp_path, capsys):
+    assert cli.main(["bench", "physics", "--sizes", "4", "--steps", "2", "--out",
+                     str(tmp_path), "--set", "solver_iterations=0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "solver_iterations" in err and "allowed" in err
+    assert not list(tmp_path.iterdir())
+
+
+def test_unknown_task_is_rejected_by_argparse():
+    with pytest.raises(SystemExit):
+        cli.main(["bench", "physics", "--task", "nope"])
+
+
+def test_readme_performance_table_is_generated_from_benchmark_files(tmp_path):
+    from pathlib import Path
+    readme = Path(__file__).resolve().parent.parent / "README.md"
+    copy = tmp_path / "README.md"
+    copy.write_text(readme.read_text())
+    assert not benchmarks.update_readme(copy), "run `make bench-table` to refresh README"

@@ -1,0 +1,65 @@
+"""Registry, config validation and the success angle, against hand-derived values."""
+
+import math
+
+import numpy as np
+import pytest
+
+import envs
+
+
+def quat(axis, deg):
+    a = math.radians(deg) / 2
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    return np.array([math.cos(a), *(math.sin(a) * axis)])
+
+
+def test_registry_lists_exactly_the_paper_tasks():
+    assert envs.TASKS == ("valve_pose_a", "valve_pose_b", "tpipe", "football",
+                          "pickup_valve", "pickup_tpipe", "pickup_football",
+                          "reposition_valve")
+
+
+def test_unknown_task_names_the_valid_ones():
+    with pytest.raises(ValueError, match="valve_pose_a.*reposition_valve"):
+        envs.make("valve_pose_c")
+
+
+def test_unknown_override_names_the_valid_ones():
+    with pytest.raises(ValueError, match="allowed: .*privileged"):
+        envs.make("tpipe", privilegd=True)
+
+
+def test_bad_override_value_names_the_field():
+    with pytest.raises(ValueError, match="timestep"):
+        envs.make("tpipe", timestep=0.03)
+    with pytest.raises(ValueError, match="reward_scales key 'bogus'.*orientation"):
+        envs.make("tpipe", reward_scales={"bogus": 1.0})
+
+
+@pytest.mark.parametrize("task,q,expected", [
+    ("valve_pose_a", quat([0, 0, 1], 0), 0.0),
+    ("valve_pose_b", quat([0, 0, 1], 0), 60.0),  # nearest leg to -x is the one at 120 deg
+    ("valve_pose_a", quat([0, 0, 1], 30), 30.0),
+    ("valve_pose_b", quat([0, 0, 1], 30), 30.0),  # legs at 30/150/270: 150 is 30 from 180
+    ("valve_pose_a", quat([0, 1, 0], 10), 10.0),  # tilt out of the plane counts (3-D angle)
+    ("valve_pose_a", quat([0, 0, 1], 64), 56.0),  # legs at 64/184/304: 304 is 56 from 360
+    ("tpipe", quat([0, 0, 1], 0), 180.0),
+    ("tpipe", quat([0, 0, 1], 176), 4.0),
+    ("football", quat([0, 0, 1], 177), 3.0),  # either end may point to the wall
+    ("football", quat([0, 0, 1], 90), 90.0),
+    ("football", quat([1, 0, 0], 70), 0.0),  # spin about the long axis is free
+])
+def test_angle_error_hand_derived(task, q, expected):
+    assert float(envs.angle_error_deg(task, q)) == pytest.approx(expected, abs=1e-3)
+
+
+def test_angle_error_batched_and_small_angles_precise():
+    qs = np.stack([quat([0, 0, 1], d) for d in (0.01, 0.5, 4.99, 5.01)])
+    got = np.asarray(envs.angle_error_deg("valve_pose_a", qs))
+    np.testing.assert_allclose(got, [0.01, 0.5, 4.99, 5.01], atol=2e-3)
+
+
+def test_angle_error_refuses_tasks_without_goal_pose():
+    with pytest.raises(ValueError, match="pickup_valve.*allowed: valve_pose_a"):
+        envs.angle_error_deg("pickup_valve", quat([0, 0, 1], 0))
