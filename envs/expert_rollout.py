@@ -22,7 +22,7 @@ def expert_policy(env):
 
     def policy(state):
         d = state.pipeline_state
-        return expert.pickup_action(name, state.info["t"], d.xipos[body], d.xquat[body],
+        return expert.pickup_action(name, state.info["t"], d.xpos[body], d.xquat[body],
                                     d.ctrl[wrist_u])
 
     return policy
