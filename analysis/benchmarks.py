@@ -18,34 +18,44 @@ def load(bench_dir=BENCH_DIR) -> list[dict]:
     return out
 
 
+def _settings(record: dict) -> str:
+    cfg = record.get("config")
+    if not cfg:
+        return "not recorded"
+    text = (f"{cfg['substeps']}x{cfg['timestep']} s, {cfg['solver_iterations']}/"
+            f"{cfg['ls_iterations']} iters")
+    return text + (f", scene {cfg['scene_sha256'][:8]}" if "scene_sha256" in cfg else "")
+
+
 def _rows(record: dict) -> list[list[str]]:
     env, kind = record["env"], record["benchmark"]
     where = f"{env['card']} ({env['date']}, jax {env['jax']}, mujoco {env['mujoco']})"
+    settings = _settings(record)
     rows = []
     for e in record["entries"]:
         if kind == "physics":
-            cfg = record["config"]
-            what = (f"physics `{record['task']}`, {cfg['substeps']}x{cfg['timestep']} s "
-                    f"substeps, {cfg['solver_iterations']}/{cfg['ls_iterations']} iters")
-            rows.append([what, f"{e['num_envs']:,} envs",
-                         f"{e['ctrl_steps_per_s']:,.0f} ctrl steps/s", where])
+            rows.append([f"physics `{record['task']}`", f"{e['num_envs']:,} envs",
+                         f"{e['ctrl_steps_per_s']:,.0f} ctrl steps/s", settings, where,
+                         record["_file"]])
         elif kind == "stability":
             rows.append([f"stability `{e['task']}`",
                          f"{e['num_envs']:,} envs x {e['ctrl_steps']:,} steps",
-                         f"{e['nan_resets']} NaN resets", where])
+                         f"{e['nan_resets']} NaN resets", settings, where, record["_file"]])
         elif kind == "expert":
             rows.append([f"scripted expert `{e['task']}`", f"{e['starts']} starts",
-                         f"{e['success_rate']:.0%} success", where])
+                         f"{e['success_rate']:.0%} success", settings, where,
+                         record["_file"]])
     return rows
 
 
 def table(bench_dir=BENCH_DIR) -> str:
-    lines = ["| benchmark | size | result | card, date, versions |", "|---|---|---|---|"]
+    lines = ["| benchmark | size | result | physics settings | card, date, versions | file |",
+             "|---|---|---|---|---|---|"]
     for record in load(bench_dir):
         for row in _rows(record):
             lines.append("| " + " | ".join(row) + " |")
     if len(lines) == 2:
-        lines.append("| (no benchmark files yet) | | | |")
+        lines.append("| (no benchmark files yet) | | | | | |")
     return "\n".join(lines)
 
 

@@ -12,8 +12,10 @@ class EnvConfig:
 
     ctrl_dt: float = 0.1  # 10 Hz control, as on the robot
     timestep: float = 0.01  # physics step; substeps = ctrl_dt / timestep, scanned
-    solver_iterations: int = 4
-    ls_iterations: int = 6
+    # Newton solver iterations: 3/3 keeps every physical acceptance (expert, palm rest,
+    # no NaN) and is ~40% faster than 4/6 on the GPU (analysis/benchmarks).
+    solver_iterations: int = 3
+    ls_iterations: int = 3
     privileged: bool = False  # add the object pose to obs["state"]
     episode_length: int = 100  # control steps; enforced by wrappers / the training loop
     palm_height: float = 0.25  # palm origin height for in-hand tasks (palm up)

@@ -6,10 +6,11 @@ In-hand tasks (the upper bound that learned VICE rewards are judged against):
   success     = 1 when the success criterion holds
   drop        = 1 on the step the object leaves the palm (the episode terminates)
 Pick-up tasks: reach = -|object - palm centre| (m), lift = clip(height, 0, 0.1) / 0.1, success.
-reposition_valve (appendix D): distance = |object_xy - table centre| (m) with scale -10, so a
-100-step episode scores -10 * sum of distances: an episode that brings the valve from the
-usual 5-15 cm to the centre within a few seconds and keeps it there scores about -20, while
-leaving it where it started scores about -100. Success: within 2 cm of the centre.
+reposition_valve (appendix D): distance = |object_xy - table centre| (m) with scale -10 over
+a 100-step (10 s) episode, so the return is -10 x the sum of distances. Starts are uniform in
+a 24 cm square (mean distance 9.2 cm), so leaving the valve where it lies scores about -92 on
+average; bringing it to the centre within about 1.5 s and keeping it within 1.5 cm scores
+about -20, the paper's "solved" level. Success: within 2 cm of the centre.
 """
 
 from __future__ import annotations

@@ -56,12 +56,17 @@ FINGER_ARMATURE = 0.002
 WRIST_RANGE = ((-0.2, 0.2), (-0.2, 0.2), (0.02, 0.40), (-0.1, math.pi + 0.1))
 WRIST_KP = (8000.0, 8000.0, 8000.0, 60.0)
 WRIST_KV_DAMPING = (400.0, 400.0, 400.0, 6.0)
-WRIST_FORCE = (400.0, 400.0, 400.0, 20.0)
+WRIST_FORCE = (100.0, 100.0, 100.0, 20.0)  # an arm's end-effector force limit (N)
 TIP_TABLE_FRICTION = 0.3  # fingertips slide on the table (smooth caps), so they can sweep
 # Sliding friction of the objects (rubber-coated / soft-plastic hand-held objects). Contacts take
 # the larger of the two geoms' values, so this sets object-finger, object-palm and object-table
 # friction; 1.5 keeps the scooped object from being squeezed out sideways by the closing fingers.
 OBJECT_FRICTION = 1.5
+# Velocity damping of the free object (N s/m and N m s/rad): a stand-in for air drag and
+# rolling resistance (linear time constant ~100 s, angular ~0.1 s). Without it, an object
+# flicked into a fast tumble gains energy under explicit Euler's gyroscopic term and
+# diverges (seen as NaN resets in long random-action pick-up rollouts).
+OBJECT_DAMPING = 0.001
 
 NEUTRAL_FINGERS = (0.0, 0.35, 0.35, 0.25)  # open-palm cup: abduction, MCP, PIP, DIP
 NEUTRAL_THUMB = (0.0, 0.35, 0.35, 0.25)
@@ -148,8 +153,8 @@ def _finger_xml(name: str) -> str:
     return "".join(parts) + "".join(closing)
 
 
-def build_xml(object_name: str, timestep: float = 0.01, iterations: int = 4,
-              ls_iterations: int = 6) -> str:
+def build_xml(object_name: str, timestep: float = 0.01, iterations: int = 3,
+              ls_iterations: int = 3) -> str:
     """MJCF text of the scene holding one object (see module docstring for the frames)."""
     if object_name not in OBJECT_SPECS:
         raise ValueError(f"object={object_name!r}; allowed: {', '.join(OBJECTS)}")
@@ -248,7 +253,7 @@ def build_xml(object_name: str, timestep: float = 0.01, iterations: int = 4,
       </body>
     </body>
     <body name="object" pos="0 0 {obj.rest_height}">
-      <joint name="object" type="free" damping="0" armature="0"/>
+      <joint name="object" type="free" damping="{OBJECT_DAMPING}" armature="0"/>
       {obj_caps}
       {obj.visual}
     </body>
@@ -269,8 +274,8 @@ def _cached_xml(object_name: str, timestep: float, iterations: int, ls_iteration
     return build_xml(object_name, timestep, iterations, ls_iterations)
 
 
-def load_model(object_name: str, timestep: float = 0.01, iterations: int = 4,
-               ls_iterations: int = 6) -> mujoco.MjModel:
+def load_model(object_name: str, timestep: float = 0.01, iterations: int = 3,
+               ls_iterations: int = 3) -> mujoco.MjModel:
     """A fresh MjModel (callers may edit it) for one object."""
     return mujoco.MjModel.from_xml_string(
         _cached_xml(object_name, timestep, iterations, ls_iterations))

@@ -7,6 +7,7 @@ expert     scripted pick-up success over many random starts per object
 
 from __future__ import annotations
 
+import hashlib
 import json
 import pathlib
 import re
@@ -16,6 +17,7 @@ import jax
 import numpy as np
 
 import envs
+from envs import scene
 from harness.rollout import make_random_rollout
 from harness.versions import environment
 
@@ -24,7 +26,9 @@ DEFAULT_OUT = pathlib.Path(__file__).resolve().parent.parent / "analysis" / "ben
 
 def _env_record(env) -> dict:
     c = env.config
-    return {"timestep": c.timestep, "substeps": c.substeps, "solver": "Newton",
+    xml = scene.build_xml(env.task.object, c.timestep, c.solver_iterations, c.ls_iterations)
+    return {"scene_sha256": hashlib.sha256(xml.encode()).hexdigest()[:16],
+            "timestep": c.timestep, "substeps": c.substeps, "solver": "Newton",
             "cone": "pyramidal", "solver_iterations": c.solver_iterations,
             "ls_iterations": c.ls_iterations,
             "contacts": _ncon(env)}
@@ -109,11 +113,12 @@ def expert(objects=("valve", "tpipe", "football"), starts: int = 100, out_dir=DE
     from envs.expert_rollout import evaluate_expert
 
     entries = []
+    env_rec = _env_record(envs.make(f"pickup_{objects[0]}", **overrides))
     for obj in objects:
         rate, per_start = evaluate_expert(f"pickup_{obj}", starts, seed=0, **overrides)
         entries.append({"task": f"pickup_{obj}", "starts": starts, "success_rate": rate,
                         "failures": [int(i) for i in np.flatnonzero(~per_start)]})
         log(f"expert pickup_{obj}: success {rate:.2f} over {starts} random starts")
-    record = {"benchmark": "expert", "env": environment(), "overrides": overrides,
-              "entries": entries}
+    record = {"benchmark": "expert", "env": environment(), "config": env_rec,
+              "overrides": overrides, "entries": entries}
     return _write(record, out_dir, "expert")
