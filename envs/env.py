@@ -141,7 +141,10 @@ class HandEnv(Env):
         pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(bad, x, y), a, b)
         data = pick(fresh.pipeline_state, data)
         obs = pick(fresh.obs, obs)
-        info = pick({**fresh.info, "rng": jax.random.split(state.info["rng"])[0]}, info)
+        # Only the env's own info keys restart; wrappers' keys (Brax's steps, truncation,
+        # episode metrics) pass through so their trees keep their structure.
+        own = {**fresh.info, "rng": jax.random.split(state.info["rng"])[0]}
+        info = {**info, **pick(own, {k: info[k] for k in own})}
         reward = jnp.where(bad | ~jnp.isfinite(reward), 0.0, reward)
         metrics = pick(fresh.metrics, {**metrics, "nan_reset": bad.astype(jnp.float32)})
         metrics["nan_reset"] = bad.astype(jnp.float32)

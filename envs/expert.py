@@ -170,7 +170,8 @@ def _quat_rotate(q, v):
     return v + 2.0 * jnp.cross(u, jnp.cross(u, v) + w * v)
 
 
-def pickup_action(object_name: str, t, object_pos, object_quat, wrist_target) -> jax.Array:
+def pickup_action(object_name: str, t, object_pos, object_quat, wrist_target,
+                  wrist_step: float = WRIST_STEP) -> jax.Array:
     """(19,) action in [-1, 1]: a[0:3] wrist-target deltas (x 0.02 m), a[3:19] finger targets
     mapped from [-1, 1] to the actuator ctrlranges. Pure jnp; vmappable and jittable (object_name
     is static). object_pos/quat: the object body pose (xpos, wxyz); wrist_target: ctrl[0:3]."""
@@ -179,9 +180,9 @@ def pickup_action(object_name: str, t, object_pos, object_quat, wrist_target) ->
     com = jnp.asarray(object_pos) + _quat_rotate(jnp.asarray(object_quat), jnp.asarray(com_off))
     wrist_target = jnp.asarray(wrist_target)
     goal_z = jnp.asarray(wz)[ti]
-    a_xy = jnp.clip((com[:2] - wrist_target[:2]) / WRIST_STEP, -1.0, 1.0)
+    a_xy = jnp.clip((com[:2] - wrist_target[:2]) / wrist_step, -1.0, 1.0)
     a_xy = jnp.where(ti < T_SQ, a_xy, 0.0)  # hold xy once the fingers are on the object
-    a_z = jnp.clip((goal_z - wrist_target[2]) / WRIST_STEP, -1.0, 1.0)
+    a_z = jnp.clip((goal_z - wrist_target[2]) / wrist_step, -1.0, 1.0)
     return jnp.concatenate([a_xy, a_z[None], jnp.asarray(fa)[ti]]).astype(jnp.float32)
 
 

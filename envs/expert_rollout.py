@@ -10,7 +10,7 @@ import numpy as np
 import envs
 from envs import expert
 
-EXPERT_STEPS = 70  # control steps (7 s) the expert is given to approach, grasp and lift
+EXPERT_STEPS = expert.N_STEPS  # control steps (7 s) to approach, grasp and lift
 
 
 def expert_policy(env):
@@ -23,7 +23,7 @@ def expert_policy(env):
     def policy(state):
         d = state.pipeline_state
         return expert.pickup_action(name, state.info["t"], d.xpos[body], d.xquat[body],
-                                    d.ctrl[wrist_u])
+                                    d.ctrl[wrist_u], env.config.wrist_step)
 
     return policy
 

@@ -1,0 +1,24 @@
+"""Brax's own training wrappers (episode, auto-reset, vmap) run on our env unchanged."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.wrappers import training
+
+import envs
+
+
+def test_brax_training_wrap_runs_and_auto_resets():
+    env = training.wrap(envs.make("valve_pose_a"), episode_length=3)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 2))
+    action = jnp.zeros((2, env.action_size))
+    dones = []
+    for _ in range(4):
+        state = step(state, action)
+        dones.append(np.asarray(state.done).copy())
+    assert dones[2].all() and not dones[0].any()  # the time limit ends the episode
+    assert np.asarray(state.info["steps"]).tolist() == [1, 1]  # auto-reset started anew
+    assert np.isfinite(np.asarray(state.obs["state"])).all()
+    assert state.obs["state"].shape == (2,) + env.observation_size["state"]
+    assert np.asarray(state.metrics["in_palm"]).all()
