@@ -24,6 +24,8 @@ class EnvConfig:
     table_extent: float = 0.12  # pick-up/reposition: object xy uniform in +-extent (m)
     wrist_step: float = 0.02  # pick-up: wrist target moves at most this per control step
     reward_scales: tuple[tuple[str, float], ...] = ()  # overrides of the task's scales
+    pixels: bool = False  # add obs["overhead"] and obs["palm"] (uint8 HxWx3); off = free
+    image_size: int = 64  # square camera images, 32..256 pixels a side
 
     @property
     def substeps(self) -> int:
@@ -45,6 +47,9 @@ class EnvConfig:
         need(0 <= self.finger_noise <= 0.5, "finger_noise", "0..0.5 rad")
         need(0 <= self.table_extent <= 0.18, "table_extent", "0..0.18 m")
         need(0 < self.wrist_step <= 0.05, "wrist_step", "0..0.05 m")
+        need(isinstance(self.pixels, bool), "pixels", "True or False")
+        need(isinstance(self.image_size, int) and 32 <= self.image_size <= 256, "image_size",
+             "an integer 32..256")
         return self
 
 

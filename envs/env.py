@@ -17,7 +17,7 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from envs import rewards, scene
+from envs import render, rewards, scene
 from envs.config import EnvConfig
 from envs.tasks import Task, quat_to_mat
 
@@ -25,6 +25,7 @@ from envs.tasks import Task, quat_to_mat
 # Pick-up episodes start with the hand open above the table (abduction, MCP, PIP, DIP).
 PICKUP_START_FINGERS = (0.0, 0.3, 0.2, 0.1)
 PICKUP_START_WRIST = (0.0, 0.0, 0.2)
+CAMERAS = ("overhead", "palm")
 
 
 def _quat_mul(a, b):
@@ -83,7 +84,11 @@ class HandEnv(Env):
     # --- Brax Env interface -------------------------------------------------------------
     @property
     def observation_size(self):
-        return {"state": (self._obs_size,)}
+        size = {"state": (self._obs_size,)}
+        if self.config.pixels:
+            s = self.config.image_size
+            size.update({cam: (s, s, 3) for cam in CAMERAS})
+        return size
 
     @property
     def action_size(self) -> int:
@@ -201,7 +206,8 @@ class HandEnv(Env):
         # the full forward pass anyway, and skipping it here halves the compile time.
         data = self._data0.replace(qpos=qpos, ctrl=ctrl)
         data = mjx.kinematics(self._mjx_model, data)
-        return mjx.com_pos(self._mjx_model, data)
+        data = mjx.com_pos(self._mjx_model, data)
+        return mjx.camlight(self._mjx_model, data)  # camera poses, for rendering
 
     def _measure(self, data: mjx.Data) -> dict:
         """Quantities the reward, success and observation need, named once."""
@@ -229,7 +235,12 @@ class HandEnv(Env):
             palm_c = data.site_xpos[self._palm_site]
             parts += [data.xipos[self._obj_body] - palm_c, data.xquat[self._obj_body],
                       data.qvel[self._obj_v:self._obj_v + 3]]
-        return {"state": jnp.concatenate(parts).astype(jnp.float32)}
+        obs = {"state": jnp.concatenate(parts).astype(jnp.float32)}
+        if self.config.pixels:
+            s = self.config.image_size
+            for cam in CAMERAS:
+                obs[cam] = render.render_camera(self._mjx_model, data, cam, s, s)[0]
+        return obs
 
 
 __all__ = ["HandEnv", "quat_to_mat"]

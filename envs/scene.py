@@ -168,10 +168,14 @@ def build_xml(object_name: str, timestep: float = 0.01, iterations: int = 3,
         f'mass="0.05" group="3"/>'
         for i, y in enumerate(PALM_CAPSULE_Y)
     )
+    # Objects with a visual shell (the football's ellipsoid) hide their collision capsules
+    # in group 3, which cameras do not see.
+    cap_group = 3 if obj.visual and obj.name == "football" else 0
     obj_caps = "".join(
         f'<geom name="{obj.name}_c{i}" type="capsule" fromto="{_f(ft)}" size="{r}" '
         f'mass="{obj.mass / len(obj.capsules):.4f}" contype="1" conaffinity="6" '
-        f'material="{obj.name}" condim="3" friction="{OBJECT_FRICTION} 0.01 0.001"/>'
+        f'group="{cap_group}" material="{obj.name}" condim="3" '
+        f'friction="{OBJECT_FRICTION} 0.01 0.001"/>'
         for i, (ft, r) in enumerate(obj.capsules)
     )
     finger_acts, wrist_acts = [], []
@@ -240,12 +244,14 @@ def build_xml(object_name: str, timestep: float = 0.01, iterations: int = 3,
                    damping="{wd[3]}" armature="0.01"/>
             <geom name="palm_plate" type="box" size="{hx} {hy} {hz}" material="palm"
                   contype="0" conaffinity="0" mass="0.3" group="1"/>
-            <geom name="forearm" type="capsule" fromto="{-hx} 0 0.01 {-hx - 0.12} 0 0.06"
-                  size="0.03" material="palm" contype="0" conaffinity="0" mass="0"
+            <geom name="forearm" type="capsule" fromto="{-hx - 0.01} 0 0.02 {-hx - 0.13} 0 0.07"
+                  size="0.025" material="palm" contype="0" conaffinity="0" mass="0"
                   group="1"/>
             {palm_caps}
-            <camera name="palm" pos="0 0 {-PALM_FACE - 0.001}" xyaxes="0 -1 0 1 0 0"
-                    fovy="90"/>
+            <!-- in the heel of the palm, tilted 40 deg toward the fingers, so an object
+                 resting on the palm is in view rather than pressed on the lens -->
+            <camera name="palm" pos="-0.04 0 {-PALM_FACE - 0.002}"
+                    xyaxes="0 -1 0 0.766 0 0.643" fovy="90"/>
             <site name="palm_center" pos="0 0 {-PALM_FACE}" size="0.005"/>
             {fingers}
           </body>

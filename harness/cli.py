@@ -51,6 +51,13 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
                    help=f"env overrides: {', '.join(envs.OVERRIDES)}")
 
+    r = sub.add_parser("render", help="save overhead | palm images of random states (PNG)")
+    r.add_argument("--task", required=True, choices=envs.TASKS)
+    r.add_argument("--out", type=pathlib.Path, required=True)
+    r.add_argument("--states", type=int, default=4)
+    r.add_argument("--size", type=int, default=128, choices=range(32, 257),
+                   metavar="32..256")
+
     t = sub.add_parser("perf-table", help="print or write the README performance table")
     t.add_argument("--write", type=pathlib.Path, default=None)
     return p
@@ -66,6 +73,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "quickstart":
         from harness.quickstart import quickstart
         quickstart(num_envs=args.envs, steps=args.steps)
+        return 0
+    if args.cmd == "render":
+        from harness.render_sheet import contact_sheet
+        try:
+            print(f"wrote {contact_sheet(args.task, args.out, args.states, args.size)}")
+        except ValueError as e:
+            print(f"reboot render: {e}", file=sys.stderr)
+            return 2
         return 0
     if args.cmd == "perf-table":
         from analysis import benchmarks

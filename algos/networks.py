@@ -1,0 +1,184 @@
+"""Networks for RLPD/DrQ (Flax linen): LayerNorm MLPs, the REDQ critic ensemble, a
+tanh-Gaussian actor and per-camera image encoders.
+
+Why: RLPD's stability comes from LayerNorm critics and a large ensemble (appendix B: REDQ with
+10 members, FC(256, 256)); the ensemble is one `nn.vmap` over parameters so all members run
+in one batched forward. Encoders are looked up by name (`ENCODERS`) so MobileNetV3-Small can
+be plugged in later without touching the agent.
+
+Learned spatial embedding (the RLPD / DrQ "SpatialLearnedEmbeddings" variant, not a spatial
+softmax): conv features `[H, W, C]` are reduced with a learned weight per (position, channel,
+feature), `out[c, f] = sum_{h,w} x[h, w, c] * K[h, w, c, f]`, flattened to `C * F`. It keeps
+where-information that global pooling throws away, with far fewer parameters than flattening.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+
+
+class MLP(nn.Module):
+    """Dense -> [LayerNorm] -> relu per hidden layer."""
+
+    hidden: Sequence[int]
+    layer_norm: bool = False
+
+    @nn.compact
+    def __call__(self, x):
+        for h in self.hidden:
+            x = nn.Dense(h)(x)
+            if self.layer_norm:
+                x = nn.LayerNorm()(x)
+            x = nn.relu(x)
+        return x
+
+
+class QHead(nn.Module):
+    """One critic: Q(features, action) -> scalar."""
+
+    hidden: Sequence[int]
+    layer_norm: bool = True
+
+    @nn.compact
+    def __call__(self, features, action):
+        x = jnp.concatenate([features, action], axis=-1)
+        return nn.Dense(1)(MLP(self.hidden, self.layer_norm)(x))[..., 0]
+
+
+class Ensemble(nn.Module):
+    """`num` independent QHeads, vmapped over params: -> `[num, ...batch]`."""
+
+    hidden: Sequence[int]
+    num: int = 10
+    layer_norm: bool = True
+
+    @nn.compact
+    def __call__(self, features, action):
+        vm = nn.vmap(QHead, variable_axes={"params": 0}, split_rngs={"params": True},
+                     in_axes=None, out_axes=0, axis_size=self.num)
+        return vm(self.hidden, self.layer_norm)(features, action)
+
+
+class TanhGaussianActor(nn.Module):
+    """-> (mean, log_std) of the pre-tanh Gaussian; log_std clipped to [-20, 2]."""
+
+    hidden: Sequence[int]
+    action_size: int
+    layer_norm: bool = False
+
+    @nn.compact
+    def __call__(self, features):
+        x = MLP(self.hidden, self.layer_norm)(features)
+        mean = nn.Dense(self.action_size)(x)
+        log_std = nn.Dense(self.action_size)(x)
+        return mean, jnp.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)
+
+
+def tanh_gaussian_sample(mean, log_std, eps):
+    """Reparameterised sample -> (action in (-1, 1), log-prob with the tanh correction).
+
+    `eps` is standard normal noise of the action shape (drawn by the caller, so tests can
+    reproduce it). log pi(a) = sum[log N(u; mean, std) - log(1 - tanh(u)^2)], with the
+    stable form log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)).
+    """
+    std = jnp.exp(log_std)
+    u = mean + std * eps
+    logp_u = -0.5 * eps**2 - log_std - 0.5 * jnp.log(2 * jnp.pi)
+    correction = 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
+    return jnp.tanh(u), jnp.sum(logp_u - correction, axis=-1)
+
+
+# ----------------------------------------------------------------------------- encoders
+
+class SpatialLearnedEmbeddings(nn.Module):
+    """`[..., H, W, C]` -> `[..., C * num_features]` by a learned per-position weighting."""
+
+    num_features: int = 8
+
+    @nn.compact
+    def __call__(self, x):
+        h, w, c = x.shape[-3:]
+        k = self.param("kernel", nn.initializers.lecun_normal(), (h, w, c, self.num_features))
+        out = jnp.einsum("...hwc,hwcf->...cf", x, k)
+        return out.reshape(out.shape[:-2] + (c * self.num_features,))
+
+
+class ConvEncoder(nn.Module):
+    """Small DrQ-style conv net for uint8 images -> latent (LayerNorm + tanh)."""
+
+    features: Sequence[int] = (32, 32, 32, 32)
+    strides: Sequence[int] = (2, 1, 1, 1)
+    num_spatial: int = 8
+    latent: int = 50
+
+    @nn.compact
+    def __call__(self, img):
+        assert img.dtype == jnp.uint8 and img.shape[-1] == 3, (img.dtype, img.shape)
+        x = img.astype(jnp.float32) / 255.0
+        for f, s in zip(self.features, self.strides):
+            x = nn.relu(nn.Conv(f, (3, 3), strides=(s, s), padding="VALID")(x))
+        x = SpatialLearnedEmbeddings(self.num_spatial)(x)
+        return jnp.tanh(nn.LayerNorm()(nn.Dense(self.latent)(x)))
+
+
+ENCODERS: dict[str, Callable[..., nn.Module]] = {"conv": ConvEncoder}
+
+
+def make_encoder(kind: str, **kwargs) -> nn.Module:
+    """Encoder factory keyed by name (`ENCODERS`); kwargs go to the module."""
+    if kind not in ENCODERS:
+        raise ValueError(f"encoder must be one of {sorted(ENCODERS)}; got {kind!r}")
+    return ENCODERS[kind](**kwargs)
+
+
+def pixel_keys(obs_spec: dict) -> tuple[str, ...]:
+    """Cameras are the uint8 `[H, W, 3]` entries of the observation spec (sorted)."""
+    return tuple(sorted(k for k, v in obs_spec.items()
+                        if v.dtype == jnp.uint8 and len(v.shape) == 3))
+
+
+class ObsEncoder(nn.Module):
+    """One encoder per camera, concatenated with the (flattened) proprioceptive entries."""
+
+    cameras: tuple[str, ...]
+    encoder: str = "conv"
+    encoder_kwargs: tuple = ()  # ((name, value), ...): hashable for Flax
+
+    @nn.compact
+    def __call__(self, obs: dict):
+        parts = [make_encoder(self.encoder, name=f"enc_{k}", **dict(self.encoder_kwargs))(obs[k])
+                 for k in self.cameras]
+        for k in sorted(obs):
+            if k not in self.cameras:
+                parts.append(jnp.asarray(obs[k], jnp.float32))
+        return jnp.concatenate(parts, axis=-1)
+
+
+class Critic(nn.Module):
+    """Shared observation encoder + REDQ ensemble. `encode` is what the actor reuses."""
+
+    cameras: tuple[str, ...]
+    hidden: Sequence[int]
+    num: int = 10
+    layer_norm: bool = True
+    encoder: str = "conv"
+    encoder_kwargs: tuple = ()
+
+    def setup(self):
+        self.obs_encoder = ObsEncoder(self.cameras, self.encoder, self.encoder_kwargs)
+        self.ensemble = Ensemble(self.hidden, self.num, self.layer_norm)
+
+    def encode(self, obs):
+        return self.obs_encoder(obs)
+
+    def q(self, features, action):
+        return self.ensemble(features, action)
+
+    def __call__(self, obs, action):
+        return self.ensemble(self.obs_encoder(obs), action)

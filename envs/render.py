@@ -1,0 +1,231 @@
+"""Batched cameras in pure JAX: one ray per pixel against the scene's primitive geoms.
+
+Conventions match MuJoCo's renderer after its bottom-up buffer is flipped: row 0 is the top
+of the image, column 0 the left, rays pass through pixel centres, `fovy` is the vertical
+field of view, the camera looks along its frame's -z with +y up. Depth is z-depth (metres
+along the optical axis), 0 where nothing is hit, where the geom id is -1. Cameras see geom
+groups 0-2 (collision-only geoms live in group 3); geoms whose rgba (or material) alpha is 0
+are skipped, as `mj_ray` skips them. Shading: the geom's (material) colour times ambient plus
+Lambertian diffuse light from the model's lights (treated as directional) and MuJoCo's
+default headlight.
+
+Works on any JAX backend and is vmappable over envs: `jax.vmap(render_camera, (None, 0,
+None, None, None))`.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+VISIBLE_GROUPS = (0, 1, 2)
+BACKGROUND = (0.12, 0.12, 0.14)
+_INF = jnp.inf
+_T = mujoco.mjtGeom
+
+
+def _quad(a, b, c):
+    """Smallest non-negative root of a t^2 + 2 b t + c = 0, or inf."""
+    det = b * b - a * c
+    sq = jnp.sqrt(jnp.maximum(det, 0.0))
+    safe_a = jnp.where(jnp.abs(a) < 1e-12, 1e-12, a)
+    t0, t1 = (-b - sq) / safe_a, (-b + sq) / safe_a
+    ok = det >= 1e-12
+    t0 = jnp.where(ok & (t0 >= 0), t0, _INF)
+    t1 = jnp.where(ok & (t1 >= 0), t1, _INF)
+    return t0, t1
+
+
+def _first(t0, t1):
+    return jnp.where(jnp.isinf(t0), t1, t0)
+
+
+def _safe_div(a, b):
+    return a / jnp.where(jnp.abs(b) < 1e-12, jnp.where(b < 0, -1e-12, 1e-12), b)
+
+
+# Each intersector takes (size[3], local origin p[3], local unit direction v[3]) -> t.
+def _ray_plane(s, p, v):
+    t = -_safe_div(p[2], v[2])
+    q = p[:2] + t * v[:2]
+    ok = (v[2] <= -1e-12) & (t >= 0) & jnp.all((s[:2] <= 0) | (jnp.abs(q) <= s[:2]))
+    return jnp.where(ok, t, _INF)
+
+
+def _ray_sphere(s, p, v):
+    return _first(*_quad(v @ v, v @ p, p @ p - s[0] ** 2))
+
+
+def _ray_capsule(s, p, v):
+    r, h = s[0], s[1]
+    t = _first(*_quad(v[:2] @ v[:2], v[:2] @ p[:2], p[:2] @ p[:2] - r * r))
+    t = jnp.where(jnp.abs(p[2] + t * v[2]) <= h, t, _INF)
+    for sign in (1.0, -1.0):
+        c = p - jnp.array([0.0, 0.0, sign * h])
+        for tc in _quad(v @ v, v @ c, c @ c - r * r):
+            on_cap = sign * (p[2] + tc * v[2]) >= h
+            t = jnp.where(on_cap & (tc < t), tc, t)
+    return t
+
+
+def _ray_ellipsoid(s, p, v):
+    inv = 1.0 / jnp.square(s)
+    return _first(*_quad((inv * v) @ v, (inv * v) @ p, (inv * p) @ p - 1.0))
+
+
+def _ray_box(s, p, v):
+    t = jnp.concatenate([_safe_div(s - p, v), -_safe_div(s + p, v)])
+    face_axes = np.array([(1, 2), (0, 2), (0, 1)] * 2)
+    q0 = p[face_axes[:, 0]] + t * v[face_axes[:, 0]]
+    q1 = p[face_axes[:, 1]] + t * v[face_axes[:, 1]]
+    ok = ((jnp.abs(q0) <= s[face_axes[:, 0]]) & (jnp.abs(q1) <= s[face_axes[:, 1]])
+          & (t >= 0))
+    return jnp.min(jnp.where(ok, t, _INF))
+
+
+def _ray_cylinder(s, p, v):
+    r, h = s[0], s[1]
+    t = _first(*_quad(v[:2] @ v[:2], v[:2] @ p[:2], p[:2] @ p[:2] - r * r))
+    t = jnp.where(jnp.abs(p[2] + t * v[2]) <= h, t, _INF)
+    for sign in (1.0, -1.0):
+        tc = _safe_div(sign * h - p[2], v[2])
+        q = p[:2] + tc * v[:2]
+        ok = (tc >= 0) & (q @ q <= r * r) & (tc < t)
+        t = jnp.where(ok, tc, t)
+    return t
+
+
+_RAY = {
+    int(_T.mjGEOM_PLANE): _ray_plane,
+    int(_T.mjGEOM_SPHERE): _ray_sphere,
+    int(_T.mjGEOM_CAPSULE): _ray_capsule,
+    int(_T.mjGEOM_ELLIPSOID): _ray_ellipsoid,
+    int(_T.mjGEOM_CYLINDER): _ray_cylinder,
+    int(_T.mjGEOM_BOX): _ray_box,
+}
+
+
+def _local_normal(gtype, s, q):
+    """Outward normal at local hit point q of a geom of (traced) type `gtype`."""
+    r, h = s[0], s[1]
+    unit = lambda x: x / jnp.maximum(jnp.linalg.norm(x), 1e-12)
+    plane = jnp.array([0.0, 0.0, 1.0])
+    sphere = unit(q)
+    capsule = unit(q - jnp.array([0.0, 0.0, jnp.clip(q[2], -h, h)]))
+    ellipsoid = unit(q / jnp.square(s))
+    on_cap = jnp.abs(jnp.abs(q[2]) - h) < 1e-5 * jnp.maximum(h, 1.0)
+    cylinder = jnp.where(on_cap, jnp.array([0.0, 0.0, 1.0]) * jnp.sign(q[2]),
+                         unit(q * jnp.array([1.0, 1.0, 0.0])))
+    k = jnp.argmax(jnp.abs(q) / jnp.maximum(s, 1e-12))
+    box = jnp.zeros(3).at[k].set(jnp.sign(q[k]))
+    table = {
+        int(_T.mjGEOM_PLANE): plane, int(_T.mjGEOM_SPHERE): sphere,
+        int(_T.mjGEOM_CAPSULE): capsule, int(_T.mjGEOM_ELLIPSOID): ellipsoid,
+        int(_T.mjGEOM_CYLINDER): cylinder, int(_T.mjGEOM_BOX): box,
+    }
+    out = plane
+    for t, n in table.items():
+        out = jnp.where(gtype == t, n, out)
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def _groups(geom_type: bytes, geom_group: bytes, n: int) -> tuple:
+    """Static per-type index lists of the geoms a camera may see."""
+    gt = np.frombuffer(geom_type, dtype=np.int32)
+    gg = np.frombuffer(geom_group, dtype=np.int32)
+    visible = np.isin(gg, VISIBLE_GROUPS)
+    out = []
+    for t in _RAY:
+        ids = np.flatnonzero(visible & (gt == t))
+        if ids.size:
+            out.append((t, ids))
+    unsupported = set(np.unique(gt[visible]).tolist()) - set(_RAY)
+    if unsupported:
+        names = [mujoco.mjtGeom(t).name for t in unsupported]
+        raise ValueError(f"geom types {names} cannot be rendered; allowed: plane, sphere, "
+                         "capsule, ellipsoid, cylinder, box")
+    return tuple(out)
+
+
+def camera_id(m: mjx.Model, camera) -> int:
+    if isinstance(camera, (int, np.integer)):
+        if not 0 <= int(camera) < m.ncam:
+            raise ValueError(f"camera={camera}; allowed: 0..{m.ncam - 1}")
+        return int(camera)
+    cid = mjx.name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+    if cid < 0:
+        names = [mjx.id2name(m, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(m.ncam)]
+        raise ValueError(f"camera={camera!r}; allowed: {', '.join(names)}")
+    return cid
+
+
+def camera_rays(m: mjx.Model, d: mjx.Data, cid: int, height: int, width: int):
+    """World origin (3,), unit ray directions (H, W, 3), and each ray's cosine with the
+    optical axis (H, W) for pixel centres."""
+    tan_y = jnp.tan(jnp.deg2rad(m.cam_fovy[cid]) / 2)
+    tan_x = tan_y * width / height
+    u = (jnp.arange(width) + 0.5) / width * 2 - 1
+    w = 1 - (jnp.arange(height) + 0.5) / height * 2
+    local = jnp.stack(jnp.broadcast_arrays(u[None, :] * tan_x, w[:, None] * tan_y,
+                                           -jnp.ones((height, width))), -1)
+    norm = jnp.linalg.norm(local, axis=-1, keepdims=True)
+    dirs = (local / norm) @ d.cam_xmat[cid].T
+    return d.cam_xpos[cid], dirs, 1.0 / norm[..., 0]
+
+
+def render_camera(m: mjx.Model, d: mjx.Data, camera, height: int, width: int):
+    """-> (rgb uint8[H, W, 3], depth float32[H, W], geom_id int32[H, W]) for one camera."""
+    cid = camera_id(m, camera)
+    groups = _groups(np.asarray(m.geom_type, np.int32).tobytes(),
+                     np.asarray(m.geom_group, np.int32).tobytes(), m.ngeom)
+    origin, dirs, cos_axis = camera_rays(m, d, cid, height, width)
+    rays = dirs.reshape(-1, 3)
+
+    matid = jnp.asarray(m.geom_matid)
+    rgba = jnp.where((matid >= 0)[:, None], m.mat_rgba[jnp.maximum(matid, 0)], m.geom_rgba)
+    alive = rgba[:, 3] > 0
+
+    dists, ids = [], []
+    for t, idx in groups:
+        rot = d.geom_xmat[idx]  # (G, 3, 3)
+        p_loc = jnp.einsum("gji,gj->gi", rot, origin - d.geom_xpos[idx])  # R^T (o - x)
+        v_loc = jnp.einsum("gji,rj->rgi", rot, rays)  # (R, G, 3)
+        fn = jax.vmap(jax.vmap(_RAY[t], (0, 0, 0)), (None, None, 0))
+        dist = fn(m.geom_size[idx], p_loc, v_loc)  # (R, G)
+        dists.append(jnp.where(alive[idx][None], dist, _INF))
+        ids.append(idx)
+    dist_all = jnp.concatenate(dists, axis=1)
+    id_all = jnp.asarray(np.concatenate(ids))
+    k = jnp.argmin(dist_all, axis=1)
+    t_hit = jnp.take_along_axis(dist_all, k[:, None], 1)[:, 0]
+    hit = jnp.isfinite(t_hit)
+    gid = jnp.where(hit, id_all[k], -1)
+
+    g = jnp.maximum(gid, 0)
+    t_safe = jnp.where(hit, t_hit, 0.0)
+    point = origin + t_safe[:, None] * rays
+    rot = d.geom_xmat[g]
+    q = jnp.einsum("rji,rj->ri", rot, point - d.geom_xpos[g])
+    gtype = jnp.asarray(np.asarray(m.geom_type, np.int32))[g]
+    n_loc = jax.vmap(_local_normal)(gtype, m.geom_size[g], q)
+    normal = jnp.einsum("rij,rj->ri", rot, n_loc)
+    normal = jnp.where((jnp.sum(normal * rays, -1) > 0)[:, None], -normal, normal)
+
+    # MuJoCo's default headlight (ambient 0.1, diffuse 0.4 along the view) plus model lights.
+    head = 0.1 + 0.4 * jnp.maximum(-jnp.sum(normal * rays, -1), 0.0)
+    light = jnp.sum(m.light_ambient, 0)
+    to_light = -m.light_dir / jnp.linalg.norm(m.light_dir, axis=-1, keepdims=True)
+    lambert = jnp.maximum(normal @ to_light.T, 0.0)  # (R, L)
+    shade = light[None] + lambert @ m.light_diffuse + head[:, None]  # (R, 3)
+    colour = jnp.clip(rgba[g, :3] * shade, 0.0, 1.0)
+    colour = jnp.where(hit[:, None], colour, jnp.asarray(BACKGROUND))
+
+    rgb = (colour * 255.0 + 0.5).astype(jnp.uint8).reshape(height, width, 3)
+    depth = jnp.where(hit, t_safe * cos_axis.reshape(-1), 0.0).reshape(height, width)
+    return rgb, depth.astype(jnp.float32), gid.astype(jnp.int32).reshape(height, width)

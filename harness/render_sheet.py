@@ -1,0 +1,36 @@
+"""Side-by-side camera images of a few random states, for a person to check the scene."""
+
+from __future__ import annotations
+
+import pathlib
+
+import cv2
+import jax
+import numpy as np
+
+import envs
+from envs import render
+
+
+def contact_sheet(task: str, out: pathlib.Path, states: int = 4, size: int = 128,
+                  seed: int = 0, random_steps: int = 5) -> pathlib.Path:
+    """Rows = random states (reset + a few random actions), columns = overhead | palm."""
+    env = envs.make(task)
+    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    key, k0 = jax.random.split(jax.random.PRNGKey(seed))
+    state = reset(jax.random.split(k0, states))
+    for _ in range(random_steps):
+        key, k = jax.random.split(key)
+        state = step(state, jax.random.uniform(k, (states, env.action_size), minval=-1,
+                                               maxval=1))
+    cams = []
+    for cam in ("overhead", "palm"):
+        fn = jax.jit(jax.vmap(lambda d, c=cam: render.render_camera(env.mjx_model, d, c,
+                                                                      size, size)[0]))
+        cams.append(np.asarray(fn(state.pipeline_state)))
+    sheet = np.concatenate([np.concatenate(list(c), axis=0) for c in cams], axis=1)
+    out = pathlib.Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)):
+        raise ValueError(f"--out {out}: could not write an image there (use .png)")
+    return out

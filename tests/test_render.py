@@ -1,0 +1,97 @@
+"""The pure-JAX cameras against C MuJoCo's mj_ray on randomised states of every task."""
+
+import functools
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+
+import envs
+from envs import render
+from tests.conftest import BATCH
+
+SIZE = 32
+
+
+@functools.lru_cache(maxsize=None)
+def _renderer(camera: str):
+    fn = lambda m, d: render.render_camera(m, d, camera, SIZE, SIZE)
+    return jax.jit(jax.vmap(fn, (None, 0)))
+
+
+def _mj_ray_image(m, d, camera):
+    """Reference z-depth and geom id per pixel from C MuJoCo (geom groups 0-2)."""
+    cid = m.camera(camera).id
+    tan_y = np.tan(np.deg2rad(m.cam_fovy[cid]) / 2)
+    u = ((np.arange(SIZE) + 0.5) / SIZE * 2 - 1) * tan_y
+    v = (1 - (np.arange(SIZE) + 0.5) / SIZE * 2) * tan_y
+    local = np.stack(np.broadcast_arrays(u[None, :], v[:, None], -np.ones((SIZE, SIZE))), -1)
+    norm = np.linalg.norm(local, axis=-1)
+    dirs = (local / norm[..., None]) @ d.cam_xmat[cid].reshape(3, 3).T
+    groups = np.array([1, 1, 1, 0, 0, 0], np.uint8)
+    depth, gid = np.zeros((SIZE, SIZE)), np.zeros((SIZE, SIZE), np.int64)
+    out = np.zeros(1, np.int32)
+    for i in range(SIZE):
+        for j in range(SIZE):
+            dist = mujoco.mj_ray(m, d, d.cam_xpos[cid], dirs[i, j], groups, 1, -1, out)
+            gid[i, j] = out[0]
+            depth[i, j] = dist / norm[i, j] if dist >= 0 else 0.0
+    return depth, gid
+
+
+@pytest.mark.parametrize("task", envs.TASKS)
+def test_depth_and_ids_match_mj_ray(task, get_compiled):
+    env, reset, step = get_compiled(task)
+    state = reset(jax.random.split(jax.random.PRNGKey(11), BATCH))
+    key = jax.random.PRNGKey(12)
+    for _ in range(3):  # randomise the hand and the object a little
+        key, k = jax.random.split(key)
+        state = step(state, jax.random.uniform(k, (BATCH, env.action_size), minval=-1,
+                                               maxval=1))
+    m, data = env.mj_model, mujoco.MjData(env.mj_model)
+    qpos = np.asarray(state.pipeline_state.qpos)
+    for camera in ("overhead", "palm"):
+        _, depth, gid = map(np.asarray, _renderer(camera)(env.mjx_model, state.pipeline_state))
+        for b in range(BATCH):
+            # C MuJoCo casts against exactly the geom and camera poses the JAX data holds
+            data.qpos[:] = qpos[b]
+            data.geom_xpos[:] = np.asarray(state.pipeline_state.geom_xpos[b])
+            data.geom_xmat[:] = np.asarray(state.pipeline_state.geom_xmat[b]).reshape(-1, 9)
+            data.cam_xpos[:] = np.asarray(state.pipeline_state.cam_xpos[b])
+            data.cam_xmat[:] = np.asarray(state.pipeline_state.cam_xmat[b]).reshape(-1, 9)
+            ref_depth, ref_gid = _mj_ray_image(m, data, camera)
+            assert (gid[b] == ref_gid).mean() >= 0.999, (camera, b)
+            both = (gid[b] >= 0) & (ref_gid >= 0)
+            assert np.abs(depth[b][both] - ref_depth[both]).max() < 1e-4
+            assert (depth[b][gid[b] < 0] == 0).all()
+
+
+def test_overhead_conventions_hand_derived(get_compiled):
+    env, reset, _ = get_compiled("pickup_valve")
+    state = reset(jax.random.split(jax.random.PRNGKey(0), BATCH))
+    rgb, depth, gid = map(np.asarray, _renderer("overhead")(env.mjx_model, state.pipeline_state))
+    table = env.mj_model.geom("table").id
+    # the overhead camera is 0.75 m above a horizontal table: z-depth is 0.75 at every pixel
+    # that sees the table, whatever the ray's angle (distance along the ray would not be)
+    np.testing.assert_allclose(depth[gid == table], 0.75, atol=1e-5)
+    assert rgb.dtype == np.uint8 and rgb.shape == (BATCH, SIZE, SIZE, 3)
+    # +x (the wall) is image-up: an object at +x shows in the top half
+    obj = [env.mj_model.geom(f"valve_c{i}").id for i in range(3)]
+    x = np.asarray(state.pipeline_state.xpos[:, env.mj_model.body("object").id, 0])
+    for b in range(BATCH):
+        rows = np.nonzero(np.isin(gid[b], obj))[0]
+        if rows.size and abs(x[b]) > 0.05:
+            assert (rows.mean() < SIZE / 2) == (x[b] > 0)
+
+
+def test_pixels_obs_and_validation():
+    with pytest.raises(ValueError, match="image_size.*32..256"):
+        envs.make("tpipe", pixels=True, image_size=16)
+    with pytest.raises(ValueError, match="camera='side'.*overhead, palm"):
+        env = envs.make("tpipe")
+        render.render_camera(env.mjx_model, None, "side", 32, 32)
+    assert set(envs.make("tpipe").observation_size) == {"state"}
+    env = envs.make("tpipe", pixels=True, image_size=32)
+    assert env.observation_size == {"state": (37,), "overhead": (32, 32, 3),
+                                    "palm": (32, 32, 3)}
