@@ -15,6 +15,9 @@ from envs import render
 def contact_sheet(task: str, out: pathlib.Path, states: int = 4, size: int = 128,
                   seed: int = 0, random_steps: int = 5) -> pathlib.Path:
     """Rows = random states (reset + a few random actions), columns = overhead | palm."""
+    out = pathlib.Path(out)
+    if out.suffix.lower() not in (".png", ".jpg", ".jpeg"):
+        raise ValueError(f"--out {out}: allowed suffixes .png, .jpg")
     env = envs.make(task)
     reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
     key, k0 = jax.random.split(jax.random.PRNGKey(seed))
@@ -29,8 +32,7 @@ def contact_sheet(task: str, out: pathlib.Path, states: int = 4, size: int = 128
                                                                       size, size)[0]))
         cams.append(np.asarray(fn(state.pipeline_state)))
     sheet = np.concatenate([np.concatenate(list(c), axis=0) for c in cams], axis=1)
-    out = pathlib.Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)):
-        raise ValueError(f"--out {out}: could not write an image there (use .png)")
+        raise ValueError(f"--out {out}: could not write the image there")
     return out
