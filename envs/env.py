@@ -115,15 +115,8 @@ class HandEnv(Env):
         return self.config.episode_length
 
     def reset(self, rng: jax.Array) -> State:
-        rng, key = jax.random.split(rng)
-        data = self._initial_data(key)
-        action = jnp.zeros(self.action_size)
-        info = {"rng": rng, "t": jnp.zeros((), jnp.int32), "prev_action": action}
-        meas = self._measure(data)
-        info.update(rewards.initial_info(self.task, meas))
-        obs = self._obs(data, action)
-        metrics = rewards.initial_metrics(self.task, self._scales, meas)
-        metrics["nan_reset"] = jnp.zeros(())
+        data, info, metrics = self._fresh(rng)
+        obs = self._obs(data, info["prev_action"])
         return State(data, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -138,24 +131,36 @@ class HandEnv(Env):
         meas = self._measure(data)
         reward, done, metrics, new_info = rewards.evaluate(
             self.task, self._scales, meas, state.info)
-        obs = self._obs(data, action)
         info = {**state.info, **new_info, "t": state.info["t"] + 1, "prev_action": action}
+        metrics = {**metrics, "nan_reset": jnp.zeros(())}
 
+        # A NaN never leaves step: that env restarts in place (as reset would) and is done.
         bad = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)))
-        fresh = self.reset(state.info["rng"])
+        f_data, f_info, f_metrics = self._fresh(state.info["rng"])
         pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(bad, x, y), a, b)
-        data = pick(fresh.pipeline_state, data)
-        obs = pick(fresh.obs, obs)
+        data = pick(f_data, data)
         # Only the env's own info keys restart; wrappers' keys (Brax's steps, truncation,
         # episode metrics) pass through so their trees keep their structure.
-        own = {**fresh.info, "rng": jax.random.split(state.info["rng"])[0]}
-        info = {**info, **pick(own, {k: info[k] for k in own})}
-        reward = jnp.where(bad | ~jnp.isfinite(reward), 0.0, reward)
-        metrics = pick(fresh.metrics, {**metrics, "nan_reset": bad.astype(jnp.float32)})
+        info = {**info, **pick(f_info, {k: info[k] for k in f_info})}
+        metrics = pick(f_metrics, metrics)
         metrics["nan_reset"] = bad.astype(jnp.float32)
+        obs = self._obs(data, info["prev_action"])  # rendered once, from the chosen data
+        reward = jnp.where(bad | ~jnp.isfinite(reward), 0.0, reward)
         done = jnp.where(bad, 1.0, done)
         return state.replace(pipeline_state=data, obs=obs, reward=reward, done=done,
                              metrics=metrics, info=info)
+
+    def _fresh(self, rng: jax.Array):
+        """-> (data, info, metrics) of a new episode; `info["rng"]` is the next reset's."""
+        rng, key = jax.random.split(rng)
+        data = self._initial_data(key)
+        action = jnp.zeros(self.action_size)
+        meas = self._measure(data)
+        info = {"rng": rng, "t": jnp.zeros((), jnp.int32), "prev_action": action,
+                **rewards.initial_info(self.task, meas)}
+        metrics = {**rewards.initial_metrics(self.task, self._scales, meas),
+                   "nan_reset": jnp.zeros(())}
+        return data, info, metrics
 
     # --- pieces ---------------------------------------------------------------------------
     def _ctrl(self, ctrl: jax.Array, action: jax.Array) -> jax.Array:
