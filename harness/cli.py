@@ -58,6 +58,14 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--size", type=int, default=128, choices=range(32, 257),
                    metavar="32..256")
 
+    g = sub.add_parser("goals", help="goal images by appendix E's procedure (+ contact sheet)")
+    g.add_argument("--task", required=True,
+                   choices=[t for t in envs.TASKS if envs.TASK_SPECS[t].kind == "inhand"])
+    g.add_argument("--out", type=pathlib.Path, required=True)
+    g.add_argument("--num", type=int, default=400)
+    g.add_argument("--size", type=int, default=64)
+    g.add_argument("--seed", type=int, default=0)
+
     t = sub.add_parser("perf-table", help="print or write the README performance table")
     t.add_argument("--write", type=pathlib.Path, default=None)
     return p
@@ -81,6 +89,18 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             print(f"reboot render: {e}", file=sys.stderr)
             return 2
+        return 0
+    if args.cmd == "goals":
+        from envs import goals
+        try:
+            data = goals.collect(args.task, args.num, args.size, args.seed)
+        except ValueError as e:
+            print(f"reboot goals: {e}", file=sys.stderr)
+            return 2
+        npz, sheet = goals.save(data, args.out, args.task)
+        print(f"wrote {npz} and {sheet}: {len(data['success'])} images, "
+              f"{data['success'].mean():.0%} satisfy the success criterion "
+              f"(mean angle error {data['angle_error'].mean():.1f} deg)")
         return 0
     if args.cmd == "perf-table":
         from analysis import benchmarks

@@ -1,0 +1,93 @@
+"""Goal images by the paper's procedure (appendix E), batched across envs.
+
+Per iteration: the object is placed in the palm in the goal pose, the fingers close around it
+for 1 s, random finger actions run for 1.5 s, then both cameras take a picture. The paper
+took 25 images per iteration until it had 400; here the iterations run side by side (one env
+each), so 400 images take 16 iterations of 25 envs in one batched program. Each image comes
+with its ground-truth angle error and in-palm flag, so the set's quality can be measured.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs
+from envs import render
+from envs.env import CAMERAS
+
+# Yaw that puts the task's body axis on its target (angle error 0) for an object lying flat.
+GOAL_YAW = {"valve_pose_a": 0.0, "valve_pose_b": math.pi, "tpipe": math.pi, "football": 0.0}
+CLOSED = (0.0, 0.9, 0.8, 0.6)  # a loose cage around the object (abduction, MCP, PIP, DIP)
+CLOSE_STEPS, RANDOM_STEPS = 10, 15  # 1 s and 1.5 s at 10 Hz
+RANDOM_SCALE = 0.15  # random actions: uniform +-0.15 (of the [-1, 1] range) about CLOSED
+FORMAT_VERSION = 1
+
+
+def _rollout(task: str, image_size: int):
+    env = envs.make(task, reset_offset=0.0, finger_noise=0.0)
+    obj_q = env.mj_model.jnt_qposadr[env.mj_model.joint("object").id]
+    yaw = GOAL_YAW[task]
+    goal_quat = jnp.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+    closed = env.finger_action(jnp.asarray(CLOSED * 4))
+
+    def one(key):
+        k0, k1 = jax.random.split(key)
+        state = env.reset(k0)
+        d = state.pipeline_state
+        state = state.replace(pipeline_state=d.replace(
+            qpos=d.qpos.at[obj_q + 3:obj_q + 7].set(goal_quat)))
+
+        def close(s, _):
+            return env.step(s, closed), None
+
+        def jiggle(s, k):
+            noise = jax.random.uniform(k, closed.shape, minval=-RANDOM_SCALE,
+                                       maxval=RANDOM_SCALE)
+            return env.step(s, jnp.clip(closed + noise, -1, 1)), None
+
+        state, _ = jax.lax.scan(close, state, None, length=CLOSE_STEPS)
+        state, _ = jax.lax.scan(jiggle, state, jax.random.split(k1, RANDOM_STEPS))
+        images = {cam: render.render_camera(env.mjx_model, state.pipeline_state, cam,
+                                            image_size, image_size)[0] for cam in CAMERAS}
+        return images, state.metrics["angle_error"], state.metrics["in_palm"]
+
+    return jax.jit(jax.vmap(one))
+
+
+def collect(task: str, num_images: int = 400, image_size: int = 64, seed: int = 0) -> dict:
+    """-> {"overhead", "palm": uint8[N, S, S, 3], "angle_error", "in_palm", "success"}."""
+    if task not in GOAL_YAW:
+        raise ValueError(f"task={task!r} has no goal images; allowed: {', '.join(GOAL_YAW)}")
+    envs.make_config(image_size=image_size)  # validates the size (32..256)
+    if num_images < 1:
+        raise ValueError(f"num_images={num_images}; allowed: >= 1")
+    fn = _rollout(task, image_size)
+    images, angle, in_palm = fn(jax.random.split(jax.random.PRNGKey(seed), num_images))
+    angle, in_palm = np.asarray(angle), np.asarray(in_palm) > 0.5
+    out = {cam: np.asarray(images[cam]) for cam in CAMERAS}
+    out.update(angle_error=angle, in_palm=in_palm,
+               success=(angle <= envs.tasks.SUCCESS_DEG) & in_palm)
+    return out
+
+
+def save(goals: dict, out_dir, task: str) -> tuple[pathlib.Path, pathlib.Path]:
+    """Writes `goals-<task>.npz` (compressed, versioned) and a contact sheet PNG."""
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    data = out_dir / f"goals-{task}.npz"
+    np.savez_compressed(data, format_version=FORMAT_VERSION, task=task, **goals)
+    n = min(25, len(goals["angle_error"]))
+    tiles = [np.concatenate([goals[c][i] for c in CAMERAS], axis=1) for i in range(n)]
+    cols = 5
+    rows = [np.concatenate(tiles[r:r + cols] + [np.zeros_like(tiles[0])] *
+                           (cols - len(tiles[r:r + cols])), axis=1)
+            for r in range(0, n, cols)]
+    sheet = out_dir / f"goals-{task}.png"
+    cv2.imwrite(str(sheet), cv2.cvtColor(np.concatenate(rows, axis=0), cv2.COLOR_RGB2BGR))
+    return data, sheet

@@ -1,0 +1,27 @@
+"""Goal images: the appendix-E procedure yields in-pose images with ground-truth labels."""
+
+import numpy as np
+
+from harness import cli
+
+
+def test_goal_images_written_with_labels(tmp_path, capsys):
+    assert cli.main(["goals", "--task", "tpipe", "--out", str(tmp_path), "--num", "3",
+                     "--size", "32"]) == 0
+    data = np.load(tmp_path / "goals-tpipe.npz")
+    assert int(data["format_version"]) == 1 and str(data["task"]) == "tpipe"
+    for cam in ("overhead", "palm"):
+        assert data[cam].shape == (3, 32, 32, 3) and data[cam].dtype == np.uint8
+        assert data[cam].std() > 5  # a real picture, not a constant frame
+    # placed in the goal pose and only jiggled: the stem still points at the robot
+    assert (data["angle_error"] < 20).all()
+    assert data["in_palm"].all()
+    assert (data["success"] == ((data["angle_error"] <= 5) & data["in_palm"])).all()
+    assert (tmp_path / "goals-tpipe.png").stat().st_size > 0
+    assert "satisfy the success criterion" in capsys.readouterr().out
+
+
+def test_goal_images_refuse_bad_size(tmp_path, capsys):
+    assert cli.main(["goals", "--task", "tpipe", "--out", str(tmp_path), "--size", "8"]) == 2
+    assert "image_size" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
