@@ -37,6 +37,11 @@ def _rows(record: dict) -> list[list[str]]:
             rows.append([f"physics `{record['task']}`", f"{e['num_envs']:,} envs",
                          f"{e['ctrl_steps_per_s']:,.0f} ctrl steps/s", settings, where,
                          record["_file"]])
+        elif kind == "render":
+            rows.append([f"physics + 2 cameras `{record['task']}`",
+                         f"{e['num_envs']:,} envs, {e['image_size']}x{e['image_size']}",
+                         f"{e['env_steps_per_s']:,.0f} env steps/s", settings, where,
+                         record["_file"]])
         elif kind == "stability":
             rows.append([f"stability `{e['task']}`",
                          f"{e['num_envs']:,} envs x {e['ctrl_steps']:,} steps",

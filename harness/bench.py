@@ -1,6 +1,7 @@
 """Benchmarks: each writes one JSON file under analysis/benchmarks/ (card, date, versions).
 
 physics    control steps/s of a random-action rollout at several batch sizes
+render     env steps/s with physics and both cameras, at several batch and image sizes
 stability  NaN resets over a long random-action rollout (physical sanity at scale)
 expert     scripted pick-up success over many random starts per object
 """
@@ -81,6 +82,26 @@ def physics(task: str = "valve_pose_a", sizes=(1024, 4096, 16384), steps: int = 
     record = {"benchmark": "physics", "task": task, "obs": "state", "env": environment(),
               "config": _env_record(env), "overrides": overrides, "entries": entries}
     return _write(record, out_dir, f"physics-{task}")
+
+
+def render_bench(task: str = "valve_pose_a", sizes=(1024, 4096), image_sizes=(64, 128),
+                 steps: int = 50, out_dir=DEFAULT_OUT, log=print, **overrides) -> pathlib.Path:
+    """Env steps/s with physics and both cameras rendered every control step."""
+    entries, env = [], None
+    for image_size in image_sizes:
+        env = envs.make(task, pixels=True, image_size=int(image_size), **overrides)
+        for n in sizes:
+            fn = make_random_rollout(env, int(n), int(steps))
+            _, secs = _timed(fn, jax.random.PRNGKey(0))
+            rate = n * steps / secs
+            entries.append({"num_envs": int(n), "image_size": int(image_size),
+                            "cameras": 2, "ctrl_steps": int(steps), "seconds": secs,
+                            "env_steps_per_s": rate})
+            log(f"render {task} envs={n} {image_size}x{image_size} x2 cameras: "
+                f"{rate:,.0f} env steps/s")
+    record = {"benchmark": "render", "task": task, "env": environment(),
+              "config": _env_record(env), "overrides": overrides, "entries": entries}
+    return _write(record, out_dir, f"render-{task}")
 
 
 def stability(tasks=("valve_pose_a",), num_envs: int = 256, steps: int = 10_000,

@@ -39,12 +39,15 @@ def _parser() -> argparse.ArgumentParser:
     sub.add_parser("tasks", help="list the tasks")
 
     b = sub.add_parser("bench", help="benchmarks; each writes JSON under analysis/benchmarks")
-    b.add_argument("what", choices=["physics", "stability", "expert"])
+    b.add_argument("what", choices=["physics", "render", "stability", "expert"])
     b.add_argument("--task", default="valve_pose_a", choices=envs.TASKS)
     b.add_argument("--tasks", nargs="+", choices=envs.TASKS, default=None)
-    b.add_argument("--sizes", type=int, nargs="+", default=[1024, 4096, 16384])
+    b.add_argument("--sizes", type=int, nargs="+", default=None,
+                   help="batch sizes (physics: 1024 4096 16384; render: 1024 4096)")
     b.add_argument("--steps", type=int, default=None,
                    help="control steps (physics: 100; stability: 10000)")
+    b.add_argument("--image-sizes", type=int, nargs="+", default=[64, 128],
+                   help="render: square image sizes")
     b.add_argument("--envs", type=int, default=256, help="stability: batch size")
     b.add_argument("--starts", type=int, default=100, help="expert: starts per object")
     b.add_argument("--out", type=pathlib.Path, default=None)
@@ -115,7 +118,12 @@ def main(argv: list[str] | None = None) -> int:
         kw = {"out_dir": args.out or bench.DEFAULT_OUT, **_overrides(args.set)}
         try:
             if args.what == "physics":
-                path = bench.physics(args.task, args.sizes, args.steps or 100, **kw)
+                path = bench.physics(args.task, args.sizes or [1024, 4096, 16384],
+                                     args.steps or 100, **kw)
+            elif args.what == "render":
+                path = bench.render_bench(args.task, args.sizes or [1024, 4096],
+                                          args.image_sizes,
+                                          args.steps or 50, **kw)
             elif args.what == "stability":
                 path = bench.stability(tuple(args.tasks or [args.task]), args.envs,
                                        args.steps or 10_000, **kw)
