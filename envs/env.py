@@ -19,7 +19,7 @@ from mujoco import mjx
 
 from envs import render, rewards, scene
 from envs.config import EnvConfig
-from envs.tasks import Task, quat_to_mat
+from envs.tasks import Task
 
 
 # Pick-up episodes start with the hand open above the table (abduction, MCP, PIP, DIP).
@@ -247,5 +247,3 @@ class HandEnv(Env):
                 obs[cam] = render.render_camera(self._mjx_model, data, cam, s, s)[0]
         return obs
 
-
-__all__ = ["HandEnv", "quat_to_mat"]

@@ -40,7 +40,6 @@ def make_random_rollout(env, num_envs: int, steps: int) -> Callable:
             body, (state, key), None, length=steps)
         finite = jnp.all(jnp.isfinite(state.obs["state"]))
         return {"success": success.mean(), "episodes_ended": ended.sum(),
-                "nan_resets": nans.sum(), "mean_reward": reward.mean(), "obs_finite": finite,
-                "final_qpos": state.pipeline_state.qpos}
+                "nan_resets": nans.sum(), "mean_reward": reward.mean(), "obs_finite": finite}
 
     return jax.jit(rollout)

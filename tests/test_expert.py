@@ -23,3 +23,10 @@ def test_expert_picks_up(task):
     # held, not balanced: the object stays lifted over the last second of the episode
     assert success[-10:].all(axis=0).mean() >= THRESHOLD[task]
     assert np.asarray(final.metrics["nan_reset"]).sum() == 0
+
+
+def test_c_mujoco_reference_agrees():
+    """The same controller in C MuJoCo (envs.expert.evaluate_mujoco, the tuning harness)."""
+    from envs import expert
+    for obj, task in (("valve", "pickup_valve"), ("football", "pickup_football")):
+        assert expert.evaluate_mujoco(obj, range(4)) >= THRESHOLD[task]
