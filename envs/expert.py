@@ -44,10 +44,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs import scene
+from envs.config import EnvConfig
+from envs.rewards import HOLD_DISTANCE, LIFT_HEIGHT
 
 N_STEPS = 70  # control steps per episode
 WRIST_STEP = 0.02  # metres of wrist-target motion per unit action per control step
-SUBSTEPS = 10
+SUBSTEPS = EnvConfig().substeps  # physics steps per control step, as in the env
 
 # Finger base (flexion-0 axis) height in the palm frame and its x offset from the palm centre.
 _BASE_Z = -scene.PALM_FACE + 0.002
@@ -244,7 +246,8 @@ def evaluate_mujoco(object_name: str, seeds, verbose: bool = False, return_detai
                 mujoco.mj_step(model, data)
         obj = data.xipos[obj_id]
         dist = float(np.linalg.norm(obj - data.site_xpos[palm_site]))
-        ok = bool(obj[2] >= 0.10 and dist <= 0.07 and np.all(np.isfinite(data.qpos)))
+        ok = bool(obj[2] >= LIFT_HEIGHT and dist <= HOLD_DISTANCE
+                  and np.all(np.isfinite(data.qpos)))
         results.append((seed, ok, round(dist, 3), round(float(obj[2]), 3)))
         if verbose and not ok:
             print(f"  {object_name} seed {seed}: FAIL dist={dist:.3f} z={obj[2]:.3f}")
