@@ -3,8 +3,9 @@ tanh-Gaussian actor and per-camera image encoders.
 
 Why: RLPD's stability comes from LayerNorm critics and a large ensemble (appendix B: REDQ with
 10 members, FC(256, 256)); the ensemble is one `nn.vmap` over parameters so all members run
-in one batched forward. Encoders are looked up by name (`ENCODERS`) so MobileNetV3-Small can
-be plugged in later without touching the agent.
+in one batched forward. Encoders are looked up by name (`ENCODERS`): "conv" (below) and
+"mobilenet" (MobileNetV3-Small with optional local ImageNet weights, `algos/mobilenet.py`), so
+the agent never names an encoder class.
 
 Learned spatial embedding (the RLPD / DrQ "SpatialLearnedEmbeddings" variant, not a spatial
 softmax): conv features `[H, W, C]` are reduced with a learned weight per (position, channel,
@@ -19,6 +20,10 @@ from typing import Callable, Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+
+# mobilenet imports SpatialLearnedEmbeddings from here lazily (at call time), so this
+# top-level import is safe whichever of the two modules is imported first
+from algos.mobilenet import MobileNetEncoder
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 
@@ -127,7 +132,8 @@ class ConvEncoder(nn.Module):
         return jnp.tanh(nn.LayerNorm()(nn.Dense(self.latent)(x)))
 
 
-ENCODERS: dict[str, Callable[..., nn.Module]] = {"conv": ConvEncoder}
+ENCODERS: dict[str, Callable[..., nn.Module]] = {"conv": ConvEncoder,
+                                                 "mobilenet": MobileNetEncoder}
 
 
 def make_encoder(kind: str, **kwargs) -> nn.Module:

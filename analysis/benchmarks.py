@@ -50,6 +50,17 @@ def _rows(record: dict) -> list[list[str]]:
             rows.append([f"scripted expert `{e['task']}`", f"{e['starts']} starts",
                          f"{e['success_rate']:.0%} success", settings, where,
                          record["_file"]])
+        elif kind == "update":
+            rows.append([f"RLPD update, {e['kind']}",
+                         f"{e['seeds']} seeds, UTD {e['utd']}, batch {e['batch_size']}",
+                         f"{e['critic_updates_per_s']:,.0f} critic updates/s", "-", where,
+                         record["_file"]])
+    if kind == "update":
+        for m in record.get("memory", []):
+            if "agents_that_fit" in m:
+                rows.append(["pixel agent memory (200K + 60K buffers, 2x64x64)", "-",
+                             f"{m['peak_bytes_per_agent'] / 2**30:.2f} GiB/agent, "
+                             f"{m['agents_that_fit']} fit", "-", where, record["_file"]])
     return rows
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from envs.scene import MAX_CONTACTS
+
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
@@ -16,6 +18,8 @@ class EnvConfig:
     # no NaN) and is ~40% faster than 4/6 on the GPU (analysis/benchmarks).
     solver_iterations: int = 3
     ls_iterations: int = 3
+    # Contacts handed to MJX's solver (most-penetrating first); 0 = every candidate slot.
+    max_contacts: int = MAX_CONTACTS
     privileged: bool = False  # add the object pose to obs["state"]
     episode_length: int = 100  # control steps; enforced by wrappers / the training loop
     palm_height: float = 0.25  # palm origin height for in-hand tasks (palm up)
@@ -41,6 +45,8 @@ class EnvConfig:
         need(self.ctrl_dt > 0, "ctrl_dt", "> 0 seconds")
         need(1 <= self.solver_iterations <= 100, "solver_iterations", "1..100")
         need(1 <= self.ls_iterations <= 100, "ls_iterations", "1..100")
+        need(isinstance(self.max_contacts, int) and 0 <= self.max_contacts <= 512,
+             "max_contacts", "an integer 0..512 (0 = no cap)")
         need(self.episode_length >= 1, "episode_length", ">= 1 control steps")
         need(0.1 <= self.palm_height <= 0.4, "palm_height", "0.1..0.4 m")
         need(0 <= self.reset_offset <= 0.03, "reset_offset", "0..0.03 m")

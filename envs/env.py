@@ -50,7 +50,8 @@ class HandEnv(Env):
         self.task = task
         self.config = config
         self._mj_model = scene.load_model(task.object, config.timestep,
-                                          config.solver_iterations, config.ls_iterations)
+                                          config.solver_iterations, config.ls_iterations,
+                                          config.max_contacts)
         self._mjx_model = mjx.put_model(self._mj_model)
         m = self._mj_model
         d0 = mujoco.MjData(m)

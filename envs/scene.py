@@ -67,6 +67,11 @@ OBJECT_FRICTION = 1.5
 # flicked into a fast tumble gains energy under explicit Euler's gyroscopic term and
 # diverges (seen as NaN resets in long random-action pick-up rollouts).
 OBJECT_DAMPING = 0.001
+# Contacts MJX passes to the constraint solver. Without a cap every candidate pair is a slot
+# (valve 55, T-pipe 38, football 21: 4 rows each, active or not); C MuJoCo counts at most 21
+# *active* contacts during the scripted pick-ups and 14 during random in-hand play, so a cap
+# of 32 (MJX keeps the most-penetrating ones) drops only rows that carry no force.
+MAX_CONTACTS = 32
 
 NEUTRAL_FINGERS = (0.0, 0.35, 0.35, 0.25)  # open-palm cup: abduction, MCP, PIP, DIP
 NEUTRAL_THUMB = (0.0, 0.35, 0.35, 0.25)
@@ -154,8 +159,12 @@ def _finger_xml(name: str) -> str:
 
 
 def build_xml(object_name: str, timestep: float = 0.01, iterations: int = 3,
-              ls_iterations: int = 3) -> str:
-    """MJCF text of the scene holding one object (see module docstring for the frames)."""
+              ls_iterations: int = 3, max_contacts: int = MAX_CONTACTS) -> str:
+    """MJCF text of the scene holding one object (see module docstring for the frames).
+
+    `max_contacts` > 0 caps the contacts MJX hands to the solver (its `max_contact_points`
+    numeric: the most-penetrating ones are kept); 0 keeps every candidate slot. C MuJoCo
+    ignores it (it only ever creates active contacts)."""
     if object_name not in OBJECT_SPECS:
         raise ValueError(f"object={object_name!r}; allowed: {', '.join(OBJECTS)}")
     obj = OBJECT_SPECS[object_name]
@@ -199,6 +208,8 @@ def build_xml(object_name: str, timestep: float = 0.01, iterations: int = 3,
         f'<pair geom1="{n}_tip" geom2="table" condim="3" '
         f'friction="{TIP_TABLE_FRICTION} {TIP_TABLE_FRICTION} 0.005 0.001 0.001"/>'
         for n in FINGER_NAMES)
+    custom = (f'<custom><numeric name="max_contact_points" data="{int(max_contacts)}"/></custom>'
+              if max_contacts > 0 else "")
     return f"""<mujoco model="reboot_hand_{obj.name}">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{timestep}" iterations="{iterations}" ls_iterations="{ls_iterations}"
@@ -267,6 +278,7 @@ def build_xml(object_name: str, timestep: float = 0.01, iterations: int = 3,
   <contact>
     {tip_pairs}
   </contact>
+  {custom}
   <actuator>
     {''.join(wrist_acts)}
     {''.join(finger_acts)}
@@ -276,12 +288,13 @@ def build_xml(object_name: str, timestep: float = 0.01, iterations: int = 3,
 
 
 @functools.lru_cache(maxsize=None)
-def _cached_xml(object_name: str, timestep: float, iterations: int, ls_iterations: int) -> str:
-    return build_xml(object_name, timestep, iterations, ls_iterations)
+def _cached_xml(object_name: str, timestep: float, iterations: int, ls_iterations: int,
+                max_contacts: int) -> str:
+    return build_xml(object_name, timestep, iterations, ls_iterations, max_contacts)
 
 
 def load_model(object_name: str, timestep: float = 0.01, iterations: int = 3,
-               ls_iterations: int = 3) -> mujoco.MjModel:
+               ls_iterations: int = 3, max_contacts: int = MAX_CONTACTS) -> mujoco.MjModel:
     """A fresh MjModel (callers may edit it) for one object."""
     return mujoco.MjModel.from_xml_string(
-        _cached_xml(object_name, timestep, iterations, ls_iterations))
+        _cached_xml(object_name, timestep, iterations, ls_iterations, max_contacts))

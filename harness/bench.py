@@ -4,6 +4,7 @@ physics    control steps/s of a random-action rollout at several batch sizes
 render     env steps/s with physics and both cameras, at several batch and image sizes
 stability  NaN resets over a long random-action rollout (physical sanity at scale)
 expert     scripted pick-up success over many random starts per object
+update     RLPD critic updates/s over vmapped seeds, its time split, pixel-agent memory
 """
 
 from __future__ import annotations
@@ -27,11 +28,12 @@ DEFAULT_OUT = pathlib.Path(__file__).resolve().parent.parent / "analysis" / "ben
 
 def _env_record(env) -> dict:
     c = env.config
-    xml = scene.build_xml(env.task.object, c.timestep, c.solver_iterations, c.ls_iterations)
+    xml = scene.build_xml(env.task.object, c.timestep, c.solver_iterations, c.ls_iterations,
+                          c.max_contacts)
     return {"scene_sha256": hashlib.sha256(xml.encode()).hexdigest()[:16],
             "timestep": c.timestep, "substeps": c.substeps, "solver": "Newton",
             "cone": "pyramidal", "solver_iterations": c.solver_iterations,
-            "ls_iterations": c.ls_iterations,
+            "ls_iterations": c.ls_iterations, "max_contacts": c.max_contacts,
             "contacts": _ncon(env)}
 
 
@@ -86,7 +88,11 @@ def physics(task: str = "valve_pose_a", sizes=(1024, 4096, 16384), steps: int = 
 
 def render_bench(task: str = "valve_pose_a", sizes=(1024, 4096), image_sizes=(64, 128),
                  steps: int = 50, out_dir=DEFAULT_OUT, log=print, **overrides) -> pathlib.Path:
-    """Env steps/s with physics and both cameras rendered every control step."""
+    """Env steps/s with physics and both cameras rendered every control step, plus the
+    cameras alone (same states, no physics) so the split is on record."""
+    from envs import render
+    from envs.env import CAMERAS
+
     entries, env = [], None
     for image_size in image_sizes:
         env = envs.make(task, pixels=True, image_size=int(image_size), **overrides)
@@ -94,11 +100,22 @@ def render_bench(task: str = "valve_pose_a", sizes=(1024, 4096), image_sizes=(64
             fn = make_random_rollout(env, int(n), int(steps))
             _, secs = _timed(fn, jax.random.PRNGKey(0))
             rate = n * steps / secs
+            states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(1), n))
+            m, s = env.mjx_model, int(image_size)
+
+            @jax.jit
+            def cameras(d):
+                def one(di):
+                    return [render.render_camera(m, di, c, s, s)[0] for c in CAMERAS]
+                return jax.vmap(one)(d)
+
+            _, cam_secs = _timed(cameras, states.pipeline_state)
             entries.append({"num_envs": int(n), "image_size": int(image_size),
                             "cameras": 2, "ctrl_steps": int(steps), "seconds": secs,
-                            "env_steps_per_s": rate})
+                            "env_steps_per_s": rate,
+                            "cameras_only_frames_per_s": n / cam_secs})
             log(f"render {task} envs={n} {image_size}x{image_size} x2 cameras: "
-                f"{rate:,.0f} env steps/s")
+                f"{rate:,.0f} env steps/s (cameras alone {n / cam_secs:,.0f}/s)")
     record = {"benchmark": "render", "task": task, "env": environment(),
               "config": _env_record(env), "overrides": overrides, "entries": entries}
     return _write(record, out_dir, f"render-{task}")
@@ -143,3 +160,12 @@ def expert(objects=("valve", "tpipe", "football"), starts: int = 100, out_dir=DE
     record = {"benchmark": "expert", "env": environment(), "config": env_rec,
               "overrides": overrides, "entries": entries}
     return _write(record, out_dir, "expert")
+
+
+def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_seeds=(1, 8),
+           out_dir=DEFAULT_OUT, log=print) -> pathlib.Path:
+    from harness import bench_update
+
+    result = bench_update.run(tuple(seeds), tuple(kinds), iters, tuple(memory_seeds), log=log)
+    record = {"benchmark": "update", "env": environment(), **result}
+    return _write(record, out_dir, "update")

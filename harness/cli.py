@@ -26,6 +26,31 @@ def _overrides(pairs: list[str]) -> dict:
     return out
 
 
+def _train(args) -> int:
+    from harness import config as hconfig
+    from harness import train
+
+    try:
+        sets = _overrides(args.set)
+        if args.seeds is not None:
+            sets["run.seeds"] = args.seeds
+        if args.finetune_from and args.prior:
+            raise ValueError("--finetune-from and --prior are separate baselines; give one")
+        cfg = hconfig.override(hconfig.preset(args.preset, task=args.task), sets)
+        rows = train.train(cfg, args.out, priors=args.prior,
+                           init_transitions=args.init_transitions,
+                           finetune_from=args.finetune_from)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"reboot train: {e}", file=sys.stderr)
+        return 2
+    last = [r for r in rows if r["chunk"] == rows[-1]["chunk"]] if rows else []
+    if last:
+        import numpy as np
+        print(f"{args.out}: {rows[-1]['env_step']:,} env steps, success "
+              f"{np.mean([r['success'] for r in last]):.2f} over {len(last)} seed(s)")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     import envs
 
@@ -39,7 +64,7 @@ def _parser() -> argparse.ArgumentParser:
     sub.add_parser("tasks", help="list the tasks")
 
     b = sub.add_parser("bench", help="benchmarks; each writes JSON under analysis/benchmarks")
-    b.add_argument("what", choices=["physics", "render", "stability", "expert"])
+    b.add_argument("what", choices=["physics", "render", "stability", "expert", "update"])
     b.add_argument("--task", default="valve_pose_a", choices=envs.TASKS)
     b.add_argument("--tasks", nargs="+", choices=envs.TASKS, default=None)
     b.add_argument("--sizes", type=int, nargs="+", default=None,
@@ -50,6 +75,12 @@ def _parser() -> argparse.ArgumentParser:
                    help="render: square image sizes")
     b.add_argument("--envs", type=int, default=256, help="stability: batch size")
     b.add_argument("--starts", type=int, default=100, help="expert: starts per object")
+    b.add_argument("--seeds", type=int, nargs="+", default=[1, 8, 32],
+                   help="update: vmapped seeds per program")
+    b.add_argument("--kinds", nargs="+", choices=["state", "pixels"],
+                   default=["state", "pixels"], help="update: agent kinds")
+    b.add_argument("--memory-seeds", type=int, nargs="*", default=[1, 8],
+                   help="update: pixel agents with 200K+60K buffers for the memory entry")
     b.add_argument("--out", type=pathlib.Path, default=None)
     b.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
                    help=f"env overrides: {', '.join(envs.OVERRIDES)}")
@@ -68,6 +99,21 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--num", type=int, default=400)
     g.add_argument("--size", type=int, default=64)
     g.add_argument("--seed", type=int, default=0)
+
+    tr = sub.add_parser("train", help="REBOOT training run (resumable RUN_DIR)")
+    tr.add_argument("--task", required=True,
+                    choices=[t for t in envs.TASKS if envs.TASK_SPECS[t].kind == "inhand"])
+    tr.add_argument("--out", type=pathlib.Path, required=True, help="RUN_DIR")
+    tr.add_argument("--preset", default="small", choices=["smoke", "small", "paper"])
+    tr.add_argument("--seeds", type=int, default=None, help="seeds vmapped in one program")
+    tr.add_argument("--prior", type=pathlib.Path, nargs="*", default=[],
+                    help="finished RUN_DIRs whose buffers initialise the prior buffer")
+    tr.add_argument("--init-transitions", type=int, default=None,
+                    help="prior transitions drawn uniformly (default: all)")
+    tr.add_argument("--finetune-from", type=pathlib.Path, default=None,
+                    help="finished RUN_DIR: start from its actor and critics, no prior data")
+    tr.add_argument("--set", nargs="*", metavar="SECTION.KEY=VALUE", default=[],
+                    help="config overrides, e.g. run.total_env_steps=24000 agent.utd=1")
 
     t = sub.add_parser("perf-table", help="print or write the README performance table")
     t.add_argument("--write", type=pathlib.Path, default=None)
@@ -105,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{data['success'].mean():.0%} satisfy the success criterion "
               f"(mean angle error {data['angle_error'].mean():.1f} deg)")
         return 0
+    if args.cmd == "train":
+        return _train(args)
     if args.cmd == "perf-table":
         from analysis import benchmarks
         if args.write:
@@ -127,6 +175,9 @@ def main(argv: list[str] | None = None) -> int:
             elif args.what == "stability":
                 path = bench.stability(tuple(args.tasks or [args.task]), args.envs,
                                        args.steps or 10_000, **kw)
+            elif args.what == "update":
+                path = bench.update(args.seeds, args.kinds, args.steps or 50,
+                                    args.memory_seeds, out_dir=kw["out_dir"])
             else:
                 path = bench.expert(starts=args.starts, **kw)
         except ValueError as e:  # bad overrides: one clear line, nothing written

@@ -11,8 +11,10 @@ import jax.numpy as jnp
 def make_random_rollout(env, num_envs: int, steps: int) -> Callable:
     """-> jitted `rollout(key) -> summary` over `num_envs` envs for `steps` control steps.
 
-    Actions are uniform in [-1, 1]; an env that terminates is reset in place, so the physics
-    keeps running the scene a policy would see. The summary holds per-step means of
+    Actions are uniform in [-1, 1]; an env that terminates restarts in place from its first
+    reset state (as Brax's AutoResetWrapper does: resetting every env every step would also
+    re-render every camera each step, doubling the cost a pixel benchmark measures), so the
+    physics keeps running the scene a policy would see. The summary holds per-step means of
     `success`, the count of episodes ended, and the count of NaN resets.
     """
     reset = jax.vmap(env.reset)
@@ -20,24 +22,23 @@ def make_random_rollout(env, num_envs: int, steps: int) -> Callable:
 
     def rollout(key):
         key, k0 = jax.random.split(key)
-        state = reset(jax.random.split(k0, num_envs))
+        first = reset(jax.random.split(k0, num_envs))
 
         def body(carry, _):
             state, key = carry
-            key, ka, kr = jax.random.split(key, 3)
+            key, ka = jax.random.split(key)
             action = jax.random.uniform(ka, (num_envs, env.action_size), minval=-1, maxval=1)
             state = step(state, action)
-            fresh = reset(jax.random.split(kr, num_envs))
             done = state.done > 0
             out = (state.metrics["success"].mean(), done.sum(), state.metrics["nan_reset"].sum(),
                    state.reward.mean())
             state = jax.tree.map(
                 lambda f, s: jnp.where(done.reshape((-1,) + (1,) * (s.ndim - 1)), f, s),
-                fresh, state)
+                first, state)
             return (state, key), out
 
         (state, _), (success, ended, nans, reward) = jax.lax.scan(
-            body, (state, key), None, length=steps)
+            body, (first, key), None, length=steps)
         finite = jnp.all(jnp.isfinite(state.obs["state"]))
         return {"success": success.mean(), "episodes_ended": ended.sum(),
                 "nan_resets": nans.sum(), "mean_reward": reward.mean(), "obs_finite": finite}

@@ -1,0 +1,216 @@
+"""`reboot bench update`: RLPD critic updates/s (state and pixel agents, vmapped over seeds),
+where the time goes, and what a pixel agent's replay costs in device memory.
+
+Each timed program is `jit(vmap over seeds)` of a `lax.scan` of `iters` steps, so dispatch
+overhead is amortised the way the training loop amortises it. One step of the full program
+is what the loop does per env step: draw a 50/50 prior/online batch of `[utd, 256]` from
+device-resident replay, then `update` (UTD critic steps, one actor and one temperature
+step). The split programs time the pieces alone on a fixed batch: sampling, DrQ shifts,
+the critic gradient (encoder included) and the actor gradient.
+"""
+
+from __future__ import annotations
+
+import gc
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from algos import drq, replay
+from algos.networks import pixel_keys
+from algos.rlpd import RLPDConfig, make_rlpd, redq_subset
+
+
+def obs_spec(kind: str, state_dim: int = 50, image_size: int = 64) -> dict:
+    """state: proprio-sized vector; pixels: two cameras + proprio (as the envs emit)."""
+    spec = {"state": jax.ShapeDtypeStruct((state_dim,), jnp.float32)}
+    if kind == "pixels":
+        for cam in ("overhead", "palm"):
+            spec[cam] = jax.ShapeDtypeStruct((image_size, image_size, 3), jnp.uint8)
+    elif kind != "state":
+        raise ValueError(f"kind={kind!r}; allowed: state, pixels")
+    return spec
+
+
+def _example(spec: dict, action_size: int) -> dict:
+    return {"obs": {k: jnp.zeros(v.shape, v.dtype) for k, v in spec.items()},
+            "action": jnp.zeros((action_size,)), "reward": jnp.zeros(()),
+            "terminal": jnp.zeros((), bool)}
+
+
+def _filled(buf: replay.Buffer, key, random: bool = True) -> replay.BufferState:
+    """A full buffer. Images get a hashed pixel pattern (one fused elementwise kernel, no
+    4-byte intermediate the size of the buffer); floats are random when `random`."""
+    st = buf.init()
+    leaves, tree = jax.tree.flatten(st.data)
+    keys = jax.random.split(key, len(leaves))
+    salt = jax.random.bits(key, (), jnp.uint32)
+
+    def fill(k, x):
+        if x.dtype == jnp.uint8:
+            flat = jax.lax.iota(jnp.uint32, x.size).reshape(x.shape)
+            return ((flat * jnp.uint32(2654435761) + salt) >> 13).astype(jnp.uint8)
+        if x.dtype == jnp.bool_ or not random:
+            return jnp.zeros(x.shape, x.dtype)
+        return jax.random.normal(k, x.shape, jnp.float32).astype(x.dtype)
+
+    data = jax.tree.unflatten(tree, [fill(k, x) for k, x in zip(keys, leaves)])
+    return st.replace(data=data, valid=jnp.ones_like(st.valid))
+
+
+def _nbytes(tree) -> int:
+    return int(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree)))
+
+
+def _peak_bytes() -> dict:
+    stats = jax.devices()[0].memory_stats() or {}
+    return {"peak_bytes_in_use": stats.get("peak_bytes_in_use"),
+            "bytes_in_use": stats.get("bytes_in_use"), "bytes_limit": stats.get("bytes_limit")}
+
+
+class _Setup:
+    """Agent + buffers + sampler for `n` seeds, shared by the timed programs."""
+
+    def __init__(self, kind, n, cfg, action_size, online_capacity, prior_capacity,
+                 image_size):
+        self.n, self.cfg, self.A = n, cfg, action_size
+        spec = obs_spec(kind, image_size=image_size)
+        self.cams = pixel_keys(spec)
+        self.agent = make_rlpd(cfg, spec, action_size)
+        ex = _example(spec, action_size)
+        online = replay.make_buffer(online_capacity, ex)
+        prior = replay.make_prior_buffer(prior_capacity, ex)
+        self.sampler = replay.make_mixed_sampler(online, prior, cfg.batch_size,
+                                                 num_batches=cfg.utd)
+        keys = jax.random.split(jax.random.PRNGKey(0), 3 * n).reshape(3, n, -1)
+        self.agent_state = jax.jit(jax.vmap(self.agent.init))(keys[0])
+        self.online = jax.jit(jax.vmap(lambda k: _filled(online, k)))(keys[1])
+        self.prior = jax.jit(jax.vmap(lambda k: _filled(prior, k)))(keys[2])
+        self.online_bytes_per_transition = _nbytes(jax.tree.map(lambda x: x[0],
+                                                               self.online)) / online_capacity
+        self.batch = jax.jit(jax.vmap(self.sampler))(self.online, self.prior, keys[0])
+
+    def program(self, which: str, iters: int):
+        ag, sampler, cfg, cams, A = self.agent, self.sampler, self.cfg, self.cams, self.A
+        B, N, M = cfg.batch_size, cfg.num_critics, cfg.num_min
+
+        def full(carry, key, online, prior, batch):
+            k1, k2 = jax.random.split(key)
+            state, m = ag.update(carry, sampler(online, prior, k1), k2)
+            return state, m["critic_loss"]
+
+        def update(carry, key, online, prior, batch):
+            state, m = ag.update(carry, batch, key)
+            return state, m["critic_loss"]
+
+        def sample(carry, key, online, prior, batch):
+            b = sampler(online, prior, key)
+            return carry, sum(jnp.sum(x.astype(jnp.float32)) for x in jax.tree.leaves(b))
+
+        def augment(carry, key, online, prior, batch):
+            b = drq.augment_batch(key, jax.tree.map(lambda x: x[0], batch), cams)
+            return carry, sum(jnp.sum(b["obs"][c].astype(jnp.float32)) for c in cams)
+
+        def critic(carry, key, online, prior, batch):
+            mb = jax.tree.map(lambda x: x[0], batch)
+            ke, ks = jax.random.split(key)
+            g, _ = jax.grad(ag.losses.critic, has_aux=True)(
+                carry.critic_params, carry.target_critic_params, carry.actor_params,
+                carry.log_alpha, mb, jax.random.normal(ke, (B, A)), redq_subset(ks, N, M))
+            return carry, sum(jnp.sum(x) for x in jax.tree.leaves(g))
+
+        def actor(carry, key, online, prior, batch):
+            mb = jax.tree.map(lambda x: x[0], batch)
+            g, _ = jax.grad(ag.losses.actor, has_aux=True)(
+                carry.actor_params, carry.critic_params, carry.log_alpha, mb["obs"],
+                jax.random.normal(key, (B, A)))
+            return carry, sum(jnp.sum(x) for x in jax.tree.leaves(g))
+
+        body = {"full": full, "update": update, "sample": sample, "augment": augment,
+                "critic": critic, "actor": actor}[which]
+
+        def run(state, online, prior, batch, key):
+            def step(c, k):
+                return body(c, k, online, prior, batch)
+            return jax.lax.scan(step, state, jax.random.split(key, iters))
+
+        fn = jax.jit(jax.vmap(run))
+        keys = jax.random.split(jax.random.PRNGKey(1), self.n)
+        args = (self.agent_state, self.online, self.prior, self.batch, keys)
+        return lambda: fn(*args)
+
+
+def _time(thunk, repeats: int = 2) -> float:
+    jax.block_until_ready(thunk())  # compile + warm-up
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(thunk())
+        best = min(best, time.perf_counter() - t0)
+    return float(best)
+
+
+def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters: int = 50,
+               capacity: int = 10_000, image_size: int = 64, split: bool = True,
+               log=print) -> dict:
+    s = _Setup(kind, n, cfg, action_size, capacity, capacity, image_size)
+    secs = _time(s.program("full", iters))
+    entry = {"kind": kind, "seeds": n, "iters": iters, "utd": cfg.utd,
+             "batch_size": cfg.batch_size, "seconds": secs,
+             "critic_updates_per_s": n * iters * cfg.utd / secs,
+             "updates_per_s": n * iters / secs}
+    if split:
+        parts = ["sample", "update", "critic", "actor"] + (["augment"] if s.cams else [])
+        # ms per agent-update (one env step's worth of learning), each piece alone
+        entry["split_ms_per_update"] = {
+            p: 1e3 * _time(s.program(p, iters)) / iters for p in parts}
+        entry["split_ms_per_update"]["full"] = 1e3 * secs / iters
+        entry["split_note"] = ("critic/actor/augment: one gradient on one minibatch "
+                               "(update runs utd critic steps + 1 actor step)")
+    log(f"update {kind} seeds={n}: {entry['critic_updates_per_s']:,.0f} critic updates/s"
+        + (f"  split ms {', '.join(f'{k} {v:.2f}' for k, v in entry['split_ms_per_update'].items())}"
+           if split else ""))
+    del s
+    gc.collect()
+    return entry
+
+
+def memory(n: int, cfg: RLPDConfig, online_capacity: int = 200_000,
+           prior_capacity: int = 60_000, image_size: int = 64, action_size: int = 16,
+           log=print) -> dict:
+    """Pixel agents with the issue's buffers: bytes per transition and peak device memory
+    after a few full updates."""
+    s = _Setup("pixels", n, cfg, action_size, online_capacity, prior_capacity, image_size)
+    jax.block_until_ready(s.program("full", 2)())
+    image_bytes = 2 * image_size * image_size * 3
+    entry = {"kind": "pixels", "seeds": n, "online_capacity": online_capacity,
+             "prior_capacity": prior_capacity, "image_size": image_size,
+             "bytes_per_transition": s.online_bytes_per_transition,
+             "image_bytes_per_frame": image_bytes,
+             "buffer_bytes_per_agent": s.online_bytes_per_transition
+             * (online_capacity + prior_capacity),
+             "agent_param_bytes": _nbytes(jax.tree.map(lambda x: x[0], s.agent_state)),
+             **_peak_bytes()}
+    log(f"memory pixels seeds={n}: {entry['bytes_per_transition']:,.0f} B/transition "
+        f"(frame {image_bytes:,} B), peak {entry['peak_bytes_in_use']} B")
+    del s
+    gc.collect()
+    return entry
+
+
+def run(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50,
+        memory_seeds=(1, 8), cfg: RLPDConfig | None = None, log=print) -> dict:
+    cfg = cfg or RLPDConfig()
+    mem = [memory(n, cfg, log=log) for n in memory_seeds]
+    if len(mem) >= 2 and all(m["peak_bytes_in_use"] for m in mem):
+        a, b = mem[0], mem[-1]
+        per_agent = (b["peak_bytes_in_use"] - a["peak_bytes_in_use"]) / (b["seeds"] - a["seeds"])
+        fixed = a["peak_bytes_in_use"] - per_agent * a["seeds"]
+        fits = int((a["bytes_limit"] - fixed) // per_agent) if a["bytes_limit"] else None
+        mem.append({"peak_bytes_per_agent": per_agent, "agents_that_fit": fits})
+        log(f"memory: {per_agent / 2**30:.2f} GiB per pixel agent -> {fits} fit on this card")
+    entries = [throughput(k, n, cfg, iters=iters, log=log) for k in kinds for n in seeds]
+    return {"entries": entries, "memory": mem,
+            "config": {k: v for k, v in cfg.__dict__.items() if not k.startswith("_")}}

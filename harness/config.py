@@ -1,0 +1,204 @@
+"""One frozen config tree for a training run, validated before anything is jitted.
+
+`TrainConfig` holds the env overrides, the agent (`RLPDConfig`), the classifier
+(`VICEConfig`), the reset, the buffers and the run schedule. It serialises to plain
+dicts (YAML on disk) and hashes into a run id, so a RUN_DIR can tell whether a resumed run
+is the same run. Presets: `smoke` (CPU minutes, used by the tests), `small` (one GPU, a
+10-minute call), `paper` (appendix B/F numbers).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from typing import Any
+
+from algos.rlpd import RLPDConfig
+from algos.vice import VICEConfig
+
+REWARDS = ("vice", "ground_truth")
+
+
+def _need(ok: bool, where: str, field: str, value, allowed: str):
+    if not ok:
+        raise ValueError(f"{where}.{field}={value!r}: allowed {allowed}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ResetConfig:
+    """Appendix F resets: BC pick-up (multi-object policy with p=0.8) or the oracle."""
+
+    oracle: bool = True  # place the object in the palm (fast sweeps)
+    p_multi: float = 0.8  # probability of the multi-object BC policy per episode
+    pickup_steps: int = 70  # control steps of the BC pick-up phase
+    roll_steps: int = 20  # scripted wrist roll to palm-up after the lift
+
+    def __post_init__(self):
+        _need(isinstance(self.oracle, bool), "reset", "oracle", self.oracle, "True/False")
+        _need(0.0 <= self.p_multi <= 1.0, "reset", "p_multi", self.p_multi, "in [0, 1]")
+        _need(self.pickup_steps >= 1, "reset", "pickup_steps", self.pickup_steps, ">= 1")
+        _need(self.roll_steps >= 1, "reset", "roll_steps", self.roll_steps, ">= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """Schedule. Env steps count in-hand control steps of one agent (one env per seed)."""
+
+    total_env_steps: int = 120_000
+    eval_every: int = 12_000
+    eval_episodes: int = 20
+    episode_length: int = 100
+    start_steps: int = 1_000  # uniform random actions before learning starts
+    online_capacity: int = 200_000
+    # prior ring slots (static shape); 0 = sized to the prior data (rounded up to 1,024).
+    # Drawn transitions need their next frames, so N transitions take up to 2N slots.
+    prior_capacity: int = 0
+    prior_fraction: float = 0.5
+    reward: str = "vice"
+    pixels: bool = True
+    image_size: int = 64
+    goal_images: int = 400
+    seed: int = 0
+    seeds: int = 1
+
+    def __post_init__(self):
+        w = "run"
+        _need(self.total_env_steps >= self.episode_length, w, "total_env_steps",
+              self.total_env_steps, f">= episode_length ({self.episode_length})")
+        _need(self.eval_every >= self.episode_length and self.eval_every % self.episode_length
+              == 0, w, "eval_every", self.eval_every,
+              f"a positive multiple of episode_length ({self.episode_length})")
+        _need(self.eval_episodes >= 1, w, "eval_episodes", self.eval_episodes, ">= 1")
+        _need(self.episode_length >= 2, w, "episode_length", self.episode_length, ">= 2")
+        _need(self.start_steps >= 0, w, "start_steps", self.start_steps, ">= 0")
+        _need(self.online_capacity >= 4 * self.episode_length, w, "online_capacity",
+              self.online_capacity, f">= 4 episodes ({4 * self.episode_length})")
+        _need(isinstance(self.prior_capacity, int) and (self.prior_capacity == 0 or
+                                                        self.prior_capacity >= 4), w,
+              "prior_capacity", self.prior_capacity, "0 (sized to the data) or >= 4")
+        _need(0.0 <= self.prior_fraction <= 1.0, w, "prior_fraction", self.prior_fraction,
+              "in [0, 1]")
+        _need(self.reward in REWARDS, w, "reward", self.reward, f"one of {REWARDS}")
+        _need(not (self.reward == "vice" and not self.pixels), w, "reward", self.reward,
+              "'ground_truth' when pixels=False (VICE learns from images)")
+        _need(isinstance(self.image_size, int) and 32 <= self.image_size <= 256, w,
+              "image_size", self.image_size, "an integer 32..256")
+        _need(self.goal_images >= 1, w, "goal_images", self.goal_images, ">= 1")
+        _need(isinstance(self.seeds, int) and self.seeds >= 1, w, "seeds", self.seeds, ">= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    task: str = "valve_pose_a"
+    agent: RLPDConfig = RLPDConfig()
+    vice: VICEConfig = VICEConfig()
+    reset: ResetConfig = ResetConfig()
+    run: RunConfig = RunConfig()
+    env: tuple[tuple[str, Any], ...] = ()  # extra env overrides (envs.make keywords)
+
+    def __post_init__(self):
+        import envs  # the harness may import envs; the check names the allowed tasks
+        inhand = [t for t in envs.TASKS if envs.TASK_SPECS[t].kind == "inhand"]
+        _need(self.task in inhand, "train", "task", self.task, f"one of {inhand}")
+        envs.make_config(**dict(self.env))  # unknown keys / bad values raise here
+
+    def to_dict(self) -> dict:
+        return _plain(dataclasses.asdict(self))
+
+    @property
+    def run_id(self) -> str:
+        text = json.dumps(self.to_dict(), sort_keys=True)
+        return f"{self.task}-{hashlib.sha256(text.encode()).hexdigest()[:10]}"
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
+_SECTIONS = {"agent": RLPDConfig, "vice": VICEConfig, "reset": ResetConfig, "run": RunConfig}
+
+
+def from_dict(d: dict) -> TrainConfig:
+    """Inverse of `to_dict` (YAML round trip); unknown keys raise with the allowed ones."""
+    allowed = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(d) - allowed)
+    if unknown:
+        raise ValueError(f"config: unknown key(s) {unknown}; allowed {sorted(allowed)}")
+    kw = {}
+    for name, cls in _SECTIONS.items():
+        if name in d:
+            kw[name] = _section(cls, d[name], name)
+    if "task" in d:
+        kw["task"] = d["task"]
+    if "env" in d:
+        kw["env"] = tuple((k, v) for k, v in (d["env"].items() if isinstance(d["env"], dict)
+                                               else d["env"]))
+    return TrainConfig(**kw)
+
+
+def _section(cls, values: dict, name: str):
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        raise ValueError(f"config.{name}: unknown key(s) {unknown}; allowed {sorted(fields)}")
+    out = {}
+    for k, v in values.items():
+        default = getattr(cls(), k) if k in fields else None
+        out[k] = _tupled(v) if isinstance(default, tuple) or isinstance(v, list) else v
+    return cls(**out)
+
+
+def _tupled(v):
+    if isinstance(v, (list, tuple)):
+        return tuple(_tupled(x) for x in v)
+    return v
+
+
+def preset(name: str, task: str = "valve_pose_a", **run_overrides) -> TrainConfig:
+    """smoke: seconds of CPU per phase; small: a GPU call; paper: appendix B/F numbers."""
+    if name == "paper":
+        return TrainConfig(task=task, run=RunConfig(**run_overrides))
+    if name == "small":
+        run = dict(total_env_steps=24_000, eval_every=6_000, eval_episodes=32,
+                   start_steps=1_000, online_capacity=50_000, image_size=64, goal_images=400)
+        return TrainConfig(task=task, agent=RLPDConfig(),
+                           run=RunConfig(**{**run, **run_overrides}))
+    if name == "smoke":
+        small_enc = (("features", (8, 8)), ("strides", (2, 2)), ("latent", 16))
+        run = dict(total_env_steps=40, eval_every=20, eval_episodes=2, episode_length=10,
+                   start_steps=10, online_capacity=200, prior_capacity=128, image_size=32,
+                   goal_images=16)
+        return TrainConfig(
+            task=task,
+            agent=RLPDConfig(batch_size=8, utd=2, num_critics=2, hidden=(32, 32),
+                             encoder_kwargs=small_enc),
+            vice=VICEConfig(batch_size=8, encoder_kwargs=small_enc),
+            run=RunConfig(**{**run, **run_overrides}),
+            env=(("episode_length", 10),))
+    raise ValueError(f"preset={name!r}; allowed: smoke, small, paper")
+
+
+PRESETS = ("smoke", "small", "paper")
+
+
+def override(cfg: TrainConfig, pairs: dict) -> TrainConfig:
+    """Apply {"section.key": value} (sections agent, vice, reset, run; "env.key" adds an env
+    override; "task") -> a new validated TrainConfig."""
+    d = cfg.to_dict()
+    for dotted, value in pairs.items():
+        section, _, key = dotted.partition(".")
+        if section == "task" and not key:
+            d["task"] = value
+        elif section == "env" and key:
+            d["env"] = [[k, v] for k, v in d.get("env", []) if k != key] + [[key, value]]
+        elif section in _SECTIONS and key:
+            d[section][key] = value
+        else:
+            raise ValueError(f"--set {dotted}: expected SECTION.KEY with SECTION one of "
+                             f"{sorted(_SECTIONS) + ['env']} (or 'task')")
+    return from_dict(d)

@@ -1,0 +1,218 @@
+"""Algorithm 1 of the paper as jitted pure functions, vmapped over seeds.
+
+One *iteration* is: reset (oracle placement, or the BC pick-up + scripted roll), one in-hand
+episode of `episode_length` control steps whose transitions go to the online buffer with a
+UTD update after every env step (50/50 prior/online batches, rewards from the current VICE
+classifier for online and same-object prior rows, the stored static reward for other-object
+prior rows), then one VICE step (goal images vs replay observations).
+
+Episodes end early when the object leaves the palm (the env's `done`); the rest of the
+fixed-length scan is padding: no env step is counted, nothing is stored and no update is
+applied (a `where` on the carry, since under `vmap` a `cond` would run both branches anyway).
+
+Programs (each `jit(vmap(...))` over seeds, compiled once per run):
+  warmup(carry, prior, goals)    one episode of uniform random actions, stored, no updates
+  iteration(carry, prior, goals) one training iteration as above
+  evaluate(carry, key)           N deterministic episodes on fresh envs, ground-truth success
+Python runs only between chunks of iterations (evaluation, checkpoint, results row).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs
+from algos import replay
+from algos.rlpd import make_rlpd
+from algos.vice import make_vice, sample_goals
+from harness.config import TrainConfig
+
+TASK_IDS = {name: i for i, name in enumerate(envs.TASKS)}
+OBJECT_OF = np.array([envs.TASK_SPECS[t].object for t in envs.TASKS])
+
+
+@flax.struct.dataclass
+class Carry:
+    agent: Any  # RLPDState
+    vice: Any  # VICEState (a placeholder scalar when rewards are ground truth)
+    online: replay.BufferState
+    key: jax.Array
+    env_steps: jax.Array  # in-hand control steps taken (int32)
+    robot_steps: jax.Array  # every control step the robot would spend, resets included
+    episodes: jax.Array
+
+
+class Programs(NamedTuple):
+    init: Callable  # key -> Carry (one seed)
+    warmup: Callable
+    iteration: Callable
+    evaluate: Callable
+    env: Any
+    online: replay.Buffer
+    prior: replay.Buffer
+    agent: Any
+    vice: Any
+    obs_spec: dict
+    reset_steps: int  # robot control steps a reset costs (0 for the oracle)
+
+
+def env_overrides(cfg: TrainConfig) -> dict:
+    r = cfg.run
+    return {"pixels": r.pixels, "image_size": r.image_size,
+            "episode_length": r.episode_length, **dict(cfg.env)}
+
+
+def example_transition(obs_spec: dict, action_size: int) -> dict:
+    return {"obs": {k: jnp.zeros(v.shape, v.dtype) for k, v in obs_spec.items()},
+            "action": jnp.zeros((action_size,), jnp.float32),
+            "reward": jnp.zeros((), jnp.float32), "terminal": jnp.zeros((), bool)}
+
+
+def same_object_ids(task: str) -> np.ndarray:
+    """Task ids whose prior data is rewarded live by the current classifier."""
+    return np.flatnonzero(OBJECT_OF == envs.TASK_SPECS[task].object)
+
+
+def make_programs(cfg: TrainConfig, prior_capacity: int) -> Programs:
+    r = cfg.run
+    env = envs.make(cfg.task, **env_overrides(cfg))
+    spec = {k: jax.ShapeDtypeStruct(tuple(v), jnp.uint8 if k != "state" else jnp.float32)
+            for k, v in env.observation_size.items()}
+    A, L = env.action_size, r.episode_length
+    agent = make_rlpd(cfg.agent, spec, A)
+    use_vice = r.reward == "vice"
+    vice = make_vice(cfg.vice, spec) if use_vice else None
+    ex = example_transition(spec, A)
+    online = replay.make_buffer(r.online_capacity, ex)
+    prior = replay.make_prior_buffer(max(prior_capacity, 4), ex)
+    sampler = replay.make_mixed_sampler(online, prior, cfg.agent.batch_size,
+                                        r.prior_fraction, num_batches=cfg.agent.utd,
+                                        online_task_id=TASK_IDS[cfg.task])
+    live_ids = jnp.asarray(same_object_ids(cfg.task))
+    cams = tuple(k for k in spec if k != "state")
+    if cfg.reset.oracle:
+        reset_env, reset_steps = env.reset, 0
+    else:
+        from harness.resets import make_bc_reset
+        reset_env, reset_steps = make_bc_reset(cfg, env)
+
+    def init(key) -> Carry:
+        k_agent, k_vice, k_run = jax.random.split(key, 3)
+        return Carry(agent=agent.init(k_agent),
+                     vice=vice.init(k_vice) if use_vice else jnp.zeros(()),
+                     online=online.init(), key=k_run, env_steps=jnp.zeros((), jnp.int32),
+                     robot_steps=jnp.zeros((), jnp.int32), episodes=jnp.zeros((), jnp.int32))
+
+    def relabel(vice_state, batch):
+        """Live classifier rewards for online and same-object prior rows; static otherwise."""
+        if not use_vice:
+            return batch
+        flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch["next_obs"])
+        live = vice.reward(vice_state, flat).reshape(batch["reward"].shape)
+        is_live = ~batch["is_prior"] | jnp.isin(batch["task_id"], live_ids)
+        return {**batch, "reward": jnp.where(is_live, live, batch["reward"])}
+
+    def episode(carry: Carry, prior_state, learn: bool, reset_key=None):
+        key, k_reset, k_ep = jax.random.split(carry.key, 3)
+        state = reset_env(k_reset)
+
+        def step(c, k):
+            agent_state, buf, state, alive, t_env = c
+            k_act, k_rand, k_samp, k_upd = jax.random.split(k, 4)
+            obs = state.obs
+            if learn:
+                batched = jax.tree.map(lambda x: x[None], obs)
+                action = agent.act(agent_state, batched, k_act)[0]
+            else:
+                action = jax.random.uniform(k_rand, (A,), minval=-1.0, maxval=1.0)
+            nxt = env.step(state, action)
+            terminal = nxt.done > 0
+            t = nxt.info["t"]
+            last = terminal | (t >= L)
+            tr = {"obs": obs, "next_obs": nxt.obs, "action": action,
+                  "reward": nxt.reward, "terminal": terminal, "last": last}
+            new_buf = online.add(buf, jax.tree.map(lambda x: jnp.asarray(x)[None], tr))
+            keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(alive, a, b), new, old)
+            buf = keep(new_buf, buf)
+            if learn:
+                batch = relabel(carry.vice, sampler(buf, prior_state, k_samp))
+                new_agent, m = agent.update(agent_state, batch, k_upd)
+                agent_state = keep(new_agent, agent_state)
+                info = {"critic_loss": m["critic_loss"], "q": m["q"],
+                        "batch_reward": jnp.mean(batch["reward"])}
+            else:
+                info = {}
+            info = {**info, "success": nxt.metrics["success"] * alive,
+                    "reward_gt": nxt.reward * alive, "alive": alive.astype(jnp.float32)}
+            state = keep(nxt, state)
+            return (agent_state, buf, state, alive & ~last, t_env + alive), info
+
+        c0 = (carry.agent, carry.online, state, jnp.ones((), bool), jnp.zeros((), jnp.int32))
+        (agent_state, buf, state, _, taken), info = jax.lax.scan(
+            step, c0, jax.random.split(k_ep, L))
+        carry = carry.replace(agent=agent_state, online=buf, key=key,
+                              env_steps=carry.env_steps + taken,
+                              robot_steps=carry.robot_steps + taken + reset_steps,
+                              episodes=carry.episodes + 1)
+        summary = {"episode_steps": taken, "episode_success_end": info["success"][taken - 1],
+                   "episode_return_gt": jnp.sum(info["reward_gt"])}
+        if learn:
+            n = jnp.maximum(taken, 1).astype(jnp.float32)
+            summary.update({k: jnp.sum(info[k] * info["alive"]) / n
+                            for k in ("critic_loss", "q", "batch_reward")})
+        return carry, summary
+
+    def vice_step(carry: Carry, goals):
+        if not use_vice:
+            return carry, {}
+        key, k_g, k_n, k_u = jax.random.split(carry.key, 4)
+        goal = sample_goals(goals, k_g, cfg.vice.batch_size)
+        neg = online.sample(carry.online, k_n, cfg.vice.batch_size)["obs"]
+        vstate, m = vice.update(carry.vice, goal, {c: neg[c] for c in goal}, k_u)
+        return carry.replace(vice=vstate, key=key), {"vice_accuracy": m["accuracy"],
+                                                    "vice_loss": m["loss"]}
+
+    def warmup(carry, prior_state, goals):
+        carry, s = episode(carry, prior_state, learn=False)
+        return carry, s
+
+    def iteration(carry, prior_state, goals):
+        carry, s = episode(carry, prior_state, learn=True)
+        carry, v = vice_step(carry, goals)
+        return carry, {**s, **v}
+
+    def evaluate(carry: Carry, key, goals_for_reward=None):
+        """Deterministic policy on `eval_episodes` fresh envs -> success at the final step,
+        ground-truth return, and (VICE) the classifier's mean reward on visited frames."""
+        keys = jax.random.split(key, r.eval_episodes)
+        state = jax.vmap(reset_env)(keys)
+
+        def step(c, _):
+            state, alive = c
+            action = agent.act(carry.agent, state.obs, key, deterministic=True)
+            nxt = jax.vmap(env.step)(state, action)
+            out = {"reward_gt": nxt.reward * alive, "success": nxt.metrics["success"] * alive}
+            if use_vice:
+                out["vice_reward"] = vice.reward(carry.vice, nxt.obs)
+            last = (nxt.done > 0) | (nxt.info["t"] >= L)
+            keep = lambda a, b: jnp.where(alive.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
+            state = jax.tree.map(keep, nxt, state)
+            return (state, alive & ~last), out
+
+        (_, _), out = jax.lax.scan(step, (state, jnp.ones((r.eval_episodes,), bool)),
+                                   None, length=L)
+        # success = the criterion holds on the episode's last step (object still in palm)
+        res = {"success": jnp.mean(out["success"][-1]),
+               "return": jnp.mean(jnp.sum(out["reward_gt"], 0))}
+        if use_vice:
+            res["vice_reward"] = jnp.mean(out["vice_reward"])
+        return res
+
+    return Programs(init=init, warmup=warmup, iteration=iteration, evaluate=evaluate, env=env,
+                    online=online, prior=prior, agent=agent, vice=vice, obs_spec=spec,
+                    reset_steps=reset_steps)

@@ -1,0 +1,268 @@
+"""`reboot train`: one run directory, K seeds vmapped, resumable.
+
+RUN_DIR layout:
+  config.yaml         the full TrainConfig (+ prior runs, init transitions, finetune source)
+  goals.npz           the goal images the classifier trains on (appendix E procedure)
+  results.parquet     one row per evaluation per seed (also results.jsonl, same rows)
+  ckpt/               orbax checkpoints of the whole carry (see harness/checkpoint.py)
+  buffer-seed<k>.npz  each seed's final online buffer with its static rewards (prior data)
+  DONE                written last; a finished run refuses a different config
+
+Schedule: `start_steps / episode_length` warm-up episodes of random actions, then
+iterations; every `eval_every` env steps a chunk ends: evaluation, results rows, checkpoint.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import pathlib
+import sys
+import time
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import yaml
+
+from harness import checkpoint, prior as prior_lib
+from harness.config import TrainConfig, from_dict
+from harness.loop import TASK_IDS, Carry, make_programs
+
+RESULT_COLUMNS = ("run_id", "seed", "env_step", "robot_hours", "success", "return",
+                  "vice_accuracy", "vice_reward", "episodes", "wall_s")
+ROBOT_STEPS_PER_HOUR = 36_000  # 10 Hz
+
+
+class RunError(ValueError):
+    """A RUN_DIR that cannot be used as asked (message says why and what to do)."""
+
+
+def _meta(cfg: TrainConfig, priors, init_transitions, finetune_from) -> dict:
+    return {"config": cfg.to_dict(), "run_id": cfg.run_id,
+            "prior": [str(p) for p in priors], "init_transitions": init_transitions,
+            "finetune_from": str(finetune_from) if finetune_from else None}
+
+
+def _check_run_dir(out: pathlib.Path, meta: dict) -> bool:
+    """-> True when `out` holds this run unfinished (resume); raises when it holds another."""
+    cfg_path = out / "config.yaml"
+    if not cfg_path.exists():
+        return False
+    old = yaml.safe_load(cfg_path.read_text())
+    if old != meta:
+        state = "a finished" if (out / "DONE").exists() else "an unfinished"
+        raise RunError(f"{out} holds {state} run with another config (run_id "
+                       f"{old.get('run_id')}, this one {meta['run_id']}); choose a new --out")
+    return True
+
+
+def _goals(cfg: TrainConfig, out: pathlib.Path) -> dict:
+    path = out / "goals.npz"
+    if path.exists():
+        with np.load(path) as f:
+            return {k: f[k] for k in ("overhead", "palm")}
+    from envs import goals
+    g = goals.collect(cfg.task, cfg.run.goal_images, cfg.run.image_size, seed=cfg.run.seed)
+    tmp = out / "goals.tmp.npz"
+    np.savez_compressed(tmp, **g)
+    tmp.replace(path)
+    return {k: g[k] for k in ("overhead", "palm")}
+
+
+class Compiled(NamedTuple):
+    programs: Any
+    init: Callable
+    warmup: Callable
+    iteration: Callable
+    evaluate: Callable
+
+
+@functools.lru_cache(maxsize=8)
+def compiled(cfg: TrainConfig, prior_capacity: int) -> Compiled:
+    """The run's jitted programs, cached per (config, prior capacity), so a resumed or
+    repeated run in the same process compiles nothing again."""
+    programs = make_programs(cfg, prior_capacity)
+    vm = lambda f: jax.jit(jax.vmap(f, in_axes=(0, None, None)), donate_argnums=0)
+    return Compiled(programs, jax.jit(jax.vmap(programs.init)), vm(programs.warmup),
+                    vm(programs.iteration),
+                    jax.jit(jax.vmap(programs.evaluate, in_axes=(0, 0))))
+
+
+def _prior_state(cfg, priors, init_transitions):
+    if not priors:
+        return None
+    paths, tids = [], []
+    for run in priors:
+        run = pathlib.Path(run)
+        meta = yaml.safe_load((run / "config.yaml").read_text()) if (run / "config.yaml"
+                                                                        ).exists() else None
+        files = sorted(run.glob("buffer-seed*.npz"))
+        if meta is None or not files or not (run / "DONE").exists():
+            raise RunError(f"--prior {run}: not a finished run directory (needs config.yaml, "
+                           "DONE and buffer-seed*.npz)")
+        if meta["config"]["run"]["image_size"] != cfg.run.image_size or \
+                meta["config"]["run"]["pixels"] != cfg.run.pixels:
+            raise RunError(f"--prior {run}: observations differ (pixels/image_size "
+                           f"{meta['config']['run']['pixels']}/"
+                           f"{meta['config']['run']['image_size']}, this run "
+                           f"{cfg.run.pixels}/{cfg.run.image_size})")
+        paths += files
+        tids += [TASK_IDS[meta["config"]["task"]]] * len(files)
+    sources = prior_lib.load_sources(paths, tids)
+    return prior_lib.build_prior(sources, init_transitions, seed=cfg.run.seed,
+                                 capacity=cfg.run.prior_capacity)
+
+
+def _finetune(carry: Carry, source: pathlib.Path, like) -> Carry:
+    """Load actor and critics (and their targets) from a finished run; fresh optimisers."""
+    chunk, src, _ = checkpoint.restore(source, like)
+    agent = carry.agent.replace(critic_params=src.agent.critic_params,
+                                target_critic_params=src.agent.target_critic_params,
+                                actor_params=src.agent.actor_params)
+    return carry.replace(agent=agent)
+
+
+def write_results(out: pathlib.Path, rows: list[dict]) -> None:
+    jsonl = out / "results.jsonl"
+    tmp = out / "results.jsonl.tmp"
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    tmp.replace(jsonl)
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:  # e.g. the GPU image: the jsonl holds the same rows
+        return
+    cols = {c: [r.get(c) for r in rows] for c in RESULT_COLUMNS}
+    tmp = out / "results.parquet.tmp"
+    pq.write_table(pa.table(cols), tmp)
+    tmp.replace(out / "results.parquet")
+
+
+class _Progress:
+    """One status line: steps/s, success, ETA (stderr, so stdout stays parseable)."""
+
+    def __init__(self, total: int, stream=sys.stderr):
+        self.total, self.t0, self.stream = total, time.perf_counter(), stream
+
+    def update(self, done: int, success: float, extra: str = ""):
+        dt = time.perf_counter() - self.t0
+        rate = done / dt if dt > 0 else 0.0
+        eta = (self.total - done) / rate if rate > 0 else float("inf")
+        bar = "#" * int(30 * done / self.total)
+        print(f"\r[{bar:<30}] {done:,}/{self.total:,} env steps  {rate:,.0f} steps/s  "
+              f"success {success:.2f}  ETA {eta:,.0f} s {extra}", end="", file=self.stream,
+              flush=True)
+
+    def close(self):
+        print(file=self.stream)
+
+
+def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
+          finetune_from=None, log=print, max_chunks: int | None = None) -> list[dict]:
+    """Run (or resume) to the end; -> results rows. `max_chunks` stops early (tests)."""
+    out = pathlib.Path(out)
+    priors = [pathlib.Path(p) for p in priors]
+    if finetune_from is not None and not (pathlib.Path(finetune_from) / "DONE").exists():
+        raise RunError(f"--finetune-from {finetune_from}: not a finished run directory")
+    meta = _meta(cfg, priors, init_transitions, finetune_from)
+    resume = _check_run_dir(out, meta)
+    if resume and (out / "DONE").exists():
+        log(f"{out}: run {cfg.run_id} already finished")
+        return [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    out.mkdir(parents=True, exist_ok=True)
+    if not resume:
+        tmp = out / "config.yaml.tmp"
+        tmp.write_text(yaml.safe_dump(meta, sort_keys=True))
+        tmp.replace(out / "config.yaml")
+
+    r = cfg.run
+    goals = _goals(cfg, out) if r.reward == "vice" else {}
+    # the prior ring's shape is static: build it first, then compile with its capacity
+    prior_state = _prior_state(cfg, priors, init_transitions)
+    cap = (int(prior_state.valid.shape[1]) if prior_state is not None
+           else max(cfg.run.prior_capacity, 4))
+    c = compiled(cfg, cap)
+    programs = c.programs
+    if prior_state is None:
+        prior_state = programs.prior.init()
+    goals = {k: jnp.asarray(v) for k, v in goals.items()}
+
+    seeds = jnp.arange(r.seeds) + r.seed
+    keys = jax.vmap(jax.random.PRNGKey)(seeds)
+    like = c.init(keys)
+    warmup, iteration, evaluate = c.warmup, c.iteration, c.evaluate
+
+    L = r.episode_length
+    warm_eps = -(-r.start_steps // L)
+    eps_per_chunk = r.eval_every // L
+    n_chunks = -(-r.total_env_steps // r.eval_every)
+    if resume and checkpoint.latest(out) is not None:
+        chunk, carry, rows = checkpoint.restore(out, like)
+        carry = jax.tree.map(jnp.asarray, carry)
+        log(f"{out}: resuming run {cfg.run_id} after chunk {chunk}")
+        start = chunk + 1
+    else:
+        carry, rows, start = like, [], 0
+        if finetune_from is not None:
+            carry = _finetune(carry, pathlib.Path(finetune_from), like)
+    bar = _Progress(n_chunks * r.eval_every)
+    t_start = time.perf_counter()
+    for chunk in range(start, n_chunks):
+        if max_chunks is not None and chunk - start >= max_chunks:
+            break
+        metrics = {}
+        for e in range(eps_per_chunk):
+            if chunk == 0 and e < warm_eps:
+                carry, _ = warmup(carry, prior_state, goals)
+            else:
+                carry, metrics = iteration(carry, prior_state, goals)
+        ev = evaluate(carry, jax.vmap(lambda k: jax.random.fold_in(k, chunk))(keys))
+        ev = jax.tree.map(np.asarray, ev)
+        env_steps = np.asarray(carry.env_steps)
+        robot = np.asarray(carry.robot_steps) / ROBOT_STEPS_PER_HOUR
+        for i in range(r.seeds):
+            rows.append({
+                "run_id": cfg.run_id, "seed": int(seeds[i]), "chunk": chunk,
+                "env_step": int(env_steps[i]), "robot_hours": float(robot[i]),
+                "success": float(ev["success"][i]), "return": float(ev["return"][i]),
+                "vice_accuracy": float(np.asarray(metrics["vice_accuracy"])[i])
+                if "vice_accuracy" in metrics else None,
+                "vice_reward": float(ev["vice_reward"][i]) if "vice_reward" in ev else None,
+                "episodes": int(np.asarray(carry.episodes)[i]),
+                "wall_s": time.perf_counter() - t_start})
+        write_results(out, rows)
+        checkpoint.save(out, chunk, carry, rows)
+        bar.update((chunk + 1) * r.eval_every, float(np.mean(ev["success"])))
+    bar.close()
+    if max_chunks is None or n_chunks - start <= max_chunks:
+        _finish(cfg, programs, carry, out)
+    return rows
+
+
+def _finish(cfg: TrainConfig, programs, carry, out: pathlib.Path) -> None:
+    """Save each seed's buffer with the rewards it keeps as prior data, then DONE."""
+    task = cfg.task
+    online = carry.online
+    rewards = np.array(online.data["reward"])  # [seeds, 1, C], writable copy
+    if cfg.run.reward == "vice":
+        rew = jax.jit(programs.vice.reward)
+        obs = online.data["obs"]
+        C = rewards.shape[-1]
+        for s in range(rewards.shape[0]):
+            vs = jax.tree.map(lambda x: x[s], carry.vice)
+            # reward of transition i is log p(goal | next frame) = frame i + 1
+            nxt = jax.tree.map(lambda x: jnp.roll(x[s, 0], -1, axis=0), obs)
+            vals = []
+            for lo in range(0, C, 1024):
+                vals.append(np.asarray(rew(vs, jax.tree.map(lambda x: x[lo:lo + 1024], nxt))))
+            rewards[s, 0] = np.concatenate(vals)
+    for s in range(rewards.shape[0]):
+        prior_lib.save_source(out / f"buffer-seed{s}.npz", online, s, rewards[s, 0], task)
+    (out / "DONE").write_text(cfg.run_id + "\n")
+
+
+def load_config(out) -> TrainConfig:
+    meta = yaml.safe_load((pathlib.Path(out) / "config.yaml").read_text())
+    return from_dict(meta["config"])

@@ -1,0 +1,135 @@
+"""The REBOOT loop end to end on the smoke preset: RUN_DIR contents, results columns,
+resume after a forced kill (same final parameters and rows as an uninterrupted run), a
+prior-data run that reads the first run's buffer, fine-tuning, and the CLI's refusals."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+import yaml
+
+from harness import checkpoint, config, train
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def smoke():
+    return config.preset("smoke")
+
+
+@pytest.fixture(scope="module")
+def first_run(tmp_path_factory, smoke):
+    out = tmp_path_factory.mktemp("runs") / "pose_a"
+    rows = train.train(smoke, out)
+    return out, rows
+
+
+def _params(run_dir, cfg):
+    c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
+    like = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(cfg.run.seeds)))
+    _, carry, rows = checkpoint.restore(run_dir, like)
+    return carry, rows
+
+
+def test_run_dir_contents(first_run, smoke):
+    out, rows = first_run
+    for name in ("config.yaml", "goals.npz", "results.parquet", "results.jsonl", "DONE",
+                 "buffer-seed0.npz"):
+        assert (out / name).exists(), name
+    import pyarrow.parquet as pq
+    table = pq.read_table(out / "results.parquet").to_pydict()
+    for col in ("run_id", "seed", "env_step", "robot_hours", "success", "return",
+                "vice_accuracy"):
+        assert col in table, col
+    r = smoke.run
+    n_evals = -(-r.total_env_steps // r.eval_every)
+    assert len(table["env_step"]) == n_evals * r.seeds
+    steps = table["env_step"]
+    assert all(b > a for a, b in zip(steps, steps[1:]))  # one seed: increasing env steps
+    assert all(0 < s <= r.total_env_steps for s in steps)
+    # robot hours count every control step at 10 Hz (oracle resets cost none)
+    assert np.allclose(table["robot_hours"], np.array(steps) / 36_000)
+    assert all(0.0 <= a <= 1.0 for a in table["vice_accuracy"])
+    assert all(0.0 <= s <= 1.0 for s in table["success"])
+
+
+def test_saved_buffer_holds_classifier_rewards(first_run):
+    out, _ = first_run
+    with np.load(out / "buffer-seed0.npz") as f:
+        reward, valid = f["reward"], f["valid"]
+    assert valid.sum() > 0
+    assert np.all(reward[valid] <= 0.0)  # log p(goal | next frame)
+    assert np.all(np.isfinite(reward[valid]))
+
+
+def test_finished_run_refuses_other_config(first_run, smoke, capsys):
+    from harness.cli import main
+    out, _ = first_run
+    rc = main(["train", "--task", "valve_pose_a", "--preset", "smoke", "--out", str(out),
+               "--set", "agent.utd=1"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "another config" in err and err.count("\n") == 1
+    assert (out / "DONE").exists() and (out / "buffer-seed0.npz").exists()  # nothing lost
+
+
+def test_bad_override_names_field(capsys):
+    from harness.cli import main
+    rc = main(["train", "--task", "valve_pose_a", "--preset", "smoke", "--out", "/nonexistent",
+               "--set", "run.reward=typo"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "run.reward" in err and "vice" in err
+
+
+def test_resume_after_kill_matches_uninterrupted(first_run, smoke, tmp_path):
+    """SIGKILL a CLI run right after its first checkpoint, resume in-process: final
+    parameters and result rows equal the uninterrupted run's (first_run)."""
+    out = tmp_path / "killed"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "from harness.cli import main; import sys; "
+         "sys.exit(main(sys.argv[1:]))", "train", "--task", "valve_pose_a", "--preset",
+         "smoke", "--out", str(out)], env=env, stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL)
+    deadline = time.time() + 600
+    while checkpoint.latest(out) is None and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.2)
+    killed_at = checkpoint.latest(out)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert killed_at is not None, "the run never checkpointed"
+    assert not (out / "DONE").exists()
+    rows = train.train(smoke, out)  # resumes
+    ref_rows = first_run[1]
+    strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]
+    assert strip(rows) == strip(ref_rows)
+    a, _ = _params(out, smoke)
+    b, _ = _params(first_run[0], smoke)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_prior_and_finetune_runs(first_run, smoke, tmp_path):
+    """Same task and config as the first run (so nothing recompiles): the mechanics of
+    --prior/--init-transitions and --finetune-from."""
+    src, _ = first_run
+    rows = train.train(smoke, tmp_path / "with_prior", priors=[src], init_transitions=20)
+    assert rows and (tmp_path / "with_prior" / "DONE").exists()
+    meta = yaml.safe_load((tmp_path / "with_prior" / "config.yaml").read_text())
+    assert meta["init_transitions"] == 20 and meta["prior"] == [str(src)]
+    with pytest.raises(ValueError, match="init_transitions"):
+        train.train(smoke, tmp_path / "too_many", priors=[src], init_transitions=10**6)
+    ft = train.train(smoke, tmp_path / "ft", finetune_from=src)
+    assert ft and (tmp_path / "ft" / "DONE").exists()
+    a, _ = _params(tmp_path / "ft", smoke)
+    b, _ = _params(src, smoke)
+    assert not np.array_equal(np.asarray(jax.tree.leaves(a.agent.actor_params)[0]),
+                              np.asarray(jax.tree.leaves(b.agent.actor_params)[0]))
