@@ -36,7 +36,8 @@ Encoder: mixup blends float images, but `networks.ConvEncoder` takes uint8 only 
 by 255 itself). Rather than loosen that contract, the classifier has its own tower
 `FloatConvEncoder`, the same layers and parameter tree as ConvEncoder but taking float images
 in [0, 1] (so FloatConvEncoder(x / 255) == ConvEncoder(x) for the same parameters; tested).
-Encoders are looked up in `VICE_ENCODERS`; a MobileNetV3 option needs a float entry there.
+Likewise `FloatMobileNetEncoder` for "mobilenet" (the paper's classifier backbone). Encoders
+are looked up by the same names as `networks.ENCODERS`, in `VICE_ENCODERS`.
 
 `make_vice(config, obs_spec) -> VICE(init, update, reward, logits)`, all pure and vmappable:
   init(key) -> VICEState;  update(state, goal_obs, neg_obs, key) -> (state, metrics);
@@ -55,6 +56,7 @@ import jax.numpy as jnp
 import optax
 
 from algos import drq
+from algos import mobilenet as mn
 from algos.networks import ConvEncoder, SpatialLearnedEmbeddings, pixel_keys
 
 _NORM_EPS = 1e-12  # inside the sqrt of the gradient norm: d sqrt(s)/ds is inf at s = 0
@@ -81,7 +83,30 @@ class FloatConvEncoder(nn.Module):
         return jnp.tanh(nn.LayerNorm()(nn.Dense(self.latent)(x)))
 
 
-VICE_ENCODERS: dict[str, Callable[..., nn.Module]] = {"conv": FloatConvEncoder}
+class FloatMobileNetEncoder(mn.MobileNetEncoder):
+    """`mobilenet.MobileNetEncoder` for float images in [0, 1]: the same fields (weights,
+    freeze, num_spatial, latent), parameter tree and weight loading; only the input contract
+    differs (the backbone `MobileNetV3Small` itself accepts floats)."""
+
+    @nn.compact
+    def __call__(self, x):
+        assert jnp.issubdtype(x.dtype, jnp.floating) and x.shape[-1] == 3, (x.dtype, x.shape)
+
+        def init_fn(key):
+            if self.weights is None or not self.is_initializing():
+                return mn.init_backbone(key)
+            return mn.init_with_weights(mn.backbone_shapes(), self.weights)
+
+        feats = mn.MobileNetV3Small().apply({"params": self.param(mn.BACKBONE, init_fn)}, x)
+        if self.freeze:
+            feats = jax.lax.stop_gradient(feats)
+        feats = SpatialLearnedEmbeddings(self.num_spatial)(feats)
+        return jnp.tanh(nn.LayerNorm()(nn.Dense(self.latent)(feats)))
+
+
+# the classifier's float-input counterparts of `networks.ENCODERS`, under the same names
+VICE_ENCODERS: dict[str, Callable[..., nn.Module]] = {"conv": FloatConvEncoder,
+                                                      "mobilenet": FloatMobileNetEncoder}
 
 
 class VICEClassifier(nn.Module):
@@ -260,6 +285,8 @@ def make_vice(config: VICEConfig, obs_spec: dict) -> VICE:
         return jax.nn.log_sigmoid(logits(state, obs))
 
     def loss_fn(params, x, targets, dropout_key):
+        """bce(mixed, smoothed targets) + w * penalty, both on the one training forward pass
+        (dropout on); grad_norm is reported as 0 when the penalty is off."""
         def fn(inp):
             return clf.apply({"params": params}, inp, train=True, rngs={"dropout": dropout_key})
         if cfg.grad_penalty > 0:

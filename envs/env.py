@@ -120,6 +120,35 @@ class HandEnv(Env):
         obs = self._obs(data, info["prev_action"])
         return State(data, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
 
+    def state_from_data(self, data: mjx.Data, rng: jax.Array) -> State:
+        """A fresh episode of this env starting from `data`, any physics state of the same
+        model (e.g. what a pick-up env of this object left after a learned reset), instead of
+        `_initial_data`: t = 0, prev_action zeros, metrics/obs as `reset` would give them.
+
+        In-hand tasks never command the wrist, so its targets are set to the in-hand pose
+        (0, 0, palm_height, pi) here; otherwise the wrist would keep whatever targets the
+        source env left. Kinematics are recomputed so obs and metrics describe `data.qpos`
+        (after `mjx.step`, positions lag qpos by one integration step). `rng` becomes
+        `info["rng"]`, the key of this env's own NaN restarts."""
+        if data.qpos.shape != self._data0.qpos.shape or data.ctrl.shape != self._data0.ctrl.shape:
+            raise ValueError(f"data of another model: qpos {data.qpos.shape}, ctrl "
+                             f"{data.ctrl.shape}; this env has {self._data0.qpos.shape}, "
+                             f"{self._data0.ctrl.shape}")
+        if self.task.kind == "inhand":
+            pose = jnp.array([0.0, 0.0, self.config.palm_height, math.pi], data.ctrl.dtype)
+            data = data.replace(ctrl=data.ctrl.at[self._wrist_u].set(pose))
+        data = mjx.kinematics(self._mjx_model, data)
+        data = mjx.com_pos(self._mjx_model, data)
+        data = mjx.camlight(self._mjx_model, data)
+        action = jnp.zeros(self.action_size)
+        meas = self._measure(data)
+        info = {"rng": rng, "t": jnp.zeros((), jnp.int32), "prev_action": action,
+                **rewards.initial_info(self.task, meas)}
+        metrics = {**rewards.initial_metrics(self.task, self._scales, meas),
+                   "nan_reset": jnp.zeros(())}
+        obs = self._obs(data, action)
+        return State(data, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
+
     def step(self, state: State, action: jax.Array) -> State:
         action = jnp.clip(action, -1.0, 1.0)
         data = state.pipeline_state

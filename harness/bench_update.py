@@ -211,6 +211,8 @@ def run(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50,
         fits = int((a["bytes_limit"] - fixed) // per_agent) if a["bytes_limit"] else None
         mem.append({"peak_bytes_per_agent": per_agent, "agents_that_fit": fits})
         log(f"memory: {per_agent / 2**30:.2f} GiB per pixel agent -> {fits} fit on this card")
-    entries = [throughput(k, n, cfg, iters=iters, log=log) for k in kinds for n in seeds]
+    # the time split (five more compiles each) only at the largest seed count
+    entries = [throughput(k, n, cfg, iters=iters, split=(n == max(seeds)), log=log)
+               for k in kinds for n in seeds]
     return {"entries": entries, "memory": mem,
             "config": {k: v for k, v in cfg.__dict__.items() if not k.startswith("_")}}

@@ -102,7 +102,8 @@ def _parser() -> argparse.ArgumentParser:
 
     tr = sub.add_parser("train", help="REBOOT training run (resumable RUN_DIR)")
     tr.add_argument("--task", required=True,
-                    choices=[t for t in envs.TASKS if envs.TASK_SPECS[t].kind == "inhand"])
+                    choices=[t for t in envs.TASKS
+                             if envs.TASK_SPECS[t].kind in ("inhand", "reposition")])
     tr.add_argument("--out", type=pathlib.Path, required=True, help="RUN_DIR")
     tr.add_argument("--preset", default="small", choices=["smoke", "small", "paper"])
     tr.add_argument("--seeds", type=int, default=None, help="seeds vmapped in one program")

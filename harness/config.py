@@ -99,8 +99,12 @@ class TrainConfig:
 
     def __post_init__(self):
         import envs  # the harness may import envs; the check names the allowed tasks
-        inhand = [t for t in envs.TASKS if envs.TASK_SPECS[t].kind == "inhand"]
-        _need(self.task in inhand, "train", "task", self.task, f"one of {inhand}")
+        allowed = trainable_tasks()
+        _need(self.task in allowed, "train", "task", self.task, f"one of {allowed}")
+        if envs.TASK_SPECS[self.task].kind != "inhand":
+            _need(self.run.reward == "ground_truth" and self.reset.oracle, "train", "task",
+                  self.task, "an in-hand task unless run.reward='ground_truth' with the "
+                  "env's own reset (reset.oracle=True)")
         envs.make_config(**dict(self.env))  # unknown keys / bad values raise here
 
     def to_dict(self) -> dict:
@@ -110,6 +114,12 @@ class TrainConfig:
     def run_id(self) -> str:
         text = json.dumps(self.to_dict(), sort_keys=True)
         return f"{self.task}-{hashlib.sha256(text.encode()).hexdigest()[:10]}"
+
+
+def trainable_tasks() -> list[str]:
+    """In-hand tasks (the REBOOT loop) and reposition_valve (appendix D, ground truth)."""
+    import envs
+    return [t for t in envs.TASKS if envs.TASK_SPECS[t].kind in ("inhand", "reposition")]
 
 
 def _plain(x):

@@ -1,6 +1,6 @@
-"""VICE: loss pieces against hand-derived values, the float tower against ConvEncoder, a
-behavioural learning test (red goals vs blue replay) that a label swap must fail, reward as
-log p, determinism, vmap over seeds, config validation."""
+"""VICE: loss pieces against hand-derived values, the float towers against their uint8
+encoders, a behavioural learning test (red goals vs blue replay) that a label swap must fail,
+reward as log p, determinism, vmap over seeds, config validation."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from algos import vice
-from algos.networks import ConvEncoder
+from algos.mobilenet import MobileNetEncoder
+from algos.networks import ENCODERS, ConvEncoder
 
 H = W = 32
 B = 8
@@ -134,6 +135,16 @@ def test_float_tower_matches_conv_encoder(vm):
     ref = jax.jit(ConvEncoder(**kw).apply)(params, img)
     out = jax.jit(vice.FloatConvEncoder(**kw).apply)(params, img.astype(jnp.float32) / 255.0)
     np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-6)
+
+
+def test_float_mobilenet_matches_mobilenet_encoder():
+    assert set(vice.VICE_ENCODERS) == set(ENCODERS)  # every RL encoder has a float twin
+    kw = {"num_spatial": 2, "latent": 8}
+    img = np.random.default_rng(1).integers(0, 256, (2, H, W, 3), dtype=np.uint8)
+    params = jax.jit(MobileNetEncoder(**kw).init)(jax.random.key(0), img)
+    ref = jax.jit(MobileNetEncoder(**kw).apply)(params, img)
+    out = jax.jit(vice.FloatMobileNetEncoder(**kw).apply)(params, img.astype(np.float32) / 255)
+    np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-5)
 
 
 def test_update_loss_labels(vm):
