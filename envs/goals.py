@@ -9,6 +9,7 @@ with its ground-truth angle error and in-palm flag, so the set's quality can be 
 
 from __future__ import annotations
 
+import functools
 import math
 import pathlib
 
@@ -29,6 +30,7 @@ RANDOM_SCALE = 0.15  # random actions: uniform +-0.15 (of the [-1, 1] range) abo
 FORMAT_VERSION = 1
 
 
+@functools.lru_cache(maxsize=8)
 def _rollout(task: str, image_size: int):
     env = envs.make(task, reset_offset=0.0, finger_noise=0.0)
     obj_q = env.mj_model.jnt_qposadr[env.mj_model.joint("object").id]

@@ -77,6 +77,7 @@ class Compiled(NamedTuple):
     warmup: Callable
     iteration: Callable
     evaluate: Callable
+    vice_reward: Callable | None
 
 
 @functools.lru_cache(maxsize=8)
@@ -87,7 +88,8 @@ def compiled(cfg: TrainConfig, prior_capacity: int) -> Compiled:
     vm = lambda f: jax.jit(jax.vmap(f, in_axes=(0, None, None)), donate_argnums=0)
     return Compiled(programs, jax.jit(jax.vmap(programs.init)), vm(programs.warmup),
                     vm(programs.iteration),
-                    jax.jit(jax.vmap(programs.evaluate, in_axes=(0, 0))))
+                    jax.jit(jax.vmap(programs.evaluate, in_axes=(0, 0))),
+                    jax.jit(programs.vice.reward) if programs.vice is not None else None)
 
 
 def _prior_state(cfg, priors, init_transitions):
@@ -237,17 +239,17 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
         bar.update((chunk + 1) * r.eval_every, float(np.mean(ev["success"])))
     bar.close()
     if max_chunks is None or n_chunks - start <= max_chunks:
-        _finish(cfg, programs, carry, out)
+        _finish(cfg, c, carry, out)
     return rows
 
 
-def _finish(cfg: TrainConfig, programs, carry, out: pathlib.Path) -> None:
+def _finish(cfg: TrainConfig, c: Compiled, carry, out: pathlib.Path) -> None:
     """Save each seed's buffer with the rewards it keeps as prior data, then DONE."""
     task = cfg.task
     online = carry.online
     rewards = np.array(online.data["reward"])  # [seeds, 1, C], writable copy
     if cfg.run.reward == "vice":
-        rew = jax.jit(programs.vice.reward)
+        rew = c.vice_reward
         obs = online.data["obs"]
         C = rewards.shape[-1]
         for s in range(rewards.shape[0]):

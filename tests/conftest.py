@@ -4,11 +4,20 @@ from __future__ import annotations
 
 import functools
 import os
+import tempfile
 
 import jax
 import pytest
 
 import envs
+
+# One persistent compilation cache for this session, shared with the subprocesses tests
+# start (the forced-kill resume test): they then load the programs instead of recompiling.
+_CACHE = tempfile.mkdtemp(prefix="reboot-jax-cache-")
+for _name, _value in (("jax_compilation_cache_dir", _CACHE),
+                      ("jax_persistent_cache_min_compile_time_secs", 1.0)):
+    jax.config.update(_name, _value)
+    os.environ[_name.upper()] = str(_value)
 
 BATCH = 4  # one batch size everywhere, so every test reuses the same compiled step
 

@@ -127,9 +127,14 @@ def test_prior_and_finetune_runs(first_run, smoke, tmp_path):
     assert meta["init_transitions"] == 20 and meta["prior"] == [str(src)]
     with pytest.raises(ValueError, match="init_transitions"):
         train.train(smoke, tmp_path / "too_many", priors=[src], init_transitions=10**6)
+    # fine-tuning starts from the source's actor and critics, with fresh optimisers
+    c = train.compiled(smoke, max(smoke.run.prior_capacity, 4))
+    like = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(smoke.run.seeds)))
+    start = train._finetune(like, src, like)
+    src_carry, _ = _params(src, smoke)
+    for x, y in zip(jax.tree.leaves(start.agent.actor_params),
+                    jax.tree.leaves(src_carry.agent.actor_params)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert int(np.asarray(start.agent.step)[0]) == 0
     ft = train.train(smoke, tmp_path / "ft", finetune_from=src)
     assert ft and (tmp_path / "ft" / "DONE").exists()
-    a, _ = _params(tmp_path / "ft", smoke)
-    b, _ = _params(src, smoke)
-    assert not np.array_equal(np.asarray(jax.tree.leaves(a.agent.actor_params)[0]),
-                              np.asarray(jax.tree.leaves(b.agent.actor_params)[0]))
