@@ -36,7 +36,7 @@ def _train(args) -> int:
             sets["run.seeds"] = args.seeds
         if args.finetune_from and args.prior:
             raise ValueError("--finetune-from and --prior are separate baselines; give one")
-        cfg = hconfig.override(hconfig.preset(args.preset, task=args.task), sets)
+        cfg = hconfig.build(args.preset, args.task, sets)
         rows = train.train(cfg, args.out, priors=args.prior,
                            init_transitions=args.init_transitions,
                            finetune_from=args.finetune_from)

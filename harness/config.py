@@ -171,6 +171,18 @@ def _tupled(v):
 
 def preset(name: str, task: str = "valve_pose_a", **run_overrides) -> TrainConfig:
     """smoke: seconds of CPU per phase; small: a GPU call; paper: appendix B/F numbers."""
+    return build(name, task, {f"run.{k}": v for k, v in run_overrides.items()})
+
+
+def build(name: str, task: str = "valve_pose_a", sets: dict | None = None) -> TrainConfig:
+    """Preset `name` for `task` with {"SECTION.KEY": value} overrides, validated once at
+    the end (so e.g. reposition_valve plus its state/ground-truth overrides is valid)."""
+    d = _base(name).to_dict()
+    d["task"] = task
+    return _apply(d, sets or {})
+
+
+def _base(name: str, task: str = "valve_pose_a", **run_overrides) -> TrainConfig:
     if name == "paper":
         return TrainConfig(task=task, run=RunConfig(**run_overrides))
     if name == "small":
@@ -199,7 +211,10 @@ PRESETS = ("smoke", "small", "paper")
 def override(cfg: TrainConfig, pairs: dict) -> TrainConfig:
     """Apply {"section.key": value} (sections agent, vice, reset, run; "env.key" adds an env
     override; "task") -> a new validated TrainConfig."""
-    d = cfg.to_dict()
+    return _apply(cfg.to_dict(), pairs)
+
+
+def _apply(d: dict, pairs: dict) -> TrainConfig:
     for dotted, value in pairs.items():
         section, _, key = dotted.partition(".")
         if section == "task" and not key:

@@ -1,18 +1,101 @@
 """The paper's experiments as data (one declarative spec per figure); imports nothing of ours.
 
-`SPECS` maps a spec name to its dict; `load(name)` returns a copy. Specs are added with the
-training loop; until then the registry is empty and `load` says so.
+`SPECS` maps a spec name to its dict; `load(name)` returns a copy. A spec lists *runs*; each
+run is the arguments of one `reboot train` call: `task`, `preset`, `seeds`, `prior` (names
+of earlier runs in the same spec, whose RUN_DIRs become `--prior`), `init_transitions`,
+`finetune_from` (a run name) and `set` (config overrides, `SECTION.KEY: value`). A runner
+executes runs in dependency order, one RUN_DIR per run under the sweep's directory.
 """
 
 from __future__ import annotations
 
 import copy
 
-SPECS: dict[str, dict] = {}
+_SCRATCH_UTD1 = {"agent.utd": 1}
+_STATE_GT = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged": True}
+
+SPECS: dict[str, dict] = {
+    # Figure 5a: pose B learned from scratch vs bootstrapped from pose A's buffer.
+    "fig5_pose_b": {
+        "figure": "5a", "metric": "success", "x": ["env_step", "robot_hours"],
+        "runs": {
+            "pose_a": {"task": "valve_pose_a"},
+            "pose_b_scratch": {"task": "valve_pose_b"},
+            "pose_b_scratch_utd1": {"task": "valve_pose_b", "set": _SCRATCH_UTD1},
+            "pose_b_reboot": {"task": "valve_pose_b", "prior": ["pose_a"],
+                              "init_transitions": 60_000},
+        },
+    },
+    # Figure 5b/c: new objects bootstrapped from the valve's data.
+    "fig5_new_objects": {
+        "figure": "5b-c", "metric": "success", "x": ["env_step", "robot_hours"],
+        "runs": {
+            "pose_a": {"task": "valve_pose_a"},
+            "pose_b": {"task": "valve_pose_b", "prior": ["pose_a"], "init_transitions": 60_000},
+            "tpipe_scratch": {"task": "tpipe"},
+            "tpipe_reboot": {"task": "tpipe", "prior": ["pose_a", "pose_b"],
+                             "init_transitions": 60_000},
+            "football_scratch": {"task": "football"},
+            "football_reboot": {"task": "football", "prior": ["pose_a", "pose_b"],
+                                "init_transitions": 60_000},
+        },
+    },
+    # Appendix C: initial buffer size (30K vs 60K prior transitions).
+    "ablation_buffer_size": {
+        "figure": "10", "metric": "success", "x": ["env_step"],
+        "runs": {
+            "pose_a": {"task": "valve_pose_a"},
+            "pose_b_30k": {"task": "valve_pose_b", "prior": ["pose_a"], "init_transitions": 30_000},
+            "pose_b_60k": {"task": "valve_pose_b", "prior": ["pose_a"], "init_transitions": 60_000},
+        },
+    },
+    # Appendix C: which object's data initialises pose B.
+    "ablation_task_order": {
+        "figure": "9", "metric": "success", "x": ["env_step"],
+        "runs": {
+            "pose_a": {"task": "valve_pose_a"},
+            "tpipe": {"task": "tpipe"},
+            "football": {"task": "football"},
+            "pose_b_none": {"task": "valve_pose_b"},
+            "pose_b_from_pose_a": {"task": "valve_pose_b", "prior": ["pose_a"],
+                                   "init_transitions": 60_000},
+            "pose_b_from_tpipe": {"task": "valve_pose_b", "prior": ["tpipe"],
+                                  "init_transitions": 60_000},
+            "pose_b_from_football": {"task": "valve_pose_b", "prior": ["football"],
+                                     "init_transitions": 60_000},
+        },
+    },
+    # Appendix C, figure 11: fine-tuning a longer-trained pose A agent (UTD 1, no prior
+    # data) vs initialising the buffer with pose A's data.
+    "ablation_finetune": {
+        "figure": "11", "metric": "success", "x": ["env_step"],
+        "runs": {
+            "pose_a": {"task": "valve_pose_a"},
+            "pose_a_utd1_long": {"task": "valve_pose_a",
+                                 "set": {"agent.utd": 1, "run.total_env_steps": 240_000}},
+            "pose_b_finetune": {"task": "valve_pose_b", "finetune_from": "pose_a_utd1_long"},
+            "pose_b_reboot": {"task": "valve_pose_b", "prior": ["pose_a"],
+                              "init_transitions": 60_000},
+        },
+    },
+    # Appendix D, figure 13: long training in simulation (reposition_valve, ground-truth
+    # reward, 4 seeds, 500K steps): UTD 4 with 60K prior transitions vs UTD 1 from scratch.
+    "appendix_d_long": {
+        "figure": "13", "metric": "return", "x": ["env_step"],
+        "runs": {
+            "source": {"task": "reposition_valve", "seeds": 4, "set": _STATE_GT},
+            "baseline_utd1": {"task": "reposition_valve", "seeds": 4,
+                              "set": {**_STATE_GT, "agent.utd": 1,
+                                      "run.total_env_steps": 500_000}},
+            "reboot": {"task": "reposition_valve", "seeds": 4, "prior": ["source"],
+                       "init_transitions": 60_000,
+                       "set": {**_STATE_GT, "run.total_env_steps": 500_000}},
+        },
+    },
+}
 
 
 def load(name: str) -> dict:
     if name not in SPECS:
-        allowed = ", ".join(SPECS) or "(none yet)"
-        raise ValueError(f"sweep={name!r} is unknown; allowed: {allowed}")
+        raise ValueError(f"sweep={name!r} is unknown; allowed: {', '.join(SPECS)}")
     return copy.deepcopy(SPECS[name])
