@@ -31,6 +31,7 @@ from algos import replay
 from algos.rlpd import make_rlpd
 from algos.vice import make_vice, sample_goals
 from harness.config import TrainConfig
+from harness.evaluate import make_evaluate
 
 TASK_IDS = {name: i for i, name in enumerate(envs.TASKS)}
 OBJECT_OF = np.array([envs.TASK_SPECS[t].object for t in envs.TASKS])
@@ -186,32 +187,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int) -> Programs:
         carry, v = vice_step(carry, goals)
         return carry, {**s, **v}
 
-    def evaluate(carry: Carry, key, goals_for_reward=None):
-        """Deterministic policy on `eval_episodes` fresh envs -> success at the final step,
-        ground-truth return, and (VICE) the classifier's mean reward on visited frames."""
-        keys = jax.random.split(key, r.eval_episodes)
-        state = jax.vmap(reset_env)(keys)
-
-        def step(c, _):
-            state, alive = c
-            action = agent.act(carry.agent, state.obs, key, deterministic=True)
-            nxt = jax.vmap(env.step)(state, action)
-            out = {"reward_gt": nxt.reward * alive, "success": nxt.metrics["success"] * alive}
-            if use_vice:
-                out["vice_reward"] = vice.reward(carry.vice, nxt.obs)
-            last = (nxt.done > 0) | (nxt.info["t"] >= L)
-            keep = lambda a, b: jnp.where(alive.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
-            state = jax.tree.map(keep, nxt, state)
-            return (state, alive & ~last), out
-
-        (_, _), out = jax.lax.scan(step, (state, jnp.ones((r.eval_episodes,), bool)),
-                                   None, length=L)
-        # success = the criterion holds on the episode's last step (object still in palm)
-        res = {"success": jnp.mean(out["success"][-1]),
-               "return": jnp.mean(jnp.sum(out["reward_gt"], 0))}
-        if use_vice:
-            res["vice_reward"] = jnp.mean(out["vice_reward"])
-        return res
+    evaluate = make_evaluate(env, agent, vice, reset_env, r.eval_episodes, L)
 
     return Programs(init=init, warmup=warmup, iteration=iteration, evaluate=evaluate, env=env,
                     online=online, prior=prior, agent=agent, vice=vice, obs_spec=spec,
