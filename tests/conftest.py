@@ -6,10 +6,16 @@ import functools
 import os
 import tempfile
 
-import jax
-import pytest
+# Tests run tiny batches, so compile time dominates: XLA's CPU backend at optimisation level 0
+# compiles an MJX step ~40% faster and runs it ~2.5x slower, a good trade here. Set before
+# jax initialises its backend; subprocesses inherit it.
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                           " --xla_backend_optimization_level=0").strip()
 
-import envs
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+import envs  # noqa: E402
 
 # One persistent compilation cache for this session, shared with the subprocesses tests
 # start (the forced-kill resume test): they then load the programs instead of recompiling.
