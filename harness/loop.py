@@ -11,8 +11,8 @@ fixed-length scan is padding: no env step is counted, nothing is stored and no u
 applied (a `where` on the carry, since under `vmap` a `cond` would run both branches anyway).
 
 Programs (each `jit(vmap(...))` over seeds, compiled once per run):
-  warmup(carry, prior, goals)    one episode of uniform random actions, stored, no updates
-  iteration(carry, prior, goals) one training iteration as above
+  iteration(carry, prior, goals, learn)  one training iteration as above; learn=False is a
+                                 warm-up episode of uniform random actions, stored, no updates
   evaluate(carry, key)           N deterministic episodes on fresh envs, ground-truth success
 Python runs only between chunks of iterations (evaluation, checkpoint, results row).
 """
@@ -50,8 +50,7 @@ class Carry:
 
 class Programs(NamedTuple):
     init: Callable  # key -> Carry (one seed)
-    warmup: Callable
-    iteration: Callable
+    iteration: Callable  # (carry, prior, goals, learn) -> (carry, metrics)
     evaluate: Callable
     env: Any
     online: replay.Buffer
@@ -118,37 +117,41 @@ def make_programs(cfg: TrainConfig, prior_capacity: int) -> Programs:
         is_live = ~batch["is_prior"] | jnp.isin(batch["task_id"], live_ids)
         return {**batch, "reward": jnp.where(is_live, live, batch["reward"])}
 
-    def episode(carry: Carry, prior_state, learn: bool, reset_key=None):
+    def episode(carry: Carry, prior_state, learn):
+        """One episode; `learn` (an unbatched traced bool) picks policy actions + updates
+        over uniform random actions without updates (warm-up). Unbatched, so under the seed
+        vmap `lax.cond` still runs one branch only, and both phases share one program."""
         key, k_reset, k_ep = jax.random.split(carry.key, 3)
         state = reset_env(k_reset)
+
+        def learn_step(agent_state, buf, k_samp, k_upd):
+            batch = relabel(carry.vice, sampler(buf, prior_state, k_samp))
+            new_agent, m = agent.update(agent_state, batch, k_upd)
+            return new_agent, (m["critic_loss"], m["q"], jnp.mean(batch["reward"]))
+
+        def no_step(agent_state, buf, k_samp, k_upd):
+            return agent_state, (jnp.zeros(()), jnp.zeros(()), jnp.zeros(()))
 
         def step(c, k):
             agent_state, buf, state, alive, t_env = c
             k_act, k_rand, k_samp, k_upd = jax.random.split(k, 4)
             obs = state.obs
-            if learn:
-                batched = jax.tree.map(lambda x: x[None], obs)
-                action = agent.act(agent_state, batched, k_act)[0]
-            else:
-                action = jax.random.uniform(k_rand, (A,), minval=-1.0, maxval=1.0)
+            policy_a = agent.act(agent_state, jax.tree.map(lambda x: x[None], obs), k_act)[0]
+            random_a = jax.random.uniform(k_rand, (A,), minval=-1.0, maxval=1.0)
+            action = jnp.where(learn, policy_a, random_a)
             nxt = env.step(state, action)
             terminal = nxt.done > 0
-            t = nxt.info["t"]
-            last = terminal | (t >= L)
+            last = terminal | (nxt.info["t"] >= L)
             tr = {"obs": obs, "next_obs": nxt.obs, "action": action,
                   "reward": nxt.reward, "terminal": terminal, "last": last}
             new_buf = online.add(buf, jax.tree.map(lambda x: jnp.asarray(x)[None], tr))
             keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(alive, a, b), new, old)
             buf = keep(new_buf, buf)
-            if learn:
-                batch = relabel(carry.vice, sampler(buf, prior_state, k_samp))
-                new_agent, m = agent.update(agent_state, batch, k_upd)
-                agent_state = keep(new_agent, agent_state)
-                info = {"critic_loss": m["critic_loss"], "q": m["q"],
-                        "batch_reward": jnp.mean(batch["reward"])}
-            else:
-                info = {}
-            info = {**info, "success": nxt.metrics["success"] * alive,
+            new_agent, (closs, q, brew) = jax.lax.cond(learn, learn_step, no_step,
+                                                       agent_state, buf, k_samp, k_upd)
+            agent_state = keep(new_agent, agent_state)
+            info = {"critic_loss": closs, "q": q, "batch_reward": brew,
+                    "success": nxt.metrics["success"] * alive,
                     "reward_gt": nxt.reward * alive, "alive": alive.astype(jnp.float32)}
             state = keep(nxt, state)
             return (agent_state, buf, state, alive & ~last, t_env + alive), info
@@ -160,35 +163,38 @@ def make_programs(cfg: TrainConfig, prior_capacity: int) -> Programs:
                               env_steps=carry.env_steps + taken,
                               robot_steps=carry.robot_steps + taken + reset_steps,
                               episodes=carry.episodes + 1)
+        n = jnp.maximum(taken, 1).astype(jnp.float32)
         summary = {"episode_steps": taken, "episode_success_end": info["success"][taken - 1],
-                   "episode_return_gt": jnp.sum(info["reward_gt"])}
-        if learn:
-            n = jnp.maximum(taken, 1).astype(jnp.float32)
-            summary.update({k: jnp.sum(info[k] * info["alive"]) / n
-                            for k in ("critic_loss", "q", "batch_reward")})
+                   "episode_return_gt": jnp.sum(info["reward_gt"]),
+                   **{k: jnp.sum(info[k] * info["alive"]) / n
+                      for k in ("critic_loss", "q", "batch_reward")}}
         return carry, summary
 
-    def vice_step(carry: Carry, goals):
+    def vice_step(carry: Carry, goals, learn):
         if not use_vice:
             return carry, {}
         key, k_g, k_n, k_u = jax.random.split(carry.key, 4)
-        goal = sample_goals(goals, k_g, cfg.vice.batch_size)
-        neg = online.sample(carry.online, k_n, cfg.vice.batch_size)["obs"]
-        vstate, m = vice.update(carry.vice, goal, {c: neg[c] for c in goal}, k_u)
-        return carry.replace(vice=vstate, key=key), {"vice_accuracy": m["accuracy"],
-                                                    "vice_loss": m["loss"]}
 
-    def warmup(carry, prior_state, goals):
-        carry, s = episode(carry, prior_state, learn=False)
-        return carry, s
+        def do(vstate):
+            goal = sample_goals(goals, k_g, cfg.vice.batch_size)
+            neg = online.sample(carry.online, k_n, cfg.vice.batch_size)["obs"]
+            vstate, m = vice.update(vstate, goal, {c: neg[c] for c in goal}, k_u)
+            return vstate, (m["accuracy"], m["loss"])
 
-    def iteration(carry, prior_state, goals):
-        carry, s = episode(carry, prior_state, learn=True)
-        carry, v = vice_step(carry, goals)
+        def skip(vstate):
+            return vstate, (jnp.zeros(()), jnp.zeros(()))
+
+        vstate, (acc, loss) = jax.lax.cond(learn, do, skip, carry.vice)
+        return carry.replace(vice=vstate, key=key), {"vice_accuracy": acc, "vice_loss": loss}
+
+    def iteration(carry, prior_state, goals, learn):
+        """Algorithm 1, one iteration (`learn=False`: a warm-up episode, nothing trained)."""
+        carry, s = episode(carry, prior_state, learn)
+        carry, v = vice_step(carry, goals, learn)
         return carry, {**s, **v}
 
     evaluate = make_evaluate(env, agent, vice, reset_env, r.eval_episodes, L)
 
-    return Programs(init=init, warmup=warmup, iteration=iteration, evaluate=evaluate, env=env,
+    return Programs(init=init, iteration=iteration, evaluate=evaluate, env=env,
                     online=online, prior=prior, agent=agent, vice=vice, obs_spec=spec,
                     reset_steps=reset_steps)

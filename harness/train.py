@@ -74,7 +74,6 @@ def _goals(cfg: TrainConfig, out: pathlib.Path) -> dict:
 class Compiled(NamedTuple):
     programs: Any
     init: Callable
-    warmup: Callable
     iteration: Callable
     evaluate: Callable
     vice_reward: Callable | None
@@ -85,9 +84,9 @@ def compiled(cfg: TrainConfig, prior_capacity: int) -> Compiled:
     """The run's jitted programs, cached per (config, prior capacity), so a resumed or
     repeated run in the same process compiles nothing again."""
     programs = make_programs(cfg, prior_capacity)
-    vm = lambda f: jax.jit(jax.vmap(f, in_axes=(0, None, None)), donate_argnums=0)
-    return Compiled(programs, jax.jit(jax.vmap(programs.init)), vm(programs.warmup),
-                    vm(programs.iteration),
+    iteration = jax.jit(jax.vmap(programs.iteration, in_axes=(0, None, None, None)),
+                        donate_argnums=0)
+    return Compiled(programs, jax.jit(jax.vmap(programs.init)), iteration,
                     jax.jit(jax.vmap(programs.evaluate, in_axes=(0, 0))),
                     jax.jit(programs.vice.reward) if programs.vice is not None else None)
 
@@ -194,7 +193,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     seeds = jnp.arange(r.seeds) + r.seed
     keys = jax.vmap(jax.random.PRNGKey)(seeds)
     like = c.init(keys)
-    warmup, iteration, evaluate = c.warmup, c.iteration, c.evaluate
+    iteration, evaluate = c.iteration, c.evaluate
 
     L = r.episode_length
     warm_eps = -(-r.start_steps // L)
@@ -216,10 +215,9 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
             break
         metrics = {}
         for e in range(eps_per_chunk):
-            if chunk == 0 and e < warm_eps:
-                carry, _ = warmup(carry, prior_state, goals)
-            else:
-                carry, metrics = iteration(carry, prior_state, goals)
+            learn = chunk * eps_per_chunk + e >= warm_eps
+            carry, m = iteration(carry, prior_state, goals, jnp.asarray(learn))
+            metrics = m if learn else metrics
         ev = evaluate(carry, jax.vmap(lambda k: jax.random.fold_in(k, chunk))(keys))
         ev = jax.tree.map(np.asarray, ev)
         env_steps = np.asarray(carry.env_steps)
