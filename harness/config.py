@@ -14,6 +14,7 @@ import hashlib
 import json
 from typing import Any
 
+from algos.bc import BCConfig
 from algos.rlpd import RLPDConfig
 from algos.vice import VICEConfig
 
@@ -33,12 +34,20 @@ class ResetConfig:
     p_multi: float = 0.8  # probability of the multi-object BC policy per episode
     pickup_steps: int = 70  # control steps of the BC pick-up phase
     roll_steps: int = 20  # scripted wrist roll to palm-up after the lift
+    # scripted-expert demos per object (the paper's 160 + 30 + 30), collected into
+    # RUN_DIR/demos.npz on first use, and the BC training both policies get
+    demos: tuple[tuple[str, int], ...] = (("valve", 160), ("tpipe", 30), ("football", 30))
+    bc: BCConfig = BCConfig()
 
     def __post_init__(self):
         _need(isinstance(self.oracle, bool), "reset", "oracle", self.oracle, "True/False")
         _need(0.0 <= self.p_multi <= 1.0, "reset", "p_multi", self.p_multi, "in [0, 1]")
         _need(self.pickup_steps >= 1, "reset", "pickup_steps", self.pickup_steps, ">= 1")
         _need(self.roll_steps >= 1, "reset", "roll_steps", self.roll_steps, ">= 1")
+        objs = [o for o, _ in self.demos]
+        _need(all(o in ("valve", "tpipe", "football") and int(n) >= 1 for o, n in self.demos)
+              and len(set(objs)) == len(objs), "reset", "demos", self.demos,
+              "((object, count >= 1), ...) with objects from valve, tpipe, football")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,6 +167,11 @@ def _section(cls, values: dict, name: str):
         raise ValueError(f"config.{name}: unknown key(s) {unknown}; allowed {sorted(fields)}")
     out = {}
     for k, v in values.items():
+        default = getattr(cls(), k)
+        if dataclasses.is_dataclass(default):
+            out[k] = v if dataclasses.is_dataclass(v) else _section(type(default), v,
+                                                                     f"{name}.{k}")
+            continue
         default = getattr(cls(), k) if k in fields else None
         out[k] = _tupled(v) if isinstance(default, tuple) or isinstance(v, list) else v
     return cls(**out)
@@ -222,7 +236,13 @@ def _apply(d: dict, pairs: dict) -> TrainConfig:
         elif section == "env" and key:
             d["env"] = [[k, v] for k, v in d.get("env", []) if k != key] + [[key, value]]
         elif section in _SECTIONS and key:
-            d[section][key] = value
+            node, (*path, leaf) = d[section], key.split(".")
+            for part in path:  # nested sections, e.g. reset.bc.steps
+                if not isinstance(node.get(part), dict):
+                    raise ValueError(f"--set {dotted}: {part!r} is not a section of "
+                                     f"{section}")
+                node = node[part]
+            node[leaf] = value
         else:
             raise ValueError(f"--set {dotted}: expected SECTION.KEY with SECTION one of "
                              f"{sorted(_SECTIONS) + ['env']} (or 'task')")

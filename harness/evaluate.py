@@ -12,13 +12,14 @@ import jax.numpy as jnp
 
 
 def make_evaluate(env, agent, vice, reset_env, episodes: int, episode_length: int):
-    """-> evaluate(carry, key) -> {"success", "return"[, "vice_reward"]} over `episodes`
-    fresh episodes run side by side (one seed's agent; vmap the result over seeds)."""
+    """-> evaluate(carry, key, resets) -> {"success", "return"[, "vice_reward"]} over
+    `episodes` fresh episodes run side by side, each started by the run's own reset (one
+    seed's agent; vmap the result over seeds)."""
     L = episode_length
 
-    def evaluate(carry, key):
+    def evaluate(carry, key, resets):
         keys = jax.random.split(key, episodes)
-        state = jax.vmap(reset_env)(keys)
+        state = jax.vmap(reset_env, in_axes=(0, None))(keys, resets)
 
         def step(c, _):
             state, alive = c

@@ -59,6 +59,7 @@ class Programs(NamedTuple):
     vice: Any
     obs_spec: dict
     reset_steps: int  # robot control steps a reset costs (0 for the oracle)
+    bc: Any  # the BC module of the reset policies (None for the oracle)
 
 
 def env_overrides(cfg: TrainConfig) -> dict:
@@ -94,12 +95,18 @@ def make_programs(cfg: TrainConfig, prior_capacity: int) -> Programs:
                                         r.prior_fraction, num_batches=cfg.agent.utd,
                                         online_task_id=TASK_IDS[cfg.task])
     live_ids = jnp.asarray(same_object_ids(cfg.task))
-    cams = tuple(k for k in spec if k != "state")
     if cfg.reset.oracle:
-        reset_env, reset_steps = env.reset, 0
+        bc, reset_steps = None, 0
+
+        def reset_env(key, resets):
+            return env.reset(key)
     else:
-        from harness.resets import make_bc_reset
-        reset_env, reset_steps = make_bc_reset(cfg, env)
+        bc, program = bc_reset_program(cfg, env)
+        reset_steps = cfg.reset.pickup_steps + cfg.reset.roll_steps
+
+        def reset_env(key, resets):
+            """BC pick-up (multi-object policy with p_multi) + scripted roll."""
+            return program(key, resets["multi"], resets["single"], resets["weights"])[0]
 
     def init(key) -> Carry:
         k_agent, k_vice, k_run = jax.random.split(key, 3)
@@ -117,12 +124,12 @@ def make_programs(cfg: TrainConfig, prior_capacity: int) -> Programs:
         is_live = ~batch["is_prior"] | jnp.isin(batch["task_id"], live_ids)
         return {**batch, "reward": jnp.where(is_live, live, batch["reward"])}
 
-    def episode(carry: Carry, prior_state, learn):
+    def episode(carry: Carry, prior_state, learn, resets):
         """One episode; `learn` (an unbatched traced bool) picks policy actions + updates
         over uniform random actions without updates (warm-up). Unbatched, so under the seed
         vmap `lax.cond` still runs one branch only, and both phases share one program."""
         key, k_reset, k_ep = jax.random.split(carry.key, 3)
-        state = reset_env(k_reset)
+        state = reset_env(k_reset, resets)
 
         def learn_step(agent_state, buf, k_samp, k_upd):
             batch = relabel(carry.vice, sampler(buf, prior_state, k_samp))
@@ -187,9 +194,10 @@ def make_programs(cfg: TrainConfig, prior_capacity: int) -> Programs:
         vstate, (acc, loss) = jax.lax.cond(learn, do, skip, carry.vice)
         return carry.replace(vice=vstate, key=key), {"vice_accuracy": acc, "vice_loss": loss}
 
-    def iteration(carry, prior_state, goals, learn):
-        """Algorithm 1, one iteration (`learn=False`: a warm-up episode, nothing trained)."""
-        carry, s = episode(carry, prior_state, learn)
+    def iteration(carry, prior_state, goals, learn, resets):
+        """Algorithm 1, one iteration (`learn=False`: a warm-up episode, nothing trained).
+        `resets`: the BC reset policies' params and choice weights ({} for the oracle)."""
+        carry, s = episode(carry, prior_state, learn, resets)
         carry, v = vice_step(carry, goals, learn)
         return carry, {**s, **v}
 
@@ -197,4 +205,25 @@ def make_programs(cfg: TrainConfig, prior_capacity: int) -> Programs:
 
     return Programs(init=init, iteration=iteration, evaluate=evaluate, env=env,
                     online=online, prior=prior, agent=agent, vice=vice, obs_spec=spec,
-                    reset_steps=reset_steps)
+                    reset_steps=reset_steps, bc=bc)
+
+
+def pickup_overrides(cfg: TrainConfig) -> dict:
+    """The pick-up env observes what the demos recorded: cameras when the run has pixels,
+    else the privileged object pose (state-only BC could not find the object)."""
+    r = cfg.run
+    return {"pixels": r.pixels, "image_size": r.image_size, "privileged": not r.pixels}
+
+
+def bc_reset_program(cfg: TrainConfig, env):
+    """-> (BC module, reset program(key, multi, single, weights)) for the run's object."""
+    from algos.bc import make_bc
+    from envs import demos as demos_lib
+    from harness.resets import make_reset_program
+
+    pickup = envs.make(f"pickup_{envs.TASK_SPECS[cfg.task].object}", **pickup_overrides(cfg))
+    spec = jax.eval_shape(lambda k: demos_lib.policy_obs(pickup.reset(k).obs, 0),
+                          jax.random.PRNGKey(0))
+    bc = make_bc(cfg.reset.bc, spec, pickup.action_size)
+    program = make_reset_program(env, pickup, bc, cfg.reset.pickup_steps, cfg.reset.roll_steps)
+    return bc, program

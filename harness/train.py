@@ -84,11 +84,45 @@ def compiled(cfg: TrainConfig, prior_capacity: int) -> Compiled:
     """The run's jitted programs, cached per (config, prior capacity), so a resumed or
     repeated run in the same process compiles nothing again."""
     programs = make_programs(cfg, prior_capacity)
-    iteration = jax.jit(jax.vmap(programs.iteration, in_axes=(0, None, None, None)),
+    iteration = jax.jit(jax.vmap(programs.iteration, in_axes=(0, None, None, None, None)),
                         donate_argnums=0)
     return Compiled(programs, jax.jit(jax.vmap(programs.init)), iteration,
-                    jax.jit(jax.vmap(programs.evaluate, in_axes=(0, 0))),
+                    jax.jit(jax.vmap(programs.evaluate, in_axes=(0, 0, None))),
                     jax.jit(programs.vice.reward) if programs.vice is not None else None)
+
+
+def _resets(cfg: TrainConfig, out: pathlib.Path, log) -> dict:
+    """BC reset policies (Algorithm 1, line 3): the scripted expert's demos (collected once
+    into RUN_DIR/demos.npz), one policy on every object's demos and one on this object's.
+    {} for the oracle reset."""
+    if cfg.reset.oracle:
+        return {}
+    from envs import demos as demos_lib
+    from harness.loop import pickup_overrides
+    from harness.resets import prepare_bc
+
+    path = out / "demos.npz"
+    if path.exists():
+        demos = demos_lib.load(path)
+    else:
+        kw = pickup_overrides(cfg)
+        log(f"collecting scripted pick-up demos {dict(cfg.reset.demos)} ...")
+        demos = demos_lib.collect(dict(cfg.reset.demos), pixels=kw["pixels"],
+                                  image_size=kw["image_size"], seed=cfg.run.seed, batch=64)
+        tmp = out / "demos.tmp.npz"
+        demos_lib.save(tmp, demos)
+        tmp.replace(path)
+    obj = envs_object(cfg.task)
+    _, multi, single = prepare_bc(demos, obj, cfg.reset.bc,
+                                  jax.random.PRNGKey(cfg.run.seed + 7919))
+    p = cfg.reset.p_multi
+    return {"multi": multi, "single": single,
+            "weights": jnp.asarray([p, 1.0 - p, 0.0], jnp.float32)}
+
+
+def envs_object(task: str) -> str:
+    import envs
+    return envs.TASK_SPECS[task].object
 
 
 def _prior_state(cfg, priors, init_transitions):
@@ -189,6 +223,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     if prior_state is None:
         prior_state = programs.prior.init()
     goals = {k: jnp.asarray(v) for k, v in goals.items()}
+    resets = _resets(cfg, out, log)
 
     seeds = jnp.arange(r.seeds) + r.seed
     keys = jax.vmap(jax.random.PRNGKey)(seeds)
@@ -216,9 +251,9 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
         metrics = {}
         for e in range(eps_per_chunk):
             learn = chunk * eps_per_chunk + e >= warm_eps
-            carry, m = iteration(carry, prior_state, goals, jnp.asarray(learn))
+            carry, m = iteration(carry, prior_state, goals, jnp.asarray(learn), resets)
             metrics = m if learn else metrics
-        ev = evaluate(carry, jax.vmap(lambda k: jax.random.fold_in(k, chunk))(keys))
+        ev = evaluate(carry, jax.vmap(lambda k: jax.random.fold_in(k, chunk))(keys), resets)
         ev = jax.tree.map(np.asarray, ev)
         env_steps = np.asarray(carry.env_steps)
         robot = np.asarray(carry.robot_steps) / ROBOT_STEPS_PER_HOUR
