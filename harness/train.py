@@ -9,7 +9,9 @@ RUN_DIR layout:
   DONE                written last; a finished run refuses a different config
 
 Schedule: `start_steps / episode_length` warm-up episodes of random actions, then
-iterations; every `eval_every` env steps a chunk ends: evaluation, results rows, checkpoint.
+iterations; a chunk of `eval_every / episode_length` episodes ends with evaluation, results
+rows and a checkpoint. Budgets count episodes of `episode_length` steps; an episode cut short
+by a drop takes fewer env steps, and the rows report the steps actually taken.
 """
 
 from __future__ import annotations
@@ -269,7 +271,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
                 "wall_s": time.perf_counter() - t_start})
         write_results(out, rows)
         checkpoint.save(out, chunk, carry, rows)
-        bar.update((chunk + 1) * r.eval_every, float(np.mean(ev["success"])))
+        bar.update(int(np.mean(env_steps)), float(np.mean(ev["success"])))
     bar.close()
     if max_chunks is None or n_chunks - start <= max_chunks:
         _finish(cfg, c, carry, out)
