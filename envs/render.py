@@ -112,7 +112,7 @@ _RAY = {
 
 def _local_normal(gtype, s, q):
     """Outward normal at local hit point q of a geom of (traced) type `gtype`."""
-    r, h = s[0], s[1]
+    h = s[1]
     unit = lambda x: x / jnp.maximum(jnp.linalg.norm(x), 1e-12)
     plane = jnp.array([0.0, 0.0, 1.0])
     sphere = unit(q)

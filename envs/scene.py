@@ -21,7 +21,6 @@ import functools
 import math
 
 import mujoco
-import numpy as np
 
 OBJECTS = ("valve", "tpipe", "football")
 

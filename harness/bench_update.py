@@ -21,6 +21,7 @@ import numpy as np
 from algos import drq, replay
 from algos.networks import pixel_keys
 from algos.rlpd import RLPDConfig, make_rlpd, redq_subset
+from harness.loop import example_transition
 
 
 def obs_spec(kind: str, state_dim: int = 50, image_size: int = 64) -> dict:
@@ -32,12 +33,6 @@ def obs_spec(kind: str, state_dim: int = 50, image_size: int = 64) -> dict:
     elif kind != "state":
         raise ValueError(f"kind={kind!r}; allowed: state, pixels")
     return spec
-
-
-def _example(spec: dict, action_size: int) -> dict:
-    return {"obs": {k: jnp.zeros(v.shape, v.dtype) for k, v in spec.items()},
-            "action": jnp.zeros((action_size,)), "reward": jnp.zeros(()),
-            "terminal": jnp.zeros((), bool)}
 
 
 def _filled(buf: replay.Buffer, key, random: bool = True) -> replay.BufferState:
@@ -79,7 +74,7 @@ class _Setup:
         spec = obs_spec(kind, image_size=image_size)
         self.cams = pixel_keys(spec)
         self.agent = make_rlpd(cfg, spec, action_size)
-        ex = _example(spec, action_size)
+        ex = example_transition(spec, action_size)
         online = replay.make_buffer(online_capacity, ex)
         prior = replay.make_prior_buffer(prior_capacity, ex)
         self.sampler = replay.make_mixed_sampler(online, prior, cfg.batch_size,
