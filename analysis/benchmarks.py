@@ -13,7 +13,8 @@ def load(bench_dir=BENCH_DIR) -> list[dict]:
     out = []
     for path in sorted(pathlib.Path(bench_dir).glob("*.json")):
         record = json.loads(path.read_text())
-        record["_file"] = path.name
+        # a run cut short by a time limit keeps its measured entries, marked as such
+        record["_file"] = path.name + ("" if record.get("complete", True) else " (partial)")
         out.append(record)
     return out
 

@@ -43,17 +43,33 @@ def _ncon(env) -> int:
     return int(d._impl.contact.dist.shape[0])
 
 
-def _write(record: dict, out_dir, stem: str) -> pathlib.Path:
-    out_dir = pathlib.Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    card = re.sub(r"[^A-Za-z0-9]+", "-", record["env"]["card"]).strip("-").lower()
-    path = out_dir / f"{stem}-{card}-{record['env']['date']}.json"
-    n = 1
-    while path.exists():  # never overwrite an earlier measurement
-        n += 1
-        path = out_dir / f"{stem}-{card}-{record['env']['date']}-{n}.json"
-    path.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
-    return path
+class _Record:
+    """One benchmark's JSON file, rewritten after every entry (`complete: false` until the
+    end), so a benchmark killed by a time limit keeps what it measured."""
+
+    def __init__(self, out_dir, stem: str, **header):
+        out_dir = pathlib.Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        self.record = {**header, "env": environment(), "entries": [], "complete": False}
+        env = self.record["env"]
+        card = re.sub(r"[^A-Za-z0-9]+", "-", env["card"]).strip("-").lower()
+        path = out_dir / f"{stem}-{card}-{env['date']}.json"
+        n = 1
+        while path.exists():  # never overwrite an earlier measurement
+            n += 1
+            path = out_dir / f"{stem}-{card}-{env['date']}-{n}.json"
+        self.path = path
+
+    def add(self, entry: dict, **fields) -> None:
+        self.record["entries"].append(entry)
+        self.save(**fields)
+
+    def save(self, complete: bool = False, **fields) -> pathlib.Path:
+        self.record.update(fields, complete=complete)
+        tmp = self.path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(self.record, indent=2, sort_keys=True) + "\n")
+        tmp.replace(self.path)
+        return self.path
 
 
 def _timed(fn, *args):
@@ -66,24 +82,21 @@ def _timed(fn, *args):
 def physics(task: str = "valve_pose_a", sizes=(1024, 4096, 16384), steps: int = 100,
             out_dir=DEFAULT_OUT, log=print, **overrides) -> pathlib.Path:
     env = envs.make(task, **overrides)
-    entries = []
+    rec = _Record(out_dir, f"physics-{task}", benchmark="physics", task=task, obs="state",
+                  config=_env_record(env), overrides=overrides)
     for n in sizes:
         t0 = time.perf_counter()
         fn = make_random_rollout(env, int(n), int(steps))
         out, secs = _timed(fn, jax.random.PRNGKey(0))
         compile_s = time.perf_counter() - t0 - secs
         rate = n * steps / secs
-        entries.append({"num_envs": int(n), "ctrl_steps": int(steps), "seconds": secs,
-                        "ctrl_steps_per_s": rate,
-                        "physics_steps_per_s": rate * env.config.substeps,
-                        "compile_and_first_run_s": compile_s,
-                        "nan_resets": int(out["nan_resets"])})
+        rec.add({"num_envs": int(n), "ctrl_steps": int(steps), "seconds": secs,
+                 "ctrl_steps_per_s": rate, "physics_steps_per_s": rate * env.config.substeps,
+                 "compile_and_first_run_s": compile_s, "nan_resets": int(out["nan_resets"])})
         log(f"physics {task} envs={n}: {rate:,.0f} ctrl steps/s "
             f"({rate * env.config.substeps:,.0f} physics steps/s), nan resets "
             f"{int(out['nan_resets'])}")
-    record = {"benchmark": "physics", "task": task, "obs": "state", "env": environment(),
-              "config": _env_record(env), "overrides": overrides, "entries": entries}
-    return _write(record, out_dir, f"physics-{task}")
+    return rec.save(complete=True)
 
 
 def render_bench(task: str = "valve_pose_a", sizes=(1024, 4096), image_sizes=(64, 128),
@@ -93,7 +106,8 @@ def render_bench(task: str = "valve_pose_a", sizes=(1024, 4096), image_sizes=(64
     from envs import render
     from envs.env import CAMERAS
 
-    entries, env = [], None
+    rec = _Record(out_dir, f"render-{task}", benchmark="render", task=task,
+                  config=_env_record(envs.make(task, **overrides)), overrides=overrides)
     for image_size in image_sizes:
         env = envs.make(task, pixels=True, image_size=int(image_size), **overrides)
         for n in sizes:
@@ -110,20 +124,18 @@ def render_bench(task: str = "valve_pose_a", sizes=(1024, 4096), image_sizes=(64
                 return jax.vmap(one)(d)
 
             _, cam_secs = _timed(cameras, states.pipeline_state)
-            entries.append({"num_envs": int(n), "image_size": int(image_size),
-                            "cameras": 2, "ctrl_steps": int(steps), "seconds": secs,
-                            "env_steps_per_s": rate,
-                            "cameras_only_frames_per_s": n / cam_secs})
+            rec.add({"num_envs": int(n), "image_size": int(image_size), "cameras": 2,
+                     "ctrl_steps": int(steps), "seconds": secs, "env_steps_per_s": rate,
+                     "cameras_only_frames_per_s": n / cam_secs})
             log(f"render {task} envs={n} {image_size}x{image_size} x2 cameras: "
                 f"{rate:,.0f} env steps/s (cameras alone {n / cam_secs:,.0f}/s)")
-    record = {"benchmark": "render", "task": task, "env": environment(),
-              "config": _env_record(env), "overrides": overrides, "entries": entries}
-    return _write(record, out_dir, f"render-{task}")
+    return rec.save(complete=True)
 
 
 def stability(tasks=("valve_pose_a",), num_envs: int = 256, steps: int = 10_000,
               chunk: int = 1000, out_dir=DEFAULT_OUT, log=print, **overrides) -> pathlib.Path:
-    entries = []
+    rec = _Record(out_dir, "stability", benchmark="stability",
+                  config=_env_record(envs.make(tasks[0], **overrides)), overrides=overrides)
     for task in tasks:
         env = envs.make(task, **overrides)
         fn = make_random_rollout(env, num_envs, chunk)
@@ -135,37 +147,34 @@ def stability(tasks=("valve_pose_a",), num_envs: int = 256, steps: int = 10_000,
             ended += int(out["episodes_ended"])
             finite &= bool(out["obs_finite"])
         done = max(1, steps // chunk) * chunk
-        entries.append({"task": task, "num_envs": num_envs, "ctrl_steps": done,
-                        "nan_resets": nans, "episodes_ended": ended, "obs_finite": finite,
-                        "seconds": time.perf_counter() - t0})
+        rec.add({"task": task, "num_envs": num_envs, "ctrl_steps": done, "nan_resets": nans,
+                 "episodes_ended": ended, "obs_finite": finite,
+                 "seconds": time.perf_counter() - t0})
         log(f"stability {task}: {num_envs} envs x {done} steps, nan resets {nans}, "
             f"episodes ended {ended}")
-        env_rec = _env_record(env)
-    record = {"benchmark": "stability", "env": environment(), "config": env_rec,
-              "overrides": overrides, "entries": entries}
-    return _write(record, out_dir, "stability")
+    return rec.save(complete=True)
 
 
 def expert(objects=("valve", "tpipe", "football"), starts: int = 100, out_dir=DEFAULT_OUT,
            log=print, **overrides) -> pathlib.Path:
     from envs.expert_rollout import evaluate_expert
 
-    entries = []
-    env_rec = _env_record(envs.make(f"pickup_{objects[0]}", **overrides))
+    rec = _Record(out_dir, "expert", benchmark="expert",
+                  config=_env_record(envs.make(f"pickup_{objects[0]}", **overrides)),
+                  overrides=overrides)
     for obj in objects:
         rate, per_start = evaluate_expert(f"pickup_{obj}", starts, seed=0, **overrides)
-        entries.append({"task": f"pickup_{obj}", "starts": starts, "success_rate": rate,
-                        "failures": [int(i) for i in np.flatnonzero(~per_start)]})
+        rec.add({"task": f"pickup_{obj}", "starts": starts, "success_rate": rate,
+                 "failures": [int(i) for i in np.flatnonzero(~per_start)]})
         log(f"expert pickup_{obj}: success {rate:.2f} over {starts} random starts")
-    record = {"benchmark": "expert", "env": environment(), "config": env_rec,
-              "overrides": overrides, "entries": entries}
-    return _write(record, out_dir, "expert")
+    return rec.save(complete=True)
 
 
 def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_seeds=(1, 8),
            out_dir=DEFAULT_OUT, log=print) -> pathlib.Path:
     from harness import bench_update
 
-    result = bench_update.run(tuple(seeds), tuple(kinds), iters, tuple(memory_seeds), log=log)
-    record = {"benchmark": "update", "env": environment(), **result}
-    return _write(record, out_dir, "update")
+    rec = _Record(out_dir, "update", benchmark="update", memory=[])
+    result = bench_update.run(tuple(seeds), tuple(kinds), iters, tuple(memory_seeds), log=log,
+                              on_entry=rec.add, on_memory=lambda m: rec.save(memory=m))
+    return rec.save(complete=True, config=result["config"])

@@ -196,9 +196,15 @@ def memory(n: int, cfg: RLPDConfig, online_capacity: int = 200_000,
 
 
 def run(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50,
-        memory_seeds=(1, 8), cfg: RLPDConfig | None = None, log=print) -> dict:
+        memory_seeds=(1, 8), cfg: RLPDConfig | None = None, log=print,
+        on_entry=lambda e: None, on_memory=lambda m: None) -> dict:
+    """-> {"entries", "memory", "config"}; `on_entry(entry)` / `on_memory(list)` see each
+    result as soon as it is measured (the benchmark file is rewritten after each)."""
     cfg = cfg or RLPDConfig()
-    mem = [memory(n, cfg, log=log) for n in memory_seeds]
+    mem = []
+    for n in memory_seeds:
+        mem.append(memory(n, cfg, log=log))
+        on_memory(list(mem))
     if len(mem) >= 2 and all(m["peak_bytes_in_use"] for m in mem):
         a, b = mem[0], mem[-1]
         per_agent = (b["peak_bytes_in_use"] - a["peak_bytes_in_use"]) / (b["seeds"] - a["seeds"])
@@ -206,8 +212,12 @@ def run(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50,
         fits = int((a["bytes_limit"] - fixed) // per_agent) if a["bytes_limit"] else None
         mem.append({"peak_bytes_per_agent": per_agent, "agents_that_fit": fits})
         log(f"memory: {per_agent / 2**30:.2f} GiB per pixel agent -> {fits} fit on this card")
+        on_memory(list(mem))
     # the time split (five more compiles each) only at the largest seed count
-    entries = [throughput(k, n, cfg, iters=iters, split=(n == max(seeds)), log=log)
-               for k in kinds for n in seeds]
+    entries = []
+    for k in kinds:
+        for n in seeds:
+            entries.append(throughput(k, n, cfg, iters=iters, split=(n == max(seeds)), log=log))
+            on_entry(entries[-1])
     return {"entries": entries, "memory": mem,
             "config": {k: v for k, v in cfg.__dict__.items() if not k.startswith("_")}}
