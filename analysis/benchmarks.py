@@ -56,6 +56,13 @@ def _rows(record: dict) -> list[list[str]]:
                          f"{e['seeds']} seeds, UTD {e['utd']}, batch {e['batch_size']}",
                          f"{e['critic_updates_per_s']:,.0f} critic updates/s", "-", where,
                          record["_file"]])
+        elif kind == "sac":
+            reached = (f"{e['steps_to_target']:,} env steps / {e['wall_to_target_s']:.0f} s"
+                       if e["steps_to_target"] is not None else "not reached")
+            rows.append([f"{e['method']} `{record['task']}` (state, GT reward)",
+                         f"{e['seeds']} seeds x {e['total_env_steps']:,} env steps",
+                         f"return {record['target_return']:.1f} after {reached}; final "
+                         f"{e['final_return']:.1f}", settings, where, record["_file"]])
     if kind == "update":
         for m in record.get("memory", []):
             if "agents_that_fit" in m:

@@ -172,7 +172,8 @@ class HandEnv(Env):
         # Only the env's own info keys restart; wrappers' keys (Brax's steps, truncation,
         # episode metrics) pass through so their trees keep their structure.
         info = {**info, **pick(f_info, {k: info[k] for k in f_info})}
-        metrics = pick(f_metrics, metrics)
+        # wrappers' metric keys (Brax's EvalWrapper adds "reward") pass through too
+        metrics = {**state.metrics, **pick(f_metrics, metrics)}
         metrics["nan_reset"] = bad.astype(jnp.float32)
         obs = self._obs(data, info["prev_action"])  # rendered once, from the chosen data
         reward = jnp.where(bad | ~jnp.isfinite(reward), 0.0, reward)

@@ -5,6 +5,7 @@ render     env steps/s with physics and both cameras, at several batch and image
 stability  NaN resets over a long random-action rollout (physical sanity at scale)
 expert     scripted pick-up success over many random starts per object
 update     RLPD critic updates/s over vmapped seeds, its time split, pixel-agent memory
+sac        our RLPD (UTD 1, 4) against Brax's SAC: env steps and seconds to a target return
 """
 
 from __future__ import annotations
@@ -178,3 +179,15 @@ def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_
     result = bench_update.run(tuple(seeds), tuple(kinds), iters, tuple(memory_seeds), log=log,
                               on_entry=rec.add, on_memory=lambda m: rec.save(memory=m))
     return rec.save(complete=True, config=result["config"])
+
+
+def sac(task: str = "valve_pose_a", total: int = 30_000, eval_every: int = 3_000,
+        seeds: int = 2, target_return: float | None = None, out_dir=DEFAULT_OUT,
+        log=print) -> pathlib.Path:
+    from harness import bench_sac
+
+    result = bench_sac.compare(task, total, eval_every, seeds, target_return, log=log)
+    rec = _Record(out_dir, f"sac-{task}", benchmark="sac", task=task,
+                  target_return=result["target_return"], eval_every=eval_every)
+    rec.record["entries"] = result["entries"]
+    return rec.save(complete=True)

@@ -64,13 +64,14 @@ def _parser() -> argparse.ArgumentParser:
     sub.add_parser("tasks", help="list the tasks")
 
     b = sub.add_parser("bench", help="benchmarks; each writes JSON under analysis/benchmarks")
-    b.add_argument("what", choices=["physics", "render", "stability", "expert", "update"])
+    b.add_argument("what", choices=["physics", "render", "stability", "expert", "update", "sac"])
     b.add_argument("--task", default="valve_pose_a", choices=envs.TASKS)
     b.add_argument("--tasks", nargs="+", choices=envs.TASKS, default=None)
     b.add_argument("--sizes", type=int, nargs="+", default=None,
                    help="batch sizes (physics: 1024 4096 16384; render: 1024 4096)")
     b.add_argument("--steps", type=int, default=None,
-                   help="control steps (physics: 100; stability: 10000)")
+                   help="control steps (physics: 100; stability: 10000; sac: env steps "
+                   "per run, 30000)")
     b.add_argument("--image-sizes", type=int, nargs="+", default=[64, 128],
                    help="render: square image sizes")
     b.add_argument("--envs", type=int, default=256, help="stability: batch size")
@@ -81,6 +82,9 @@ def _parser() -> argparse.ArgumentParser:
                    default=["state", "pixels"], help="update: agent kinds")
     b.add_argument("--memory-seeds", type=int, nargs="*", default=[1, 8],
                    help="update: pixel agents with 200K+60K buffers for the memory entry")
+    b.add_argument("--eval-every", type=int, default=3000, help="sac: env steps per eval")
+    b.add_argument("--target-return", type=float, default=None,
+                   help="sac: return to reach (default: half-way from lowest to highest)")
     b.add_argument("--out", type=pathlib.Path, default=None)
     b.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
                    help=f"env overrides: {', '.join(envs.OVERRIDES)}")
@@ -179,6 +183,10 @@ def main(argv: list[str] | None = None) -> int:
             elif args.what == "update":
                 path = bench.update(args.seeds, args.kinds, args.steps or 50,
                                     args.memory_seeds, out_dir=kw["out_dir"])
+            elif args.what == "sac":
+                path = bench.sac(args.task, args.steps or 30_000, args.eval_every,
+                                 args.seeds[0] if len(args.seeds) == 1 else 2,
+                                 args.target_return, out_dir=kw["out_dir"])
             else:
                 path = bench.expert(starts=args.starts, **kw)
         except ValueError as e:  # bad overrides: one clear line, nothing written

@@ -9,16 +9,22 @@ import envs
 
 
 def test_brax_training_wrap_runs_and_auto_resets():
-    env = training.wrap(envs.make("valve_pose_a"), episode_length=3)
+    # EvalWrapper (what Brax's evaluators add) on top: its extra metric key must survive
+    env = training.EvalWrapper(training.wrap(envs.make("valve_pose_a"), episode_length=3))
     reset, step = jax.jit(env.reset), jax.jit(env.step)
     state = reset(jax.random.split(jax.random.PRNGKey(0), 2))
     action = jnp.zeros((2, env.action_size))
-    dones = []
+    dones, rewards = [], []
     for _ in range(4):
         state = step(state, action)
         dones.append(np.asarray(state.done).copy())
+        rewards.append(np.asarray(state.reward))
     assert dones[2].all() and not dones[0].any()  # the time limit ends the episode
     assert np.asarray(state.info["steps"]).tolist() == [1, 1]  # auto-reset started anew
     assert np.isfinite(np.asarray(state.obs["state"])).all()
     assert state.obs["state"].shape == (2,) + env.observation_size["state"]
     assert np.asarray(state.metrics["in_palm"]).all()
+    ev = state.info["eval_metrics"]  # the first episode's sums, frozen once it ended
+    np.testing.assert_allclose(np.asarray(ev.episode_metrics["reward"]),
+                               np.sum(rewards[:3], axis=0), rtol=1e-5, atol=1e-6)
+    assert np.asarray(ev.episode_steps).tolist() == [3, 3]
