@@ -119,8 +119,8 @@ def rlpd(task: str, total: int, eval_every: int, seeds: int, utd: int, episode_l
 def mean_curve(runs: list[list[dict]]) -> list[dict]:
     """Seeds' curves averaged evaluation by evaluation (same schedule for every seed)."""
     n = min(len(r) for r in runs)
-    return [{k: float(np.mean([r[i][k] for r in runs])) for k in ("env_step", "return",
-                                                                 "wall_s")}
+    return [{"env_step": int(round(np.mean([r[i]["env_step"] for r in runs]))),
+             **{k: float(np.mean([r[i][k] for r in runs])) for k in ("return", "wall_s")}}
             for i in range(n)]
 
 
