@@ -40,10 +40,18 @@ def get_compiled():
     return compiled
 
 
+# Files whose tests share `compiled` envs: under pytest-xdist (`make test` runs two workers
+# with --dist loadgroup) they go to one worker, so each task's step compiles once.
+_SHARES_COMPILED = {"test_env_smoke", "test_physics", "test_render"}
+
+
 def pytest_collection_modifyitems(config, items):
-    if os.environ.get("REBOOT_SLOW") == "1":
-        return
+    """Skip `slow` tests unless REBOOT_SLOW=1; one xdist group per test file (module-scoped
+    fixtures stay on one worker), except the files above, which form one group."""
+    run_slow = os.environ.get("REBOOT_SLOW") == "1"
     skip = pytest.mark.skip(reason="slow; set REBOOT_SLOW=1 to run")
     for item in items:
-        if "slow" in item.keywords:
+        if "slow" in item.keywords and not run_slow:
             item.add_marker(skip)
+        name = item.module.__name__.rsplit(".", 1)[-1]
+        item.add_marker(pytest.mark.xdist_group("envs" if name in _SHARES_COMPILED else name))
