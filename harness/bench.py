@@ -140,19 +140,20 @@ def stability(tasks=("valve_pose_a",), num_envs: int = 256, steps: int = 10_000,
     for task in tasks:
         env = envs.make(task, **overrides)
         fn = make_random_rollout(env, num_envs, chunk)
-        nans, ended, t0 = 0, 0, time.perf_counter()
-        finite = True
+        entry = {"task": task, "num_envs": num_envs, "ctrl_steps": 0, "nan_resets": 0,
+                 "episodes_ended": 0, "obs_finite": True, "seconds": 0.0}
+        rec.record["entries"].append(entry)  # updated after every chunk of `chunk` steps
+        t0 = time.perf_counter()
         for i in range(max(1, steps // chunk)):
             out = jax.block_until_ready(fn(jax.random.PRNGKey(i)))
-            nans += int(out["nan_resets"])
-            ended += int(out["episodes_ended"])
-            finite &= bool(out["obs_finite"])
-        done = max(1, steps // chunk) * chunk
-        rec.add({"task": task, "num_envs": num_envs, "ctrl_steps": done, "nan_resets": nans,
-                 "episodes_ended": ended, "obs_finite": finite,
-                 "seconds": time.perf_counter() - t0})
-        log(f"stability {task}: {num_envs} envs x {done} steps, nan resets {nans}, "
-            f"episodes ended {ended}")
+            entry["ctrl_steps"] += chunk
+            entry["nan_resets"] += int(out["nan_resets"])
+            entry["episodes_ended"] += int(out["episodes_ended"])
+            entry["obs_finite"] &= bool(out["obs_finite"])
+            entry["seconds"] = time.perf_counter() - t0
+            rec.save()
+        log(f"stability {task}: {num_envs} envs x {entry['ctrl_steps']} steps, nan resets "
+            f"{entry['nan_resets']}, episodes ended {entry['episodes_ended']}")
     return rec.save(complete=True)
 
 
