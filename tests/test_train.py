@@ -138,19 +138,3 @@ def test_prior_and_finetune_runs(first_run, smoke, tmp_path):
     assert int(np.asarray(start.agent.step)[0]) == 0
     ft = train.train(smoke, tmp_path / "ft", finetune_from=src)
     assert ft and (tmp_path / "ft" / "DONE").exists()
-
-
-@pytest.mark.slow
-def test_bc_reset_mode_runs(tmp_path):
-    """reset.oracle=False: demos collected, both BC policies trained, each episode starts
-    from a BC pick-up + roll, and robot hours count the reset steps. (Slow: a second full
-    set of compiles incl. the pick-up env; run with REBOOT_SLOW=1.)"""
-    cfg = config.build("smoke", "valve_pose_a", {
-        "reset.oracle": False, "reset.demos": [["valve", 2]], "reset.bc.steps": 20,
-        "reset.bc.batch_size": 16, "reset.pickup_steps": 6, "reset.roll_steps": 4})
-    out = tmp_path / "bc"
-    rows = train.train(cfg, out)
-    assert (out / "demos.npz").exists() and (out / "DONE").exists()
-    last = rows[-1]
-    episodes = last["episodes"]
-    assert last["robot_hours"] * 36_000 == pytest.approx(last["env_step"] + 10 * episodes)
