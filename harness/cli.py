@@ -53,6 +53,7 @@ def _train(args) -> int:
 
 def _parser() -> argparse.ArgumentParser:
     import envs
+    import sweeps
 
     p = argparse.ArgumentParser(prog="reboot", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -120,6 +121,18 @@ def _parser() -> argparse.ArgumentParser:
     tr.add_argument("--set", nargs="*", metavar="SECTION.KEY=VALUE", default=[],
                     help="config overrides, e.g. run.total_env_steps=24000 agent.utd=1")
 
+    sw = sub.add_parser("sweep", help="one of the paper's experiments (sweeps.SPECS), resumable")
+    sw.add_argument("name", choices=list(sweeps.SPECS))
+    sw.add_argument("--out", type=pathlib.Path, required=True, help="SWEEP_DIR")
+    sw.add_argument("--preset", default="small", choices=["smoke", "small", "paper"])
+    sw.add_argument("--seeds", type=int, default=None, help="every run's vmapped seeds")
+    sw.add_argument("--init-transitions", type=int, default=None,
+                    help="every prior-data run's (the specs say the paper's 60000)")
+    sw.add_argument("--only", nargs="+", default=None,
+                    help="these runs and the runs they read")
+    sw.add_argument("--set", nargs="*", metavar="SECTION.KEY=VALUE", default=[],
+                    help="overrides for every run")
+
     t = sub.add_parser("perf-table", help="print or write the README performance table")
     t.add_argument("--write", type=pathlib.Path, default=None)
     return p
@@ -158,6 +171,17 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.cmd == "train":
         return _train(args)
+    if args.cmd == "sweep":
+        from harness import sweep
+        try:
+            rows = sweep.run(args.name, args.out, args.preset, args.seeds,
+                             _overrides(args.set), args.only, args.init_transitions)
+        except (ValueError, FileNotFoundError) as e:
+            print(f"reboot sweep: {e}", file=sys.stderr)
+            return 2
+        print(f"{args.out}: {len({r['run'] for r in rows})} runs, {len(rows)} result rows "
+              f"in {args.out / 'results.jsonl'}")
+        return 0
     if args.cmd == "perf-table":
         from analysis import benchmarks
         if args.write:

@@ -1,0 +1,138 @@
+"""`reboot sweep NAME --out DIR`: one of `sweeps.SPECS` run to the end in one process.
+
+Runs go in dependency order (a run's `prior` and `finetune_from` runs first), one RUN_DIR
+per run under DIR, so a sweep stopped anywhere resumes: finished runs return their rows,
+the unfinished one resumes from its checkpoint. One process matters on a GPU: runs with
+equal configs reuse compiled programs (`train.compiled` is cached), and jobs started side
+by side on one card time-slice rather than overlap. DIR/results.jsonl (and .parquet) holds
+every run's rows with a `run` column, the input of the figure notebooks.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+from typing import Callable, NamedTuple
+
+import yaml
+
+import sweeps
+from harness import config as config_lib
+from harness.config import TrainConfig
+
+
+class Step(NamedTuple):
+    name: str
+    cfg: TrainConfig
+    out: pathlib.Path
+    priors: tuple[pathlib.Path, ...]
+    init_transitions: int | None
+    finetune_from: pathlib.Path | None
+
+
+def order(runs: dict, only=None) -> list[str]:
+    """Run names with every run after the runs it reads; `only` keeps those runs and what
+    they depend on. Raises on unknown names and on cycles."""
+    def deps(name):
+        r = runs[name]
+        return list(r.get("prior", [])) + ([r["finetune_from"]] if r.get("finetune_from")
+                                           else [])
+
+    for name in list(only or []) + [d for n in runs for d in deps(n)]:
+        if name not in runs:
+            raise ValueError(f"run={name!r} is not in the sweep; allowed: {', '.join(runs)}")
+    done, visiting, out = set(), set(), []
+
+    def visit(name):
+        if name in done:
+            return
+        if name in visiting:
+            raise ValueError(f"run={name!r}: its prior/finetune_from references form a cycle")
+        visiting.add(name)
+        for d in deps(name):
+            visit(d)
+        visiting.discard(name)
+        done.add(name)
+        out.append(name)
+
+    for name in (only or runs):
+        visit(name)
+    return out
+
+
+def plan(spec: dict, out, preset: str = "small", seeds: int | None = None,
+         sets: dict | None = None, only=None, init_transitions: int | None = None
+         ) -> list[Step]:
+    """-> validated Steps (every config is built before anything runs). `sets` apply to
+    every run after the spec's own; `seeds` overrides every run's seed count and
+    `init_transitions` every prior-data run's (smaller presets store fewer than 60K)."""
+    out = pathlib.Path(out)
+    runs, steps, built = spec["runs"], [], {}
+    for name in order(runs, only):
+        r = runs[name]
+        pairs = {**r.get("set", {}), **(sets or {})}
+        if seeds is not None:
+            pairs["run.seeds"] = seeds
+        elif "seeds" in r:
+            pairs["run.seeds"] = r["seeds"]
+        cfg = built[name] = config_lib.build(preset, r["task"], pairs)
+        if init_transitions is not None and r.get("prior"):
+            r = {**r, "init_transitions": init_transitions}
+        n, most = r.get("init_transitions"), sum(_most_transitions(built[p])
+                                                 for p in r.get("prior", []))
+        if n is not None and n > most:  # found now, not after the prior runs trained
+            raise ValueError(f"run {name!r}: init_transitions={n:,}; allowed: at most "
+                             f"{most:,} (what its prior runs can store at preset {preset!r}: "
+                             "seeds x min(total_env_steps, online_capacity))")
+        ft = r.get("finetune_from")
+        steps.append(Step(name, cfg, out / name, tuple(out / p for p in r.get("prior", [])),
+                          r.get("init_transitions"), out / ft if ft else None))
+    return steps
+
+
+def _most_transitions(cfg: TrainConfig) -> int:
+    r = cfg.run
+    return r.seeds * (min(r.total_env_steps, r.online_capacity) - 1)
+
+
+def run(name: str, out, preset: str = "small", seeds: int | None = None,
+        sets: dict | None = None, only=None, init_transitions: int | None = None,
+        train_fn: Callable | None = None, log=print) -> list[dict]:
+    """Run (or resume) sweep `name` under `out` -> all rows, each with its `run` name."""
+    from harness import train as train_lib
+
+    train_fn = train_fn or train_lib.train
+    spec = sweeps.load(name)
+    steps = plan(spec, out, preset, seeds, sets, only, init_transitions)
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {"sweep": name, "preset": preset, "seeds": seeds, "set": dict(sets or {}),
+            "init_transitions": init_transitions}
+    path = out / "sweep.yaml"
+    if path.exists() and (old := yaml.safe_load(path.read_text())) != meta:
+        raise ValueError(f"{out} holds sweep {old.get('sweep')!r} with other arguments "
+                         f"({old}); choose a new --out")
+    path.write_text(yaml.safe_dump(meta, sort_keys=True))
+    rows = []
+    for i, s in enumerate(steps):
+        log(f"sweep {name}: run {i + 1}/{len(steps)} {s.name} ({s.cfg.task}) -> {s.out}")
+        got = train_fn(s.cfg, s.out, priors=s.priors, init_transitions=s.init_transitions,
+                       finetune_from=s.finetune_from, log=log)
+        rows += [{"run": s.name, "task": s.cfg.task, **r} for r in got]
+        _write(out, rows)
+    return rows
+
+
+def _write(out: pathlib.Path, rows: list[dict]) -> None:
+    tmp = out / "results.jsonl.tmp"
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    tmp.replace(out / "results.jsonl")
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:  # the GPU image: the jsonl holds the same rows
+        return
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    pq.write_table(pa.table({k: [r.get(k) for r in rows] for k in keys}),
+                   out / "results.parquet.tmp")
+    (out / "results.parquet.tmp").replace(out / "results.parquet")

@@ -1,0 +1,87 @@
+"""The sweep runner orchestrates `train`: dependency order, the RUN_DIRs and prior /
+finetune paths it hands over, validation before any run starts, resumable combined rows.
+`train` itself is exercised in tests/test_train.py; here a recording stand-in takes its
+place, so these tests compile nothing."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import pytest
+
+import sweeps
+from harness import config, sweep
+
+
+class FakeTrain:
+    def __init__(self):
+        self.calls = []
+
+    def __call__(self, cfg, out, priors=(), init_transitions=None, finetune_from=None,
+                 log=print):
+        out = pathlib.Path(out)
+        for p in priors:
+            assert (p / "DONE").exists(), f"{out.name} ran before its prior {p.name}"
+        self.calls.append({"out": out, "task": cfg.task, "priors": list(priors),
+                           "init": init_transitions, "ft": finetune_from,
+                           "seeds": cfg.run.seeds, "utd": cfg.agent.utd})
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "DONE").write_text("x")
+        return [{"seed": s, "env_step": 100, "success": 0.5} for s in range(cfg.run.seeds)]
+
+
+def test_runs_in_dependency_order_with_paths(tmp_path):
+    fake = FakeTrain()
+    rows = sweep.run("ablation_finetune", tmp_path, preset="smoke", seeds=2,
+                     init_transitions=50, train_fn=fake, log=lambda *_: None)
+    names = [c["out"].name for c in fake.calls]
+    assert names.index("pose_a_utd1_long") < names.index("pose_b_finetune")
+    assert names.index("pose_a") < names.index("pose_b_reboot")
+    by = {c["out"].name: c for c in fake.calls}
+    assert by["pose_b_finetune"]["ft"] == tmp_path / "pose_a_utd1_long"
+    assert by["pose_b_reboot"]["priors"] == [tmp_path / "pose_a"]
+    assert by["pose_b_reboot"]["init"] == 50 and by["pose_a"]["init"] is None
+    default_utd = config.build("smoke").agent.utd
+    assert default_utd != 1  # so the spec's override is visible
+    assert by["pose_a_utd1_long"]["utd"] == 1 and by["pose_a"]["utd"] == default_utd
+    assert all(c["seeds"] == 2 for c in fake.calls)
+    assert len(rows) == 2 * len(sweeps.SPECS["ablation_finetune"]["runs"])
+    saved = [json.loads(x) for x in (tmp_path / "results.jsonl").read_text().splitlines()]
+    assert saved == rows and {r["run"] for r in rows} == set(names)
+
+
+def test_only_keeps_dependencies(tmp_path):
+    fake = FakeTrain()
+    sweep.run("ablation_task_order", tmp_path, preset="smoke", init_transitions=10,
+              only=["pose_b_from_tpipe"], train_fn=fake, log=lambda *_: None)
+    assert [c["out"].name for c in fake.calls] == ["tpipe", "pose_b_from_tpipe"]
+
+
+def test_too_many_prior_transitions_refused_before_any_run(tmp_path):
+    fake = FakeTrain()
+    # the smoke preset stores 40 transitions per seed: the spec's 60,000 cannot be drawn
+    with pytest.raises(ValueError, match="init_transitions=60,000; allowed: at most"):
+        sweep.run("fig5_pose_b", tmp_path, preset="smoke", train_fn=fake)
+    assert fake.calls == []
+
+
+def test_bad_arguments_are_one_clear_error(tmp_path):
+    with pytest.raises(ValueError, match="allowed: pose_a"):
+        sweep.run("fig5_pose_b", tmp_path, preset="smoke", only=["nope"],
+                  train_fn=FakeTrain())
+    with pytest.raises(ValueError, match="allowed: fig5_pose_b"):
+        sweep.run("nope", tmp_path)
+    sweep.run("fig5_pose_b", tmp_path, preset="smoke", init_transitions=10,
+              only=["pose_a"], train_fn=FakeTrain(), log=lambda *_: None)
+    with pytest.raises(ValueError, match="choose a new --out"):  # same dir, other arguments
+        sweep.run("fig5_pose_b", tmp_path, preset="smoke", init_transitions=20,
+                  train_fn=FakeTrain(), log=lambda *_: None)
+    assert (tmp_path / "pose_a" / "DONE").exists()  # nothing already written was lost
+
+
+def test_order_detects_cycles():
+    runs = {"a": {"task": "valve_pose_a", "prior": ["b"]},
+            "b": {"task": "valve_pose_b", "prior": ["a"]}}
+    with pytest.raises(ValueError, match="cycle"):
+        sweep.order(runs)
