@@ -38,6 +38,7 @@ import optax
 
 from algos import drq
 from algos.networks import ENCODERS, MLP, ObsEncoder, pixel_keys
+from algos.validate import checker
 
 STD_FLOOR = 1e-2  # a (near-)constant input feature is centred, not blown up
 
@@ -57,10 +58,7 @@ class BCConfig:
     normalize: bool = True  # standardise proprioceptive inputs with dataset statistics
 
     def __post_init__(self):
-        def need(ok, field, allowed):
-            if not ok:
-                raise ValueError(f"BCConfig.{field}={getattr(self, field)!r}: must be "
-                                 f"{allowed}")
+        need = checker(self)
         need(0.0 < self.lr < 1.0, "lr", "in (0, 1)")
         need(isinstance(self.batch_size, int) and self.batch_size >= 1, "batch_size",
              "an int >= 1")

@@ -27,6 +27,7 @@ import optax
 
 from algos import drq
 from algos.networks import ENCODERS, Critic, TanhGaussianActor, pixel_keys, tanh_gaussian_sample
+from algos.validate import checker
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,10 +54,7 @@ class RLPDConfig:
     augment: bool = True  # DrQ shifts when there are cameras
 
     def __post_init__(self):
-        def need(ok, field, allowed):
-            if not ok:
-                raise ValueError(f"RLPDConfig.{field}={getattr(self, field)!r}: must be "
-                                 f"{allowed}")
+        need = checker(self)
         for f in ("actor_lr", "critic_lr", "temp_lr"):
             need(0.0 < getattr(self, f) < 1.0, f, "in (0, 1)")
         need(0.0 <= self.discount < 1.0, "discount", "in [0, 1)")

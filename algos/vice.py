@@ -58,6 +58,7 @@ import optax
 from algos import drq
 from algos import mobilenet as mn
 from algos.networks import ConvEncoder, SpatialLearnedEmbeddings, pixel_keys
+from algos.validate import checker
 
 _NORM_EPS = 1e-12  # inside the sqrt of the gradient norm: d sqrt(s)/ds is inf at s = 0
 
@@ -196,10 +197,7 @@ class VICEConfig:
     augment: bool = True  # DrQ shifts before mixup
 
     def __post_init__(self):
-        def need(ok, field, allowed):
-            if not ok:
-                raise ValueError(f"VICEConfig.{field}={getattr(self, field)!r}: must be "
-                                 f"{allowed}")
+        need = checker(self)
         need(0.0 < self.lr < 1.0, "lr", "in (0, 1)")
         need(isinstance(self.batch_size, int) and self.batch_size >= 1, "batch_size",
              "an int >= 1")
