@@ -70,6 +70,9 @@ class RunConfig:
     goal_images: int = 400
     seed: int = 0
     seeds: int = 1
+    # extra seeds in the same vmapped program that never sample the prior data: the
+    # from-scratch control arm of a buffer-initialisation run (rows say `arm`)
+    scratch_seeds: int = 0
 
     def __post_init__(self):
         w = "run"
@@ -95,6 +98,8 @@ class RunConfig:
               "image_size", self.image_size, "an integer 32..256")
         _need(self.goal_images >= 1, w, "goal_images", self.goal_images, ">= 1")
         _need(isinstance(self.seeds, int) and self.seeds >= 1, w, "seeds", self.seeds, ">= 1")
+        _need(isinstance(self.scratch_seeds, int) and self.scratch_seeds >= 0, w,
+              "scratch_seeds", self.scratch_seeds, "an int >= 0")
 
 
 @dataclasses.dataclass(frozen=True)

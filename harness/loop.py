@@ -11,8 +11,10 @@ fixed-length scan is padding: no env step is counted, nothing is stored and no u
 applied (a `where` on the carry, since under `vmap` a `cond` would run both branches anyway).
 
 Programs (each `jit(vmap(...))` over seeds, compiled once per run):
-  iteration(carry, prior, goals, learn)  one training iteration as above; learn=False is a
-                                 warm-up episode of uniform random actions, stored, no updates
+  iteration(carry, prior, goals, learn, resets, use_prior)  one training iteration as above;
+                                 learn=False is a warm-up episode of uniform random actions,
+                                 stored, no updates; use_prior=False (per seed) never samples
+                                 the prior data: the from-scratch arm in the same program
   evaluate(carry, key)           N deterministic episodes on fresh envs, ground-truth success
 Python runs only between chunks of iterations (evaluation, checkpoint, results row).
 """
@@ -50,7 +52,7 @@ class Carry:
 
 class Programs(NamedTuple):
     init: Callable  # key -> Carry (one seed)
-    iteration: Callable  # (carry, prior, goals, learn) -> (carry, metrics)
+    iteration: Callable  # (carry, prior, goals, learn, resets, use_prior) -> (carry, metrics)
     evaluate: Callable
     env: Any
     online: replay.Buffer
@@ -124,12 +126,15 @@ def make_programs(cfg: TrainConfig, prior_capacity: int) -> Programs:
         is_live = ~batch["is_prior"] | jnp.isin(batch["task_id"], live_ids)
         return {**batch, "reward": jnp.where(is_live, live, batch["reward"])}
 
-    def episode(carry: Carry, prior_state, learn, resets):
+    def episode(carry: Carry, prior_state, learn, resets, use_prior):
         """One episode; `learn` (an unbatched traced bool) picks policy actions + updates
         over uniform random actions without updates (warm-up). Unbatched, so under the seed
         vmap `lax.cond` still runs one branch only, and both phases share one program."""
         key, k_reset, k_ep = jax.random.split(carry.key, 3)
         state = reset_env(k_reset, resets)
+        # an arm without prior data sees an empty prior ring, so the sampler falls back to
+        # online rows exactly as in a run without --prior
+        prior_state = prior_state.replace(valid=prior_state.valid & use_prior)
 
         def learn_step(agent_state, buf, k_samp, k_upd):
             batch = relabel(carry.vice, sampler(buf, prior_state, k_samp))
@@ -194,10 +199,11 @@ def make_programs(cfg: TrainConfig, prior_capacity: int) -> Programs:
         vstate, (acc, loss) = jax.lax.cond(learn, do, skip, carry.vice)
         return carry.replace(vice=vstate, key=key), {"vice_accuracy": acc, "vice_loss": loss}
 
-    def iteration(carry, prior_state, goals, learn, resets):
+    def iteration(carry, prior_state, goals, learn, resets, use_prior=True):
         """Algorithm 1, one iteration (`learn=False`: a warm-up episode, nothing trained).
-        `resets`: the BC reset policies' params and choice weights ({} for the oracle)."""
-        carry, s = episode(carry, prior_state, learn, resets)
+        `resets`: the BC reset policies' params and choice weights ({} for the oracle);
+        `use_prior`: a bool, False for a from-scratch arm."""
+        carry, s = episode(carry, prior_state, learn, resets, jnp.asarray(use_prior, bool))
         carry, v = vice_step(carry, goals, learn)
         return carry, {**s, **v}
 

@@ -92,7 +92,7 @@ def plan(spec: dict, out, preset: str = "small", seeds: int | None = None,
 
 def _most_transitions(cfg: TrainConfig) -> int:
     r = cfg.run
-    return r.seeds * (min(r.total_env_steps, r.online_capacity) - 1)
+    return (r.seeds + r.scratch_seeds) * (min(r.total_env_steps, r.online_capacity) - 1)
 
 
 def run(name: str, out, preset: str = "small", seeds: int | None = None,

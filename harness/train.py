@@ -32,7 +32,7 @@ from harness import checkpoint, prior as prior_lib
 from harness.config import TrainConfig, from_dict
 from harness.loop import TASK_IDS, Carry, make_programs
 
-RESULT_COLUMNS = ("run_id", "seed", "env_step", "robot_hours", "success", "return",
+RESULT_COLUMNS = ("run_id", "seed", "arm", "env_step", "robot_hours", "success", "return",
                   "vice_accuracy", "vice_reward", "episodes", "wall_s")
 ROBOT_STEPS_PER_HOUR = 36_000  # 10 Hz
 
@@ -86,7 +86,7 @@ def compiled(cfg: TrainConfig, prior_capacity: int) -> Compiled:
     """The run's jitted programs, cached per (config, prior capacity), so a resumed or
     repeated run in the same process compiles nothing again."""
     programs = make_programs(cfg, prior_capacity)
-    iteration = jax.jit(jax.vmap(programs.iteration, in_axes=(0, None, None, None, None)),
+    iteration = jax.jit(jax.vmap(programs.iteration, in_axes=(0, None, None, None, None, 0)),
                         donate_argnums=0)
     return Compiled(programs, jax.jit(jax.vmap(programs.init)), iteration,
                     jax.jit(jax.vmap(programs.evaluate, in_axes=(0, 0, None))),
@@ -203,6 +203,10 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     priors = [pathlib.Path(p) for p in priors]
     if finetune_from is not None and not (pathlib.Path(finetune_from) / "DONE").exists():
         raise RunError(f"--finetune-from {finetune_from}: not a finished run directory")
+    if cfg.run.scratch_seeds and (not priors or finetune_from is not None):
+        raise RunError(f"run.scratch_seeds={cfg.run.scratch_seeds}: allowed only with --prior "
+                       "(the from-scratch arm of a buffer-initialisation run), not with "
+                       "--finetune-from")
     meta = _meta(cfg, priors, init_transitions, finetune_from)
     resume = _check_run_dir(out, meta)
     if resume and (out / "DONE").exists():
@@ -227,8 +231,12 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     goals = {k: jnp.asarray(v) for k, v in goals.items()}
     resets = _resets(cfg, out, log)
 
-    seeds = jnp.arange(r.seeds) + r.seed
+    n_seeds = r.seeds + r.scratch_seeds
+    seeds = jnp.arange(n_seeds) + r.seed
     keys = jax.vmap(jax.random.PRNGKey)(seeds)
+    use_prior = jnp.arange(n_seeds) < r.seeds  # the last scratch_seeds never see the prior
+    arms = ["prior" if priors and i < r.seeds else
+            "finetune" if finetune_from is not None else "scratch" for i in range(n_seeds)]
     like = c.init(keys)
     iteration, evaluate = c.iteration, c.evaluate
 
@@ -253,15 +261,16 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
         metrics = {}
         for e in range(eps_per_chunk):
             learn = chunk * eps_per_chunk + e >= warm_eps
-            carry, m = iteration(carry, prior_state, goals, jnp.asarray(learn), resets)
+            carry, m = iteration(carry, prior_state, goals, jnp.asarray(learn), resets,
+                                 use_prior)
             metrics = m if learn else metrics
         ev = evaluate(carry, jax.vmap(lambda k: jax.random.fold_in(k, chunk))(keys), resets)
         ev = jax.tree.map(np.asarray, ev)
         env_steps = np.asarray(carry.env_steps)
         robot = np.asarray(carry.robot_steps) / ROBOT_STEPS_PER_HOUR
-        for i in range(r.seeds):
+        for i in range(n_seeds):
             rows.append({
-                "run_id": cfg.run_id, "seed": int(seeds[i]), "chunk": chunk,
+                "run_id": cfg.run_id, "seed": int(seeds[i]), "arm": arms[i], "chunk": chunk,
                 "env_step": int(env_steps[i]), "robot_hours": float(robot[i]),
                 "success": float(ev["success"][i]), "return": float(ev["return"][i]),
                 "vice_accuracy": float(np.asarray(metrics["vice_accuracy"])[i])

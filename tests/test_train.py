@@ -138,3 +138,40 @@ def test_prior_and_finetune_runs(first_run, smoke, tmp_path):
     assert int(np.asarray(start.agent.step)[0]) == 0
     ft = train.train(smoke, tmp_path / "ft", finetune_from=src)
     assert ft and (tmp_path / "ft" / "DONE").exists()
+
+
+def test_scratch_arm_ignores_the_prior(first_run, smoke, tmp_path):
+    """run.scratch_seeds: extra lanes of the same program that never sample the prior. With
+    the same compiled program, a scratch lane's parameters do not depend on what the prior
+    holds, while a prior lane's do; results rows name each lane's arm."""
+    from harness import prior as prior_lib
+    from harness.loop import TASK_IDS
+
+    src, _ = first_run
+    cfg = config.override(smoke, {"run.seeds": 1, "run.scratch_seeds": 1})
+    cap = max(smoke.run.prior_capacity, 4)
+    c = train.compiled(cfg, cap)
+    files = sorted(src.glob("buffer-seed*.npz"))
+    full = prior_lib.build_prior(prior_lib.load_sources(files, [TASK_IDS[cfg.task]] * len(files)),
+                                 20, capacity=cap)
+    empty = c.programs.prior.init()
+    goals = {k: jax.numpy.asarray(v) for k, v in np.load(src / "goals.npz").items()
+             if k in ("overhead", "palm")}
+    use_prior = jax.numpy.asarray([True, False])
+
+    def run(prior_state):
+        carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(2)))
+        for _ in range(2):
+            carry, _ = c.iteration(carry, prior_state, goals, jax.numpy.asarray(True), {},
+                                   use_prior)
+        return [np.asarray(x) for x in jax.tree.leaves(carry.agent.critic_params)]
+
+    with_data, without = run(full), run(empty)
+    for a, b in zip(with_data, without):
+        np.testing.assert_array_equal(a[1], b[1])  # the scratch lane
+    assert max(np.abs(a[0] - b[0]).max() for a, b in zip(with_data, without)) > 0
+
+    rows = train.train(cfg, tmp_path / "arms", priors=[src], init_transitions=20)
+    assert {(r["seed"], r["arm"]) for r in rows} == {(0, "prior"), (1, "scratch")}
+    with pytest.raises(ValueError, match="scratch_seeds"):
+        train.train(cfg, tmp_path / "no_prior")
