@@ -44,10 +44,11 @@ def _train(args) -> int:
         print(f"reboot train: {e}", file=sys.stderr)
         return 2
     last = [r for r in rows if r["chunk"] == rows[-1]["chunk"]] if rows else []
-    if last:
+    for arm in dict.fromkeys(r.get("arm", "scratch") for r in last):  # one line per arm
         import numpy as np
-        print(f"{args.out}: {rows[-1]['env_step']:,} env steps, success "
-              f"{np.mean([r['success'] for r in last]):.2f} over {len(last)} seed(s)")
+        mine = [r for r in last if r.get("arm", "scratch") == arm]
+        print(f"{args.out}: {arm}: {np.mean([r['env_step'] for r in mine]):,.0f} env steps, "
+              f"success {np.mean([r['success'] for r in mine]):.2f} over {len(mine)} seed(s)")
     return 0
 
 
@@ -130,6 +131,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="every prior-data run's (the specs say the paper's 60000)")
     sw.add_argument("--only", nargs="+", default=None,
                     help="these runs and the runs they read")
+    sw.add_argument("--no-fuse", action="store_true",
+                    help="run a from-scratch twin of a prior-data run as its own program")
     sw.add_argument("--set", nargs="*", metavar="SECTION.KEY=VALUE", default=[],
                     help="overrides for every run")
 
@@ -175,7 +178,8 @@ def main(argv: list[str] | None = None) -> int:
         from harness import sweep
         try:
             rows = sweep.run(args.name, args.out, args.preset, args.seeds,
-                             _overrides(args.set), args.only, args.init_transitions)
+                             _overrides(args.set), args.only, args.init_transitions,
+                             fuse=not args.no_fuse)
         except (ValueError, FileNotFoundError) as e:
             print(f"reboot sweep: {e}", file=sys.stderr)
             return 2

@@ -3,8 +3,9 @@
 Runs go in dependency order (a run's `prior` and `finetune_from` runs first), one RUN_DIR
 per run under DIR, so a sweep stopped anywhere resumes: finished runs return their rows,
 the unfinished one resumes from its checkpoint. One process matters on a GPU: runs with
-equal configs reuse compiled programs (`train.compiled` is cached), and jobs started side
-by side on one card time-slice rather than overlap. DIR/results.jsonl (and .parquet) holds
+equal configs reuse compiled programs (`train.compiled` is cached), jobs started side by
+side on one card time-slice rather than overlap, and a from-scratch run with the same
+config as a prior-data run is fused into it as extra vmapped lanes (`_fuse`). DIR/results.jsonl (and .parquet) holds
 every run's rows with a `run` column, the input of the figure notebooks.
 """
 
@@ -28,6 +29,7 @@ class Step(NamedTuple):
     priors: tuple[pathlib.Path, ...]
     init_transitions: int | None
     finetune_from: pathlib.Path | None
+    scratch_run: str | None = None  # a from-scratch run fused in as this run's scratch lanes
 
 
 def order(runs: dict, only=None) -> list[str]:
@@ -61,11 +63,12 @@ def order(runs: dict, only=None) -> list[str]:
 
 
 def plan(spec: dict, out, preset: str = "small", seeds: int | None = None,
-         sets: dict | None = None, only=None, init_transitions: int | None = None
-         ) -> list[Step]:
+         sets: dict | None = None, only=None, init_transitions: int | None = None,
+         fuse: bool = True) -> list[Step]:
     """-> validated Steps (every config is built before anything runs). `sets` apply to
     every run after the spec's own; `seeds` overrides every run's seed count and
-    `init_transitions` every prior-data run's (smaller presets store fewer than 60K)."""
+    `init_transitions` every prior-data run's (smaller presets store fewer than 60K).
+    `fuse`: see `_fuse`."""
     out = pathlib.Path(out)
     runs, steps, built = spec["runs"], [], {}
     for name in order(runs, only):
@@ -87,7 +90,27 @@ def plan(spec: dict, out, preset: str = "small", seeds: int | None = None,
         ft = r.get("finetune_from")
         steps.append(Step(name, cfg, out / name, tuple(out / p for p in r.get("prior", [])),
                           r.get("init_transitions"), out / ft if ft else None))
-    return steps
+    return _fuse(steps, runs) if fuse else steps
+
+
+def _fuse(steps: list[Step], runs: dict) -> list[Step]:
+    """A from-scratch run whose config equals a prior-data run's (figure 5's pose_b_scratch
+    and pose_b_reboot) becomes that run's `run.scratch_seeds` lanes: one vmapped program,
+    one RUN_DIR, its rows relabelled with its own name. Runs that others read are kept."""
+    read = {d for r in runs.values() for d in list(r.get("prior", []))
+            + ([r["finetune_from"]] if r.get("finetune_from") else [])}
+    fused, out = {}, []
+    for s in steps:
+        if s.priors and s.finetune_from is None and not s.cfg.run.scratch_seeds:
+            for x in steps:
+                if (x.name not in read and x.name not in fused.values() and not x.priors
+                        and x.finetune_from is None and x.cfg == s.cfg):
+                    fused[s.name] = x.name
+                    s = s._replace(cfg=config_lib.override(
+                        s.cfg, {"run.scratch_seeds": x.cfg.run.seeds}), scratch_run=x.name)
+                    break
+        out.append(s)
+    return [s for s in out if s.name not in fused.values()]
 
 
 def _most_transitions(cfg: TrainConfig) -> int:
@@ -97,17 +120,17 @@ def _most_transitions(cfg: TrainConfig) -> int:
 
 def run(name: str, out, preset: str = "small", seeds: int | None = None,
         sets: dict | None = None, only=None, init_transitions: int | None = None,
-        train_fn: Callable | None = None, log=print) -> list[dict]:
+        fuse: bool = True, train_fn: Callable | None = None, log=print) -> list[dict]:
     """Run (or resume) sweep `name` under `out` -> all rows, each with its `run` name."""
     from harness import train as train_lib
 
     train_fn = train_fn or train_lib.train
     spec = sweeps.load(name)
-    steps = plan(spec, out, preset, seeds, sets, only, init_transitions)
+    steps = plan(spec, out, preset, seeds, sets, only, init_transitions, fuse)
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"sweep": name, "preset": preset, "seeds": seeds, "set": dict(sets or {}),
-            "init_transitions": init_transitions}
+            "init_transitions": init_transitions, "fuse": fuse}
     path = out / "sweep.yaml"
     if path.exists() and (old := yaml.safe_load(path.read_text())) != meta:
         raise ValueError(f"{out} holds sweep {old.get('sweep')!r} with other arguments "
@@ -115,10 +138,12 @@ def run(name: str, out, preset: str = "small", seeds: int | None = None,
     path.write_text(yaml.safe_dump(meta, sort_keys=True))
     rows = []
     for i, s in enumerate(steps):
-        log(f"sweep {name}: run {i + 1}/{len(steps)} {s.name} ({s.cfg.task}) -> {s.out}")
+        both = f" + {s.scratch_run} as its scratch lanes" if s.scratch_run else ""
+        log(f"sweep {name}: run {i + 1}/{len(steps)} {s.name}{both} ({s.cfg.task}) -> {s.out}")
         got = train_fn(s.cfg, s.out, priors=s.priors, init_transitions=s.init_transitions,
                        finetune_from=s.finetune_from, log=log)
-        rows += [{"run": s.name, "task": s.cfg.task, **r} for r in got]
+        rows += [{"run": s.scratch_run if s.scratch_run and r.get("arm") == "scratch"
+                  else s.name, "task": s.cfg.task, **r} for r in got]
         _write(out, rows)
     return rows
 

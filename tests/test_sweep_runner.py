@@ -25,10 +25,13 @@ class FakeTrain:
             assert (p / "DONE").exists(), f"{out.name} ran before its prior {p.name}"
         self.calls.append({"out": out, "task": cfg.task, "priors": list(priors),
                            "init": init_transitions, "ft": finetune_from,
-                           "seeds": cfg.run.seeds, "utd": cfg.agent.utd})
+                           "seeds": cfg.run.seeds, "scratch": cfg.run.scratch_seeds,
+                           "utd": cfg.agent.utd})
         out.mkdir(parents=True, exist_ok=True)
         (out / "DONE").write_text("x")
-        return [{"seed": s, "env_step": 100, "success": 0.5} for s in range(cfg.run.seeds)]
+        n = cfg.run.seeds + cfg.run.scratch_seeds
+        return [{"seed": s, "arm": "prior" if priors and s < cfg.run.seeds else "scratch",
+                 "env_step": 100, "success": 0.5} for s in range(n)]
 
 
 def test_runs_in_dependency_order_with_paths(tmp_path):
@@ -49,6 +52,25 @@ def test_runs_in_dependency_order_with_paths(tmp_path):
     assert len(rows) == 2 * len(sweeps.SPECS["ablation_finetune"]["runs"])
     saved = [json.loads(x) for x in (tmp_path / "results.jsonl").read_text().splitlines()]
     assert saved == rows and {r["run"] for r in rows} == set(names)
+
+
+def test_scratch_run_fused_into_its_prior_twin(tmp_path):
+    """fig5: pose_b_scratch has pose_b_reboot's config minus the prior, so it runs as that
+    program's scratch lanes; the UTD-1 baseline (another config) stays a run of its own."""
+    fake = FakeTrain()
+    rows = sweep.run("fig5_pose_b", tmp_path, preset="smoke", seeds=2, init_transitions=10,
+                     train_fn=fake, log=lambda *_: None)
+    by = {c["out"].name: c for c in fake.calls}
+    assert set(by) == {"pose_a", "pose_b_scratch_utd1", "pose_b_reboot"}
+    assert by["pose_b_reboot"]["scratch"] == 2 and by["pose_b_reboot"]["seeds"] == 2
+    assert by["pose_b_scratch_utd1"]["scratch"] == 0
+    runs = {(r["run"], r["seed"]) for r in rows}
+    assert {("pose_b_reboot", 0), ("pose_b_reboot", 1), ("pose_b_scratch", 2),
+            ("pose_b_scratch", 3)} <= runs
+    fake = FakeTrain()
+    sweep.run("fig5_pose_b", tmp_path / "unfused", preset="smoke", seeds=2,
+              init_transitions=10, fuse=False, train_fn=fake, log=lambda *_: None)
+    assert len(fake.calls) == 4 and all(c["scratch"] == 0 for c in fake.calls)
 
 
 def test_only_keeps_dependencies(tmp_path):
