@@ -96,12 +96,15 @@ def plan(spec: dict, out, preset: str = "small", seeds: int | None = None,
 def _fuse(steps: list[Step], runs: dict) -> list[Step]:
     """A from-scratch run whose config equals a prior-data run's (figure 5's pose_b_scratch
     and pose_b_reboot) becomes that run's `run.scratch_seeds` lanes: one vmapped program,
-    one RUN_DIR, its rows relabelled with its own name. Runs that others read are kept."""
+    one RUN_DIR, its rows relabelled with its own name. Runs that others read take no part
+    (their saved buffers are later runs' prior data)."""
     read = {d for r in runs.values() for d in list(r.get("prior", []))
             + ([r["finetune_from"]] if r.get("finetune_from") else [])}
     fused, out = {}, []
     for s in steps:
-        if s.priors and s.finetune_from is None and not s.cfg.run.scratch_seeds:
+        # a run others read keeps only its own lanes: its buffers become their prior data
+        if (s.priors and s.finetune_from is None and not s.cfg.run.scratch_seeds
+                and s.name not in read):
             for x in steps:
                 if (x.name not in read and x.name not in fused.values() and not x.priors
                         and x.finetune_from is None and x.cfg == s.cfg):

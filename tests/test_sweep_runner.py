@@ -107,3 +107,17 @@ def test_order_detects_cycles():
             "b": {"task": "valve_pose_b", "prior": ["a"]}}
     with pytest.raises(ValueError, match="cycle"):
         sweep.order(runs)
+
+
+def test_runs_others_read_are_not_fused(tmp_path):
+    runs = {"a": {"task": "valve_pose_a"},
+            "b": {"task": "valve_pose_b", "prior": ["a"], "init_transitions": 10},
+            "b0": {"task": "valve_pose_b"},
+            "c": {"task": "tpipe", "prior": ["b"], "init_transitions": 10}}
+    steps = sweep.plan({"runs": runs}, tmp_path, preset="smoke")
+    assert [s.name for s in steps] == ["a", "b", "b0", "c"]  # b's buffers are c's prior
+    assert all(s.scratch_run is None for s in steps)
+    fused = sweep.plan(sweeps.load("fig5_new_objects"), tmp_path, preset="smoke",
+                       init_transitions=10)
+    assert {s.name: s.scratch_run for s in fused if s.scratch_run} == {
+        "tpipe_reboot": "tpipe_scratch", "football_reboot": "football_scratch"}
