@@ -161,6 +161,13 @@ def _finetune(carry: Carry, source: pathlib.Path, like) -> Carry:
     return carry.replace(agent=agent)
 
 
+def arm_names(seeds: int, scratch_seeds: int, has_prior: bool, finetune: bool) -> list[str]:
+    """The `arm` of each vmapped lane: the first `seeds` lanes read the prior data (or start
+    from the fine-tuning source), the last `scratch_seeds` never see the prior."""
+    first = "prior" if has_prior else "finetune" if finetune else "scratch"
+    return [first] * seeds + ["scratch"] * scratch_seeds
+
+
 def write_results(out: pathlib.Path, rows: list[dict]) -> None:
     jsonl = out / "results.jsonl"
     tmp = out / "results.jsonl.tmp"
@@ -235,8 +242,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     seeds = jnp.arange(n_seeds) + r.seed
     keys = jax.vmap(jax.random.PRNGKey)(seeds)
     use_prior = jnp.arange(n_seeds) < r.seeds  # the last scratch_seeds never see the prior
-    arms = ["prior" if priors and i < r.seeds else
-            "finetune" if finetune_from is not None else "scratch" for i in range(n_seeds)]
+    arms = arm_names(r.seeds, r.scratch_seeds, bool(priors), finetune_from is not None)
     like = c.init(keys)
     iteration, evaluate = c.iteration, c.evaluate
 
