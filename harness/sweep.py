@@ -5,13 +5,13 @@ per run under DIR, so a sweep stopped anywhere resumes: finished runs return the
 the unfinished one resumes from its checkpoint. One process matters on a GPU: runs with
 equal configs reuse compiled programs (`train.compiled` is cached), jobs started side by
 side on one card time-slice rather than overlap, and a from-scratch run with the same
-config as a prior-data run is fused into it as extra vmapped lanes (`_fuse`). DIR/results.jsonl (and .parquet) holds
-every run's rows with a `run` column, the input of the figure notebooks.
+config as a prior-data run is fused into it as extra vmapped lanes (`_fuse`).
+DIR/results.jsonl (and .parquet) holds every run's rows with a `run` column, the input of
+the figure notebooks.
 """
 
 from __future__ import annotations
 
-import json
 import pathlib
 from typing import Callable, NamedTuple
 
@@ -147,20 +147,6 @@ def run(name: str, out, preset: str = "small", seeds: int | None = None,
                        finetune_from=s.finetune_from, log=log)
         rows += [{"run": s.scratch_run if s.scratch_run and r.get("arm") == "scratch"
                   else s.name, "task": s.cfg.task, **r} for r in got]
-        _write(out, rows)
+        train_lib.write_results(out, rows, columns=None)
     return rows
 
-
-def _write(out: pathlib.Path, rows: list[dict]) -> None:
-    tmp = out / "results.jsonl.tmp"
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    tmp.replace(out / "results.jsonl")
-    try:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-    except ImportError:  # the GPU image: the jsonl holds the same rows
-        return
-    keys = list(dict.fromkeys(k for r in rows for k in r))
-    pq.write_table(pa.table({k: [r.get(k) for r in rows] for k in keys}),
-                   out / "results.parquet.tmp")
-    (out / "results.parquet.tmp").replace(out / "results.parquet")

@@ -168,7 +168,9 @@ def arm_names(seeds: int, scratch_seeds: int, has_prior: bool, finetune: bool) -
     return [first] * seeds + ["scratch"] * scratch_seeds
 
 
-def write_results(out: pathlib.Path, rows: list[dict]) -> None:
+def write_results(out: pathlib.Path, rows: list[dict], columns=RESULT_COLUMNS) -> None:
+    """rows -> out/results.jsonl (every key) and out/results.parquet (`columns`; None =
+    every key any row has), each replaced atomically."""
     jsonl = out / "results.jsonl"
     tmp = out / "results.jsonl.tmp"
     tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
@@ -178,7 +180,8 @@ def write_results(out: pathlib.Path, rows: list[dict]) -> None:
         import pyarrow.parquet as pq
     except ImportError:  # e.g. the GPU image: the jsonl holds the same rows
         return
-    cols = {c: [r.get(c) for r in rows] for c in RESULT_COLUMNS}
+    columns = columns or list(dict.fromkeys(k for r in rows for k in r))
+    cols = {c: [r.get(c) for r in rows] for c in columns}
     tmp = out / "results.parquet.tmp"
     pq.write_table(pa.table(cols), tmp)
     tmp.replace(out / "results.parquet")
