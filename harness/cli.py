@@ -136,6 +136,15 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--set", nargs="*", metavar="SECTION.KEY=VALUE", default=[],
                     help="overrides for every run")
 
+    pl = sub.add_parser("plot", help="learning curves of run directories -> PNG (+ time to a target)")
+    pl.add_argument("runs", type=pathlib.Path, nargs="+", help="RUN_DIRs")
+    pl.add_argument("--out", type=pathlib.Path, required=True, help="PNG file")
+    pl.add_argument("--y", default="success", help="results column (success, return, ...)")
+    pl.add_argument("--x", default="env_step", choices=["env_step", "robot_hours"])
+    pl.add_argument("--smooth", type=float, default=0.0, help="EMA weight per seed, [0, 1)")
+    pl.add_argument("--target", type=float, default=None,
+                    help="print the first x where each curve's seed-mean reaches it")
+
     t = sub.add_parser("perf-table", help="print or write the README performance table")
     t.add_argument("--write", type=pathlib.Path, default=None)
     return p
@@ -186,6 +195,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.out}: {len({r['run'] for r in rows})} runs, {len(rows)} result rows "
               f"in {args.out / 'results.jsonl'}")
         return 0
+    if args.cmd == "plot":
+        return _plot(args)
     if args.cmd == "perf-table":
         from analysis import benchmarks
         if args.write:
@@ -223,3 +234,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {path}")
         return 0
     return 1
+
+
+def _plot(args) -> int:
+    from analysis import curves
+    try:
+        agg = curves.aggregate(curves.load(*args.runs), args.y, args.x, args.smooth)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"reboot plot: {e}", file=sys.stderr)
+        return 2
+    for (run, arm), g in agg.groupby(["run", "arm"], sort=False):
+        last = g.iloc[-1]
+        print(f"{run} [{arm}] {int(last['seeds'])} seeds: final {args.y} {last['mean']:.3f} "
+              f"(CI {last['ci_lo']:.3f}..{last['ci_hi']:.3f}) at {args.x} {last[args.x]:,.0f}")
+    if args.target is not None:
+        for (run, arm), x in curves.time_to(agg, args.target, args.x).items():
+            print(f"{run} [{arm}]: {args.y} >= {args.target} "
+                  + (f"at {args.x} {x:,.0f}" if x is not None else "not reached"))
+    print(f"wrote {curves.plot(agg, args.out, args.y, args.x)}")
+    return 0

@@ -1,0 +1,89 @@
+"""analysis.curves against hand-computed values on synthetic run directories (no jax)."""
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from analysis import curves
+from harness import cli
+
+
+def _run_dir(tmp_path, name, arms_success, task="valve_pose_b", steps=(1000, 2000, 3000)):
+    """arms_success: {arm: [[success per eval] per seed]}."""
+    d = tmp_path / name
+    d.mkdir()
+    rows, seed = [], 0
+    for arm, per_seed in arms_success.items():
+        for s in per_seed:
+            for i, (x, v) in enumerate(zip(steps, s)):
+                rows.append({"run_id": name, "seed": seed, "arm": arm, "chunk": i,
+                             "env_step": x, "robot_hours": x / 36000 * 2, "success": v,
+                             "return": 10 * v})
+            seed += 1
+    rows.sort(key=lambda r: (r["chunk"], r["seed"]))  # as train writes them
+    (d / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (d / "config.yaml").write_text(yaml.safe_dump({"config": {"task": task}}))
+    return d
+
+
+def test_ema_debiased_and_iqm_by_hand():
+    np.testing.assert_allclose(curves.ema([1.0, 0.0], 0.5), [1.0, 1 / 3])  # 0.25/0.75
+    np.testing.assert_allclose(curves.ema([3.0, 5.0], 0.0), [3.0, 5.0])
+    assert curves.iqm([0, 1, 2, 3]) == pytest.approx(1.5)
+    assert curves.iqm([0, 0, 1, 1, 100, 100, 100, 100]) == pytest.approx((1 + 1 + 100 + 100) / 4)
+    assert curves.iqm([1, 2, 3, 4, 5]) == pytest.approx((0.75 * 2 + 3 + 0.75 * 4) / 2.5)
+    with pytest.raises(ValueError, match="ema weight"):
+        curves.ema([1.0], 1.0)
+
+
+def test_aggregate_per_arm_and_time_to_target(tmp_path):
+    d = _run_dir(tmp_path, "pose_b", {
+        "prior": [[0.2, 0.6, 0.8], [0.4, 0.6, 1.0]],
+        "scratch": [[0.0, 0.1, 0.5], [0.0, 0.3, 0.7]]})
+    agg = curves.aggregate(curves.load(d))
+    prior = agg[agg.arm == "prior"]
+    np.testing.assert_allclose(prior["mean"], [0.3, 0.6, 0.9])
+    np.testing.assert_allclose(prior["env_step"], [1000, 2000, 3000])
+    assert (prior["seeds"] == 2).all() and prior["iqm"].isna().all()
+    assert (agg["ci_lo"] <= agg["mean"] + 1e-12).all() and (agg["mean"] <= agg["ci_hi"] + 1e-12).all()
+    # both seeds equal at eval 1 of the prior arm: the bootstrap interval is that point
+    assert prior["ci_lo"].iloc[1] == pytest.approx(0.6) and prior["ci_hi"].iloc[1] == pytest.approx(0.6)
+    hit = curves.time_to(agg, 0.5)
+    assert hit == {("pose_b", "prior"): 2000.0, ("pose_b", "scratch"): 3000.0}
+    assert curves.time_to(agg, 0.95) == {("pose_b", "prior"): None, ("pose_b", "scratch"): None}
+    by_hours = curves.aggregate(curves.load(d), x="robot_hours")
+    assert by_hours["robot_hours"].iloc[0] == pytest.approx(2000 / 36000)
+
+
+def test_aggregate_smooths_each_seed_before_averaging(tmp_path):
+    d = _run_dir(tmp_path, "a", {"scratch": [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]},
+                 task="valve_pose_a")
+    agg = curves.aggregate(curves.load(d), smooth=0.5)
+    want = (curves.ema([1, 0, 0], 0.5) + curves.ema([0, 0, 1], 0.5)) / 2
+    np.testing.assert_allclose(agg["mean"], want)
+    assert agg["task"].iloc[0] == "valve_pose_a"
+
+
+def test_bad_inputs_name_the_field(tmp_path):
+    d = _run_dir(tmp_path, "a", {"scratch": [[0.0, 1.0, 1.0]]})
+    with pytest.raises(ValueError, match="x='hours'"):
+        curves.aggregate(curves.load(d), x="hours")
+    with pytest.raises(ValueError, match="y='succes'"):
+        curves.aggregate(curves.load(d), y="succes")
+    with pytest.raises(FileNotFoundError, match="no results.jsonl"):
+        curves.load(tmp_path / "missing")
+
+
+def test_plot_cli_writes_png_and_prints_time_to_target(tmp_path, capsys):
+    a = _run_dir(tmp_path, "pose_a", {"scratch": [[0.0, 0.2, 0.4]] * 4})
+    b = _run_dir(tmp_path, "pose_b", {"prior": [[0.3, 0.5, 0.9]] * 2})
+    png = tmp_path / "fig" / "curves.png"
+    assert cli.main(["plot", str(a), str(b), "--out", str(png), "--target", "0.4"]) == 0
+    out = capsys.readouterr().out
+    assert "pose_a [scratch]: success >= 0.4 at env_step 3,000" in out
+    assert "pose_b [prior]: success >= 0.4 at env_step 2,000" in out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert cli.main(["plot", str(tmp_path / "nope"), "--out", str(png)]) == 2
+    assert "reboot plot:" in capsys.readouterr().err
