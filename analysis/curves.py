@@ -19,7 +19,8 @@ X_AXES = ("env_step", "robot_hours")
 
 
 def load(*run_dirs) -> "pandas.DataFrame":
-    """Rows of every run, with `run` (the directory name) and `task` added."""
+    """Rows of every run directory (or sweep directory, whose rows name their `run`), with
+    `run` (the directory name unless the rows have one) and `task` added."""
     import pandas as pd
     import yaml
 
@@ -31,10 +32,12 @@ def load(*run_dirs) -> "pandas.DataFrame":
                                     "or no evaluation finished yet)")
         rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
         df = pd.DataFrame(rows)
-        df["run"] = d.name
+        if "run" not in df:
+            df["run"] = d.name
         cfg = d / "config.yaml"
-        df["task"] = (yaml.safe_load(cfg.read_text())["config"]["task"] if cfg.exists()
-                      else None)
+        if "task" not in df:
+            df["task"] = (yaml.safe_load(cfg.read_text())["config"]["task"] if cfg.exists()
+                          else None)
         if "arm" not in df:
             df["arm"] = "scratch"
         frames.append(df)

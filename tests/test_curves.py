@@ -87,3 +87,14 @@ def test_plot_cli_writes_png_and_prints_time_to_target(tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert cli.main(["plot", str(tmp_path / "nope"), "--out", str(png)]) == 2
     assert "reboot plot:" in capsys.readouterr().err
+
+
+def test_sweep_directory_rows_keep_their_run_names(tmp_path):
+    d = tmp_path / "fig5"
+    d.mkdir()
+    rows = [{"run": r, "seed": 0, "arm": a, "env_step": 100, "robot_hours": 0.01,
+             "success": v, "task": "valve_pose_b"}
+            for r, a, v in (("pose_b_reboot", "prior", 0.5), ("pose_b_scratch", "scratch", 0.1))]
+    (d / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    agg = curves.aggregate(curves.load(d))
+    assert dict(zip(agg["run"], agg["mean"])) == {"pose_b_reboot": 0.5, "pose_b_scratch": 0.1}
