@@ -73,14 +73,21 @@ def _rows(record: dict) -> list[list[str]]:
 
 
 def table(bench_dir=BENCH_DIR) -> str:
+    """Every measured entry, except files marked `"invalid": "why"` (kept for provenance;
+    listed under the table with the reason)."""
     lines = ["| benchmark | size | result | physics settings | card, date, versions | file |",
              "|---|---|---|---|---|---|"]
-    for record in load(bench_dir):
+    records = load(bench_dir)
+    for record in records:
+        if record.get("invalid"):
+            continue
         for row in _rows(record):
             lines.append("| " + " | ".join(row) + " |")
     if len(lines) == 2:
         lines.append("| (no benchmark files yet) | | | | | |")
-    return "\n".join(lines)
+    bad = [f"- not in the table: `{r['_file']}`: {r['invalid']}" for r in records
+           if r.get("invalid")]
+    return "\n".join(lines + ([""] + bad if bad else []))
 
 
 def update_readme(readme: pathlib.Path, bench_dir=BENCH_DIR) -> bool:

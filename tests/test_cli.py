@@ -40,3 +40,15 @@ def test_readme_performance_table_is_generated_from_benchmark_files(tmp_path):
     copy = tmp_path / "README.md"
     copy.write_text(readme.read_text())
     assert not benchmarks.update_readme(copy), "run `make bench-table` to refresh README"
+
+
+def test_invalid_benchmark_files_stay_out_of_the_table(tmp_path):
+    import json
+    entry = {"num_envs": 8, "ctrl_steps_per_s": 1234.0}
+    env = {"card": "X", "date": "d", "jax": "j", "mujoco": "m"}
+    for name, extra in (("physics-a.json", {}), ("physics-b.json", {"invalid": "timed nothing"})):
+        (tmp_path / name).write_text(json.dumps({"benchmark": "physics", "task": "t",
+                                                 "env": env, "entries": [entry], **extra}))
+    text = benchmarks.table(tmp_path)
+    assert text.count("1,234 ctrl steps/s") == 1 and "| physics-a.json |" in text
+    assert "not in the table: `physics-b.json`: timed nothing" in text
