@@ -51,6 +51,13 @@ def _rows(record: dict) -> list[list[str]]:
             rows.append([f"scripted expert `{e['task']}`", f"{e['starts']} starts",
                          f"{e['success_rate']:.0%} success", settings, where,
                          record["_file"]])
+        elif kind == "resets":
+            obs = (f"pixels {record['image_size']}x{record['image_size']}" if record["pixels"]
+                   else "state")
+            rows.append([f"BC reset `{e['object']}` ({obs})", f"{e['starts']} starts",
+                         f"{e['bc']:.0%} (multi {e['bc_multi']:.0%}, single "
+                         f"{e['bc_single']:.0%}, expert {e['expert']:.0%})", settings, where,
+                         record["_file"]])
         elif kind == "update":
             rows.append([f"RLPD update, {e['kind']}",
                          f"{e['seeds']} seeds, UTD {e['utd']}, batch {e['batch_size']}",

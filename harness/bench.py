@@ -6,6 +6,7 @@ stability  NaN resets over a long random-action rollout (physical sanity at scal
 expert     scripted pick-up success over many random starts per object
 update     RLPD critic updates/s over vmapped seeds, its time split, pixel-agent memory
 sac        our RLPD (UTD 1, 4) against Brax's SAC: env steps and seconds to a target return
+resets     appendix F's reset success per object: BC pick-up (+ scripted roll) vs the expert
 """
 
 from __future__ import annotations
@@ -169,6 +170,42 @@ def expert(objects=("valve", "tpipe", "football"), starts: int = 100, out_dir=DE
         rec.add({"task": f"pickup_{obj}", "starts": starts, "success_rate": rate,
                  "failures": [int(i) for i in np.flatnonzero(~per_start)]})
         log(f"expert pickup_{obj}: success {rate:.2f} over {starts} random starts")
+    return rec.save(complete=True)
+
+
+def resets(objects=("valve", "tpipe", "football"), starts: int = 100, pixels: bool = False,
+           image_size: int = 64, bc_steps: int = 10_000, out_dir=DEFAULT_OUT, log=print,
+           **overrides) -> pathlib.Path:
+    """Demos from the scripted expert in the paper's counts (160 valve, 30 each further
+    object), the two BC policies, then per object the fraction of resets (pick-up + roll)
+    that leave the object at rest in the palm: the p=0.8 mix, each policy alone, and the
+    expert + roll on the same starts (paper, real robot: 0.61 / 0.67 / 0.37)."""
+    from algos.bc import BCConfig
+    from envs import demos as demos_lib
+    from harness import resets as resets_lib
+
+    for name, v in (("bc_steps", bc_steps), ("starts", starts)):
+        if not (isinstance(v, int) and v >= 1):  # checked before minutes of demo collection
+            raise ValueError(f"{name}={v!r}: allowed an int >= 1")
+    unknown = sorted(set(objects) - {"valve", "tpipe", "football"})
+    if unknown or not objects:
+        raise ValueError(f"objects={list(objects)!r}: allowed a non-empty subset of valve, "
+                         "tpipe, football")
+    cfg = BCConfig(steps=bc_steps)
+    rec = _Record(out_dir, "resets", benchmark="resets", pixels=pixels,
+                  image_size=image_size if pixels else None, bc_steps=bc_steps,
+                  config=_env_record(envs.make(f"pickup_{objects[0]}", **overrides)),
+                  overrides=overrides)
+    gpu = jax.default_backend() == "gpu"
+    t0 = time.perf_counter()
+    demos = demos_lib.collect(pixels=pixels, image_size=image_size, seed=0,
+                              batch=None if gpu else 64, **overrides)
+    rec.save(demos={o: int(v["actions"].shape[0]) for o, v in demos["objects"].items()},
+             demo_seconds=time.perf_counter() - t0)
+    res = resets_lib.evaluate_resets(demos, cfg, starts=starts, seed=0, objects=list(objects),
+                                     chunk=starts if gpu else 32, log=log)
+    for obj, r in res.items():
+        rec.add({"object": obj, "starts": starts, **r})
     return rec.save(complete=True)
 
 

@@ -66,7 +66,8 @@ def _parser() -> argparse.ArgumentParser:
     sub.add_parser("tasks", help="list the tasks")
 
     b = sub.add_parser("bench", help="benchmarks; each writes JSON under analysis/benchmarks")
-    b.add_argument("what", choices=["physics", "render", "stability", "expert", "update", "sac"])
+    b.add_argument("what", choices=["physics", "render", "stability", "expert", "update", "sac",
+                                     "resets"])
     b.add_argument("--task", default="valve_pose_a", choices=envs.TASKS)
     b.add_argument("--tasks", nargs="+", choices=envs.TASKS, default=None)
     b.add_argument("--sizes", type=int, nargs="+", default=None,
@@ -77,7 +78,10 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--image-sizes", type=int, nargs="+", default=[64, 128],
                    help="render: square image sizes")
     b.add_argument("--envs", type=int, default=256, help="stability: batch size")
-    b.add_argument("--starts", type=int, default=100, help="expert: starts per object")
+    b.add_argument("--starts", type=int, default=100, help="expert, resets: starts per object")
+    b.add_argument("--pixels", action="store_true",
+                   help="resets: BC from both cameras (first --image-sizes value) + proprio")
+    b.add_argument("--bc-steps", type=int, default=10_000, help="resets: BC gradient steps")
     b.add_argument("--seeds", type=int, nargs="+", default=[1, 8, 32],
                    help="update: vmapped seeds per program")
     b.add_argument("--kinds", nargs="+", choices=["state", "pixels"],
@@ -226,6 +230,9 @@ def main(argv: list[str] | None = None) -> int:
                 path = bench.sac(args.task, args.steps or 30_000, args.eval_every,
                                  args.seeds[0] if len(args.seeds) == 1 else 2,
                                  args.target_return, out_dir=kw["out_dir"])
+            elif args.what == "resets":
+                path = bench.resets(starts=args.starts, pixels=args.pixels,
+                                    image_size=args.image_sizes[0], bc_steps=args.bc_steps, **kw)
             else:
                 path = bench.expert(starts=args.starts, **kw)
         except ValueError as e:  # bad overrides: one clear line, nothing written

@@ -52,3 +52,22 @@ def test_invalid_benchmark_files_stay_out_of_the_table(tmp_path):
     text = benchmarks.table(tmp_path)
     assert text.count("1,234 ctrl steps/s") == 1 and "| physics-a.json |" in text
     assert "not in the table: `physics-b.json`: timed nothing" in text
+
+
+def test_bench_resets_refuses_bad_counts_before_collecting(tmp_path, capsys):
+    for flag, value in (("--bc-steps", "0"), ("--starts", "-1")):
+        assert cli.main(["bench", "resets", flag, value, "--out", str(tmp_path)]) == 2
+        name = flag[2:].replace("-", "_")
+        assert f"{name}={value}: allowed an int >= 1" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_resets_rows_in_the_table(tmp_path):
+    import json
+    rec = {"benchmark": "resets", "pixels": False, "image_size": None,
+           "env": {"card": "cpu", "date": "d", "jax": "j", "mujoco": "m"},
+           "entries": [{"object": "tpipe", "starts": 100, "bc": 0.8125, "bc_multi": 0.78,
+                        "bc_single": 0.89, "expert": 0.875}]}
+    (tmp_path / "resets-cpu.json").write_text(json.dumps(rec))
+    assert ("| BC reset `tpipe` (state) | 100 starts | 81% (multi 78%, single 89%, expert 88%)"
+            in benchmarks.table(tmp_path))
