@@ -33,8 +33,8 @@ def _quad(a, b, c):
     """Smallest non-negative root of a t^2 + 2 b t + c = 0, or inf."""
     det = b * b - a * c
     sq = jnp.sqrt(jnp.maximum(det, 0.0))
-    safe_a = jnp.where(jnp.abs(a) < 1e-12, 1e-12, a)
-    t0, t1 = (-b - sq) / safe_a, (-b + sq) / safe_a
+    inv_a = 1.0 / jnp.where(jnp.abs(a) < 1e-12, 1e-12, a)  # one division for both roots
+    t0, t1 = (-b - sq) * inv_a, (-b + sq) * inv_a
     ok = det >= 1e-12
     t0 = jnp.where(ok & (t0 >= 0), t0, _INF)
     t1 = jnp.where(ok & (t1 >= 0), t1, _INF)
@@ -62,15 +62,26 @@ def _ray_sphere(s, p, v):
 
 
 def _ray_capsule(s, p, v):
+    """Side of the infinite cylinder within |z| <= h, else one end cap: the capsule lies
+    inside the infinite cylinder of radius r, so a ray from outside can only reach the cap
+    on the side where it enters that cylinder (or, starting inside it, the cap toward its
+    origin). One sphere test instead of two (the capsules are most of the hand). Camera
+    origins are outside every visible geom (true of the scene's cameras)."""
     r, h = s[0], s[1]
-    t = _first(*_quad(v[:2] @ v[:2], v[:2] @ p[:2], p[:2] @ p[:2] - r * r))
-    t = jnp.where(jnp.abs(p[2] + t * v[2]) <= h, t, _INF)
-    for sign in (1.0, -1.0):
-        c = p - jnp.array([0.0, 0.0, sign * h])
-        for tc in _quad(v @ v, v @ c, c @ c - r * r):
-            on_cap = sign * (p[2] + tc * v[2]) >= h
-            t = jnp.where(on_cap & (tc < t), tc, t)
-    return t
+    a, b, c = v[:2] @ v[:2], v[:2] @ p[:2], p[:2] @ p[:2] - r * r
+    t0, t1 = _quad(a, b, c)
+    side = _first(t0, t1)
+    side = jnp.where(jnp.abs(p[2] + side * v[2]) <= h, side, _INF)
+    det = b * b - a * c
+    crosses = det >= 1e-12
+    inside = c <= 0.0
+    entry = (-b - jnp.sqrt(jnp.maximum(det, 0.0))) / jnp.where(a < 1e-12, 1e-12, a)
+    sign = jnp.where(inside, jnp.sign(p[2]), jnp.sign(p[2] + jnp.where(crosses, entry, 0.0)
+                                                       * v[2]))
+    cp = p - jnp.stack([0.0 * h, 0.0 * h, sign * h])
+    tc = _first(*_quad(v @ v, v @ cp, cp @ cp - r * r))
+    on_cap = (inside | crosses) & (sign * (p[2] + tc * v[2]) >= h) & (tc < side)
+    return jnp.where(on_cap, tc, side)
 
 
 def _ray_ellipsoid(s, p, v):

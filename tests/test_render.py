@@ -104,3 +104,50 @@ def test_pixel_rollout_reads_every_rendered_frame():
     env = envs.make("valve_pose_a", pixels=True, image_size=32)
     out = make_random_rollout(env, 2, 2)(jax.random.PRNGKey(0))
     assert 10.0 < float(out["mean_pixel"]) < 245.0  # a lit scene, neither black nor white
+
+
+def _capsule_reference(r, h, p, v):
+    """float64: nearest t >= 0 over the side band and both end spheres (every root)."""
+    best = np.inf
+    a, b, c = v[:2] @ v[:2], v[:2] @ p[:2], p[:2] @ p[:2] - r * r
+    if a > 1e-15 and b * b - a * c >= 0:
+        for t in ((-b - np.sqrt(b * b - a * c)) / a, (-b + np.sqrt(b * b - a * c)) / a):
+            if t >= 0 and abs(p[2] + t * v[2]) <= h:
+                best = min(best, t)
+    for sign in (1.0, -1.0):
+        q = p - np.array([0.0, 0.0, sign * h])
+        bb, cc = v @ q, q @ q - r * r
+        if bb * bb - cc >= 0:
+            for t in (-bb - np.sqrt(bb * bb - cc), -bb + np.sqrt(bb * bb - cc)):
+                if t >= 0 and sign * (p[2] + t * v[2]) >= h:
+                    best = min(best, t)
+    return best
+
+
+def test_capsule_single_cap_matches_every_root_reference():
+    """The renderer tests one end cap per ray (the side where the ray enters the capsule's
+    infinite cylinder); rays from outside, aimed at and around capsules of hand-like
+    proportions, including steep rays that pass one end and reach the other."""
+    rng = np.random.default_rng(0)
+    n = 4000
+    r = rng.uniform(0.005, 0.03, n)
+    h = rng.uniform(0.0, 0.08, n)
+    p = rng.normal(size=(n, 3)) * 0.2
+    target = rng.normal(size=(n, 3)) * np.stack([r, r, h + r], 1) * 1.5
+    v = target - p
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    size = np.stack([r, h, np.zeros(n)], 1).astype(np.float32)
+    got = np.asarray(jax.jit(jax.vmap(render._ray_capsule))(
+        size, p.astype(np.float32), v.astype(np.float32)))
+    want = np.array([_capsule_reference(r[i], h[i], p[i], v[i]) for i in range(n)])
+    dist_axis = np.linalg.norm(p - np.stack([0 * h, 0 * h, np.clip(p[:, 2], -h, h)], 1), axis=1)
+    ok = dist_axis > r * 1.01  # origins outside the capsule
+    hit_w, hit_g = np.isfinite(want) & ok, np.isfinite(got) & ok
+    z = p[:, 2] + np.where(hit_w, want, 0.0) * v[:, 2]
+    cap = hit_w & (np.abs(z) > h)
+    far_cap = cap & (np.sign(z) != np.sign(p[:, 2])) & (np.abs(p[:, 2]) > h)
+    assert hit_w.sum() > n // 5 and cap.sum() > n // 20 and far_cap.sum() >= 10, (
+        hit_w.sum(), cap.sum(), far_cap.sum())
+    assert (hit_w != hit_g).mean() < 2e-3  # grazing rays may round either way in float32
+    both = hit_w & hit_g
+    np.testing.assert_allclose(got[both], want[both], atol=1e-4)  # the depth tolerance
