@@ -29,13 +29,17 @@ _INF = jnp.inf
 _T = mujoco.mjtGeom
 
 
-def _quad(a, b, c):
-    """Smallest non-negative root of a t^2 + 2 b t + c = 0, or inf."""
+def _roots(a, b, c):
+    """Both roots of a t^2 + 2 b t + c = 0 (a >= 0) and whether they are real."""
     det = b * b - a * c
     sq = jnp.sqrt(jnp.maximum(det, 0.0))
     inv_a = 1.0 / jnp.where(jnp.abs(a) < 1e-12, 1e-12, a)  # one division for both roots
-    t0, t1 = (-b - sq) * inv_a, (-b + sq) * inv_a
-    ok = det >= 1e-12
+    return (-b - sq) * inv_a, (-b + sq) * inv_a, det >= 1e-12
+
+
+def _quad(a, b, c):
+    """The two roots of a t^2 + 2 b t + c = 0, each inf where negative or not real."""
+    t0, t1, ok = _roots(a, b, c)
     t0 = jnp.where(ok & (t0 >= 0), t0, _INF)
     t1 = jnp.where(ok & (t1 >= 0), t1, _INF)
     return t0, t1
@@ -45,8 +49,12 @@ def _first(t0, t1):
     return jnp.where(jnp.isinf(t0), t1, t0)
 
 
+def _safe_inv(b):
+    return 1.0 / jnp.where(jnp.abs(b) < 1e-12, jnp.where(b < 0, -1e-12, 1e-12), b)
+
+
 def _safe_div(a, b):
-    return a / jnp.where(jnp.abs(b) < 1e-12, jnp.where(b < 0, -1e-12, 1e-12), b)
+    return a * _safe_inv(b)
 
 
 # Each intersector takes (size[3], local origin p[3], local unit direction v[3]) -> t.
@@ -68,16 +76,14 @@ def _ray_capsule(s, p, v):
     origin). One sphere test instead of two (the capsules are most of the hand). Camera
     origins are outside every visible geom (true of the scene's cameras)."""
     r, h = s[0], s[1]
-    a, b, c = v[:2] @ v[:2], v[:2] @ p[:2], p[:2] @ p[:2] - r * r
-    t0, t1 = _quad(a, b, c)
-    side = _first(t0, t1)
+    c = p[:2] @ p[:2] - r * r
+    entry, leave, crosses = _roots(v[:2] @ v[:2], v[:2] @ p[:2], c)
+    side = _first(jnp.where(crosses & (entry >= 0), entry, _INF),
+                  jnp.where(crosses & (leave >= 0), leave, _INF))
     side = jnp.where(jnp.abs(p[2] + side * v[2]) <= h, side, _INF)
-    det = b * b - a * c
-    crosses = det >= 1e-12
     inside = c <= 0.0
-    entry = (-b - jnp.sqrt(jnp.maximum(det, 0.0))) / jnp.where(a < 1e-12, 1e-12, a)
-    sign = jnp.where(inside, jnp.sign(p[2]), jnp.sign(p[2] + jnp.where(crosses, entry, 0.0)
-                                                       * v[2]))
+    sign = jnp.where(inside, jnp.sign(p[2]),
+                     jnp.sign(p[2] + jnp.where(crosses, entry, 0.0) * v[2]))
     cp = p - jnp.stack([0.0 * h, 0.0 * h, sign * h])
     tc = _first(*_quad(v @ v, v @ cp, cp @ cp - r * r))
     on_cap = (inside | crosses) & (sign * (p[2] + tc * v[2]) >= h) & (tc < side)
@@ -90,7 +96,8 @@ def _ray_ellipsoid(s, p, v):
 
 
 def _ray_box(s, p, v):
-    t = jnp.concatenate([_safe_div(s - p, v), -_safe_div(s + p, v)])
+    inv = _safe_inv(v)  # three divisions for the six faces
+    t = jnp.concatenate([(s - p) * inv, -(s + p) * inv])
     face_axes = np.array([(1, 2), (0, 2), (0, 1)] * 2)
     q0 = p[face_axes[:, 0]] + t * v[face_axes[:, 0]]
     q1 = p[face_axes[:, 1]] + t * v[face_axes[:, 1]]
@@ -103,8 +110,9 @@ def _ray_cylinder(s, p, v):
     r, h = s[0], s[1]
     t = _first(*_quad(v[:2] @ v[:2], v[:2] @ p[:2], p[:2] @ p[:2] - r * r))
     t = jnp.where(jnp.abs(p[2] + t * v[2]) <= h, t, _INF)
+    inv_z = _safe_inv(v[2])
     for sign in (1.0, -1.0):
-        tc = _safe_div(sign * h - p[2], v[2])
+        tc = (sign * h - p[2]) * inv_z
         q = p[:2] + tc * v[:2]
         ok = (tc >= 0) & (q @ q <= r * r) & (tc < t)
         t = jnp.where(ok, tc, t)
