@@ -84,7 +84,7 @@ def _ray_capsule(s, p, v):
     inside = c <= 0.0
     sign = jnp.where(inside, jnp.sign(p[2]),
                      jnp.sign(p[2] + jnp.where(crosses, entry, 0.0) * v[2]))
-    cp = p - jnp.stack([0.0 * h, 0.0 * h, sign * h])
+    cp = p - jnp.array([0.0, 0.0, 1.0]) * (sign * h)  # centre of that cap's sphere
     tc = _first(*_quad(v @ v, v @ cp, cp @ cp - r * r))
     on_cap = (inside | crosses) & (sign * (p[2] + tc * v[2]) >= h) & (tc < side)
     return jnp.where(on_cap, tc, side)
