@@ -29,20 +29,34 @@ _INF = jnp.inf
 _T = mujoco.mjtGeom
 
 
-def _roots(a, b, c):
-    """Both roots of a t^2 + 2 b t + c = 0 (a >= 0) and whether they are real."""
-    det = b * b - a * c
+def _roots(a, b, det):
+    """Both roots of a t^2 + 2 b t + c = 0 (a >= 0) given det = b^2 - a c, and whether
+    they are real."""
     sq = jnp.sqrt(jnp.maximum(det, 0.0))
     inv_a = 1.0 / jnp.where(jnp.abs(a) < 1e-12, 1e-12, a)  # one division for both roots
     return (-b - sq) * inv_a, (-b + sq) * inv_a, det >= 1e-12
 
 
-def _quad(a, b, c):
-    """The two roots of a t^2 + 2 b t + c = 0, each inf where negative or not real."""
-    t0, t1, ok = _roots(a, b, c)
-    t0 = jnp.where(ok & (t0 >= 0), t0, _INF)
-    t1 = jnp.where(ok & (t1 >= 0), t1, _INF)
-    return t0, t1
+def _masked(t0, t1, ok):
+    """Each root as is where real and >= 0, else inf."""
+    return jnp.where(ok & (t0 >= 0), t0, _INF), jnp.where(ok & (t1 >= 0), t1, _INF)
+
+
+def _sphere_roots(p, v, r):
+    """Ray p + t v against the sphere |x| = r. The discriminant is formed as
+    a r^2 - |v x p|^2 (Lagrange's identity), not b^2 - a c: the latter cancels two numbers
+    of size |p|^2 ~ 0.2 m^2 in float32, which decides grazing pixels by rounding."""
+    cr = jnp.cross(v, p)
+    a = v @ v
+    return _masked(*_roots(a, v @ p, a * r * r - cr @ cr))
+
+
+def _circle_roots(p, v, r):
+    """As `_sphere_roots` for the infinite cylinder x^2 + y^2 = r^2 (2-D cross product);
+    -> (entry, exit, real) unmasked, for the capsule's cap choice."""
+    a = v[:2] @ v[:2]
+    cr = v[0] * p[1] - v[1] * p[0]
+    return _roots(a, v[:2] @ p[:2], a * r * r - cr * cr)
 
 
 def _first(t0, t1):
@@ -66,7 +80,7 @@ def _ray_plane(s, p, v):
 
 
 def _ray_sphere(s, p, v):
-    return _first(*_quad(v @ v, v @ p, p @ p - s[0] ** 2))
+    return _first(*_sphere_roots(p, v, s[0]))
 
 
 def _ray_capsule(s, p, v):
@@ -76,23 +90,21 @@ def _ray_capsule(s, p, v):
     origin). One sphere test instead of two (the capsules are most of the hand). Camera
     origins are outside every visible geom (true of the scene's cameras)."""
     r, h = s[0], s[1]
-    c = p[:2] @ p[:2] - r * r
-    entry, leave, crosses = _roots(v[:2] @ v[:2], v[:2] @ p[:2], c)
-    side = _first(jnp.where(crosses & (entry >= 0), entry, _INF),
-                  jnp.where(crosses & (leave >= 0), leave, _INF))
+    entry, leave, crosses = _circle_roots(p, v, r)
+    side = _first(*_masked(entry, leave, crosses))
     side = jnp.where(jnp.abs(p[2] + side * v[2]) <= h, side, _INF)
-    inside = c <= 0.0
+    inside = p[:2] @ p[:2] <= r * r
     sign = jnp.where(inside, jnp.sign(p[2]),
                      jnp.sign(p[2] + jnp.where(crosses, entry, 0.0) * v[2]))
     cp = p - jnp.array([0.0, 0.0, 1.0]) * (sign * h)  # centre of that cap's sphere
-    tc = _first(*_quad(v @ v, v @ cp, cp @ cp - r * r))
+    tc = _first(*_sphere_roots(cp, v, r))
     on_cap = (inside | crosses) & (sign * (p[2] + tc * v[2]) >= h) & (tc < side)
     return jnp.where(on_cap, tc, side)
 
 
 def _ray_ellipsoid(s, p, v):
-    inv = 1.0 / jnp.square(s)
-    return _first(*_quad((inv * v) @ v, (inv * v) @ p, (inv * p) @ p - 1.0))
+    inv = 1.0 / s  # scaled to the unit sphere (t is unchanged by the scaling)
+    return _first(*_sphere_roots(inv * p, inv * v, 1.0))
 
 
 def _ray_box(s, p, v):
@@ -108,7 +120,7 @@ def _ray_box(s, p, v):
 
 def _ray_cylinder(s, p, v):
     r, h = s[0], s[1]
-    t = _first(*_quad(v[:2] @ v[:2], v[:2] @ p[:2], p[:2] @ p[:2] - r * r))
+    t = _first(*_masked(*_circle_roots(p, v, r)))
     t = jnp.where(jnp.abs(p[2] + t * v[2]) <= h, t, _INF)
     inv_z = _safe_inv(v[2])
     for sign in (1.0, -1.0):

@@ -148,6 +148,8 @@ def test_capsule_single_cap_matches_every_root_reference():
     far_cap = cap & (np.sign(z) != np.sign(p[:, 2])) & (np.abs(p[:, 2]) > h)
     assert hit_w.sum() > n // 5 and cap.sum() > n // 20 and far_cap.sum() >= 10, (
         hit_w.sum(), cap.sum(), far_cap.sum())
-    assert (hit_w != hit_g).mean() < 2e-3  # grazing rays may round either way in float32
+    # float32 decides only rays within rounding of tangent (the discriminant avoids
+    # cancellation): the hit sets agree and the distances to well under a micrometre
+    assert (hit_w != hit_g).mean() < 1e-3
     both = hit_w & hit_g
-    np.testing.assert_allclose(got[both], want[both], atol=1e-4)  # the depth tolerance
+    np.testing.assert_allclose(got[both], want[both], atol=2e-6)
