@@ -98,3 +98,22 @@ def test_sweep_directory_rows_keep_their_run_names(tmp_path):
     (d / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     agg = curves.aggregate(curves.load(d))
     assert dict(zip(agg["run"], agg["mean"])) == {"pose_b_reboot": 0.5, "pose_b_scratch": 0.1}
+
+
+def test_learning_curves_notebook_runs_headless(tmp_path, monkeypatch):
+    """Every code cell of analysis/notebooks/learning_curves.ipynb, in order, in one
+    namespace (what a kernel would do), on synthetic run directories."""
+    import pathlib
+    nb_path = (pathlib.Path(__file__).resolve().parent.parent / "analysis" / "notebooks"
+               / "learning_curves.ipynb")
+    a = _run_dir(tmp_path, "pose_a", {"scratch": [[0.0, 0.2, 0.6]] * 4}, task="valve_pose_a")
+    b = _run_dir(tmp_path, "pose_b", {"prior": [[0.3, 0.6, 0.9]] * 4})
+    fig = tmp_path / "nb.png"
+    monkeypatch.setenv("REBOOT_RUNS", f"{a}:{b}")
+    monkeypatch.setenv("REBOOT_FIG", str(fig))
+    ns = {}
+    for cell in json.loads(nb_path.read_text())["cells"]:
+        if cell["cell_type"] == "code":
+            exec(compile("".join(cell["source"]), str(nb_path), "exec"), ns)
+    assert ns["reach"] == {("pose_a", "scratch"): 3000.0, ("pose_b", "prior"): 2000.0}
+    assert fig.read_bytes()[:4] == b"\x89PNG"
