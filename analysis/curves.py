@@ -87,7 +87,8 @@ def aggregate(df, y: str = "success", x: str = "env_step", smooth: float = 0.0,
     if x not in X_AXES:
         raise ValueError(f"x={x!r}: allowed {X_AXES}")
     if y not in df:
-        raise ValueError(f"y={y!r}: allowed {sorted(c for c in df.columns if df[c].dtype.kind in 'fi')}")
+        numeric = sorted(c for c in df.columns if df[c].dtype.kind in "fi")
+        raise ValueError(f"y={y!r}: allowed {numeric}")
     out = []
     for (run, arm), g in df.groupby(["run", "arm"], sort=False):
         g = g.copy()

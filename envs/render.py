@@ -67,13 +67,9 @@ def _safe_inv(b):
     return 1.0 / jnp.where(jnp.abs(b) < 1e-12, jnp.where(b < 0, -1e-12, 1e-12), b)
 
 
-def _safe_div(a, b):
-    return a * _safe_inv(b)
-
-
 # Each intersector takes (size[3], local origin p[3], local unit direction v[3]) -> t.
 def _ray_plane(s, p, v):
-    t = -_safe_div(p[2], v[2])
+    t = -p[2] * _safe_inv(v[2])
     q = p[:2] + t * v[:2]
     ok = (v[2] <= -1e-12) & (t >= 0) & jnp.all((s[:2] <= 0) | (jnp.abs(q) <= s[:2]))
     return jnp.where(ok, t, _INF)

@@ -173,7 +173,7 @@ def expert(objects=("valve", "tpipe", "football"), starts: int = 100, out_dir=DE
     return rec.save(complete=True)
 
 
-def resets(objects=("valve", "tpipe", "football"), starts: int = 100, pixels: bool = False,
+def resets(objects=scene.OBJECTS, starts: int = 100, pixels: bool = False,
            image_size: int = 64, bc_steps: int = 10_000, out_dir=DEFAULT_OUT, log=print,
            **overrides) -> pathlib.Path:
     """Demos from the scripted expert in the paper's counts (160 valve, 30 each further
@@ -187,10 +187,9 @@ def resets(objects=("valve", "tpipe", "football"), starts: int = 100, pixels: bo
     for name, v in (("bc_steps", bc_steps), ("starts", starts)):
         if not (isinstance(v, int) and v >= 1):  # checked before minutes of demo collection
             raise ValueError(f"{name}={v!r}: allowed an int >= 1")
-    unknown = sorted(set(objects) - {"valve", "tpipe", "football"})
-    if unknown or not objects:
-        raise ValueError(f"objects={list(objects)!r}: allowed a non-empty subset of valve, "
-                         "tpipe, football")
+    if not objects or set(objects) - set(scene.OBJECTS):
+        raise ValueError(f"objects={list(objects)!r}: allowed a non-empty subset of "
+                         f"{', '.join(scene.OBJECTS)}")
     cfg = BCConfig(steps=bc_steps)
     rec = _Record(out_dir, "resets", benchmark="resets", pixels=pixels,
                   image_size=image_size if pixels else None, bc_steps=bc_steps,

@@ -140,7 +140,8 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--set", nargs="*", metavar="SECTION.KEY=VALUE", default=[],
                     help="overrides for every run")
 
-    pl = sub.add_parser("plot", help="learning curves of run directories -> PNG (+ time to a target)")
+    pl = sub.add_parser("plot", help="learning curves of run directories -> PNG "
+                                     "(+ time to a target)")
     pl.add_argument("runs", type=pathlib.Path, nargs="+", help="RUN_DIRs")
     pl.add_argument("--out", type=pathlib.Path, required=True, help="PNG file")
     pl.add_argument("--y", default="success", help="results column (success, return, ...)")

@@ -47,9 +47,11 @@ def test_aggregate_per_arm_and_time_to_target(tmp_path):
     np.testing.assert_allclose(prior["mean"], [0.3, 0.6, 0.9])
     np.testing.assert_allclose(prior["env_step"], [1000, 2000, 3000])
     assert (prior["seeds"] == 2).all() and prior["iqm"].isna().all()
-    assert (agg["ci_lo"] <= agg["mean"] + 1e-12).all() and (agg["mean"] <= agg["ci_hi"] + 1e-12).all()
+    assert (agg["ci_lo"] <= agg["mean"] + 1e-12).all()
+    assert (agg["mean"] <= agg["ci_hi"] + 1e-12).all()
     # both seeds equal at eval 1 of the prior arm: the bootstrap interval is that point
-    assert prior["ci_lo"].iloc[1] == pytest.approx(0.6) and prior["ci_hi"].iloc[1] == pytest.approx(0.6)
+    assert prior["ci_lo"].iloc[1] == pytest.approx(0.6)
+    assert prior["ci_hi"].iloc[1] == pytest.approx(0.6)
     hit = curves.time_to(agg, 0.5)
     assert hit == {("pose_b", "prior"): 2000.0, ("pose_b", "scratch"): 3000.0}
     assert curves.time_to(agg, 0.95) == {("pose_b", "prior"): None, ("pose_b", "scratch"): None}
