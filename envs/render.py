@@ -29,6 +29,29 @@ _INF = jnp.inf
 _T = mujoco.mjtGeom
 
 
+def _dot(a, b):
+    """a . b over the last axis as multiply-adds: `@` on these 3-vectors becomes a batched
+    `dot` under vmap, which XLA will not fuse with the arithmetic around it, so every
+    (env, ray, geom) intermediate would round-trip through memory."""
+    return sum(a[..., i] * b[..., i] for i in range(a.shape[-1]))
+
+
+def _cross(a, b):
+    return jnp.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                      a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                      a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], -1)
+
+
+def _rot_t(rot, x):
+    """R^T x for rotations (..., 3, 3) and vectors (..., 3), as multiply-adds."""
+    return jnp.stack([_dot(rot[..., :, i], x) for i in range(3)], -1)
+
+
+def _rot(rot, x):
+    """R x, as `_rot_t`."""
+    return _dot(rot, x[..., None, :])
+
+
 def _roots(a, b, det):
     """Both roots of a t^2 + 2 b t + c = 0 (a >= 0) given det = b^2 - a c, and whether
     they are real."""
@@ -46,17 +69,17 @@ def _sphere_roots(p, v, r):
     """Ray p + t v against the sphere |x| = r. The discriminant is formed as
     a r^2 - |v x p|^2 (Lagrange's identity), not b^2 - a c: the latter cancels two numbers
     of size |p|^2 ~ 0.2 m^2 in float32, which decides grazing pixels by rounding."""
-    cr = jnp.cross(v, p)
-    a = v @ v
-    return _masked(*_roots(a, v @ p, a * r * r - cr @ cr))
+    cr = _cross(v, p)
+    a = _dot(v, v)
+    return _masked(*_roots(a, _dot(v, p), a * r * r - _dot(cr, cr)))
 
 
 def _circle_roots(p, v, r):
     """As `_sphere_roots` for the infinite cylinder x^2 + y^2 = r^2 (2-D cross product);
     -> (entry, exit, real) unmasked, for the capsule's cap choice."""
-    a = v[:2] @ v[:2]
+    a = _dot(v[:2], v[:2])
     cr = v[0] * p[1] - v[1] * p[0]
-    return _roots(a, v[:2] @ p[:2], a * r * r - cr * cr)
+    return _roots(a, _dot(v[:2], p[:2]), a * r * r - cr * cr)
 
 
 def _first(t0, t1):
@@ -89,7 +112,7 @@ def _ray_capsule(s, p, v):
     entry, leave, crosses = _circle_roots(p, v, r)
     side = _first(*_masked(entry, leave, crosses))
     side = jnp.where(jnp.abs(p[2] + side * v[2]) <= h, side, _INF)
-    inside = p[:2] @ p[:2] <= r * r
+    inside = _dot(p[:2], p[:2]) <= r * r
     sign = jnp.where(inside, jnp.sign(p[2]),
                      jnp.sign(p[2] + jnp.where(crosses, entry, 0.0) * v[2]))
     cp = p - jnp.array([0.0, 0.0, 1.0]) * (sign * h)  # centre of that cap's sphere
@@ -122,7 +145,7 @@ def _ray_cylinder(s, p, v):
     for sign in (1.0, -1.0):
         tc = (sign * h - p[2]) * inv_z
         q = p[:2] + tc * v[:2]
-        ok = (tc >= 0) & (q @ q <= r * r) & (tc < t)
+        ok = (tc >= 0) & (_dot(q, q) <= r * r) & (tc < t)
         t = jnp.where(ok, tc, t)
     return t
 
@@ -218,34 +241,36 @@ def render_camera(m: mjx.Model, d: mjx.Data, camera, height: int, width: int):
     rgba = jnp.where((matid >= 0)[:, None], m.mat_rgba[jnp.maximum(matid, 0)], m.geom_rgba)
     alive = rgba[:, 3] > 0
 
-    dists, ids = [], []
+    # Nearest hit per geom type, reduced over that type's geoms inside one fusion (no
+    # (ray, geom) array is kept), then over the few types.
+    best_t, best_id = [], []
     for t, idx in groups:
         rot = d.geom_xmat[idx]  # (G, 3, 3)
-        p_loc = jnp.einsum("gji,gj->gi", rot, origin - d.geom_xpos[idx])  # R^T (o - x)
-        v_loc = jnp.einsum("gji,rj->rgi", rot, rays)  # (R, G, 3)
+        p_loc = _rot_t(rot, origin - d.geom_xpos[idx])  # R^T (o - x), (G, 3)
+        v_loc = _rot_t(rot[None], rays[:, None])  # (R, G, 3)
         fn = jax.vmap(jax.vmap(_RAY[t], (0, 0, 0)), (None, None, 0))
-        dist = fn(m.geom_size[idx], p_loc, v_loc)  # (R, G)
-        dists.append(jnp.where(alive[idx][None], dist, _INF))
-        ids.append(idx)
-    dist_all = jnp.concatenate(dists, axis=1)
-    id_all = jnp.asarray(np.concatenate(ids))
-    k = jnp.argmin(dist_all, axis=1)
-    t_hit = jnp.take_along_axis(dist_all, k[:, None], 1)[:, 0]
+        dist = jnp.where(alive[idx][None], fn(m.geom_size[idx], p_loc, v_loc), _INF)
+        k = jnp.argmin(dist, axis=1)
+        best_t.append(jnp.min(dist, axis=1))
+        best_id.append(jnp.asarray(idx, jnp.int32)[k])
+    best_t, best_id = jnp.stack(best_t, 1), jnp.stack(best_id, 1)  # (R, types)
+    k = jnp.argmin(best_t, axis=1)
+    t_hit = jnp.min(best_t, axis=1)
     hit = jnp.isfinite(t_hit)
-    gid = jnp.where(hit, id_all[k], -1)
+    gid = jnp.where(hit, jnp.take_along_axis(best_id, k[:, None], 1)[:, 0], -1)
 
     g = jnp.maximum(gid, 0)
     t_safe = jnp.where(hit, t_hit, 0.0)
     point = origin + t_safe[:, None] * rays
     rot = d.geom_xmat[g]
-    q = jnp.einsum("rji,rj->ri", rot, point - d.geom_xpos[g])
+    q = _rot_t(rot, point - d.geom_xpos[g])
     gtype = jnp.asarray(np.asarray(m.geom_type, np.int32))[g]
     n_loc = jax.vmap(_local_normal)(gtype, m.geom_size[g], q)
-    normal = jnp.einsum("rij,rj->ri", rot, n_loc)
-    normal = jnp.where((jnp.sum(normal * rays, -1) > 0)[:, None], -normal, normal)
+    normal = _rot(rot, n_loc)
+    normal = jnp.where((_dot(normal, rays) > 0)[:, None], -normal, normal)
 
     # MuJoCo's default headlight (ambient 0.1, diffuse 0.4 along the view) plus model lights.
-    head = 0.1 + 0.4 * jnp.maximum(-jnp.sum(normal * rays, -1), 0.0)
+    head = 0.1 + 0.4 * jnp.maximum(-_dot(normal, rays), 0.0)
     light = jnp.sum(m.light_ambient, 0)
     to_light = -m.light_dir / jnp.linalg.norm(m.light_dir, axis=-1, keepdims=True)
     lambert = jnp.maximum(normal @ to_light.T, 0.0)  # (R, L)
