@@ -126,8 +126,8 @@ def _concat(parts):
 # worker of that same pool. Two such factorisations running at once (a step and an
 # auto-reset's forward pass) then hold both workers of a 2-core machine, and the process
 # hangs for good (gdb: both pool threads in BlockingCounter::Wait under lapack_spotrf_ffi).
-# With the scene's ~26 DoF that starts at ~35 envs, so CPU batches stay at 32. jaxlib
-# 0.11 (the GPU image) compiles that parallel path out.
+# With the scene's 26 DoF that starts at 35 envs, so CPU batches stay at 32. jaxlib
+# 0.11's open-source build (the GPU image) serialises those calls (per its source).
 CPU_MAX_BATCH = 32
 
 
