@@ -121,16 +121,6 @@ def _concat(parts):
     return jax.tree.map(lambda *xs: np.concatenate(xs, 0), *parts)
 
 
-# jaxlib 0.10's CPU LAPACK kernels split a batched Cholesky (MJX's solver, per env) over
-# XLA's intra-op thread pool once batch x n^3/3 >= 2e5 flop, and wait for the pieces on a
-# worker of that same pool. Two such factorisations running at once (a step and an
-# auto-reset's forward pass) then hold both workers of a 2-core machine, and the process
-# hangs for good (gdb: both pool threads in BlockingCounter::Wait under lapack_spotrf_ffi).
-# With the scene's 26 DoF that starts at 35 envs, so CPU batches stay at 32. jaxlib
-# 0.11's open-source build (the GPU image) serialises those calls (per its source).
-CPU_MAX_BATCH = 32
-
-
 def collect(objects: dict | None = None, pixels: bool = True, image_size: int = 64,
             seed: int = 0, noise: float = DEFAULT_NOISE, steps: int = expert.N_STEPS,
             batch: int | None = None, max_rounds: int | None = None, **overrides) -> dict:
@@ -138,7 +128,7 @@ def collect(objects: dict | None = None, pixels: bool = True, image_size: int = 
 
     Starts are over-provisioned (the expert lifts >= 80% of valve/T-pipe and >= 60% of
     football starts, so N / 0.6 + 4 starts usually suffice), run in rounds of at most
-    `batch` envs (default: all at once; on a CPU keep it <= `CPU_MAX_BATCH`), each with
+    `batch` envs (default: all at once; on a CPU keep it <= `envs.batching.CPU_MAX_BATCH`), each with
     its own seed;
     rounds continue until N successes, at most `max_rounds` (default: twice the rounds
     planned). Raises if still short."""

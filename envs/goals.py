@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from envs import render
+from envs import batching, render
 from envs.env import CAMERAS
 
 # Yaw that puts the task's body axis on its target (angle error 0) for an object lying flat.
@@ -70,7 +70,8 @@ def collect(task: str, num_images: int = 400, image_size: int = 64, seed: int = 
     if num_images < 1:
         raise ValueError(f"num_images={num_images}; allowed: >= 1")
     fn = _rollout(task, image_size)
-    images, angle, in_palm = fn(jax.random.split(jax.random.PRNGKey(seed), num_images))
+    keys = jax.random.split(jax.random.PRNGKey(seed), num_images)
+    images, angle, in_palm = batching.map_chunks(fn, keys, batching.max_batch(num_images))
     angle, in_palm = np.asarray(angle), np.asarray(in_palm) > 0.5
     out = {cam: np.asarray(images[cam]) for cam in CAMERAS}
     out.update(angle_error=angle, in_palm=in_palm,

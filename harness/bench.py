@@ -21,7 +21,7 @@ import jax
 import numpy as np
 
 import envs
-from envs import scene
+from envs import batching, scene
 from harness.rollout import make_random_rollout
 from harness.versions import environment
 
@@ -198,12 +198,12 @@ def resets(objects=scene.OBJECTS, starts: int = 100, pixels: bool = False,
     gpu = jax.default_backend() == "gpu"
     t0 = time.perf_counter()
     demos = demos_lib.collect(pixels=pixels, image_size=image_size, seed=0,
-                              batch=None if gpu else demos_lib.CPU_MAX_BATCH,
+                              batch=None if gpu else batching.CPU_MAX_BATCH,
                               **overrides)
     rec.save(demos={o: int(v["actions"].shape[0]) for o, v in demos["objects"].items()},
              demo_seconds=time.perf_counter() - t0)
     res = resets_lib.evaluate_resets(demos, cfg, starts=starts, seed=0, objects=list(objects),
-                                     chunk=starts if gpu else demos_lib.CPU_MAX_BATCH,
+                                     chunk=batching.max_batch(starts),
                                      log=log)
     for obj, r in res.items():
         rec.add({"object": obj, "starts": starts, **r})

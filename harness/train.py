@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 import yaml
 
+from envs import batching
 from harness import checkpoint, prior as prior_lib
 from harness.config import TrainConfig, from_dict
 from harness.loop import TASK_IDS, Carry, make_programs
@@ -110,7 +111,8 @@ def _resets(cfg: TrainConfig, out: pathlib.Path, log) -> dict:
         kw = pickup_overrides(cfg)
         log(f"collecting scripted pick-up demos {dict(cfg.reset.demos)} ...")
         demos = demos_lib.collect(dict(cfg.reset.demos), pixels=kw["pixels"],
-                                  image_size=kw["image_size"], seed=cfg.run.seed, batch=64)
+                                  image_size=kw["image_size"], seed=cfg.run.seed,
+                                  batch=batching.max_batch(64))
         tmp = out / "demos.tmp.npz"
         demos_lib.save(tmp, demos)
         tmp.replace(path)
@@ -242,6 +244,10 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     resets = _resets(cfg, out, log)
 
     n_seeds = r.seeds + r.scratch_seeds
+    if batching.max_batch(n_seeds * r.eval_episodes) < n_seeds * r.eval_episodes:
+        log(f"warning: {n_seeds} seeds x {r.eval_episodes} evaluation episodes vmap more "
+            f"than {batching.CPU_MAX_BATCH} envs on the CPU, where jaxlib 0.10 can hang "
+            "(envs/batching.py); lower run.seeds or run.eval_episodes if it stalls")
     seeds = jnp.arange(n_seeds) + r.seed
     keys = jax.vmap(jax.random.PRNGKey)(seeds)
     use_prior = jnp.arange(n_seeds) < r.seeds  # the last scratch_seeds never see the prior
