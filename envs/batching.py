@@ -25,8 +25,8 @@ def max_batch(n: int) -> int:
 
 def map_chunks(fn, keys, batch: int):
     """`fn(keys[i:i + batch])` over all rows, concatenated (pytree leaves on axis 0). The
-    last chunk is padded with the first keys so that one shape compiles; every row's
-    result is the one an unchunked call would give it."""
+    last chunk is padded with the first keys so that one shape compiles. For a row-wise
+    `fn` (a vmap over keys) every row gets the result an unchunked call would give it."""
     n = keys.shape[0]
     if n <= batch:
         return fn(keys)

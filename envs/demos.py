@@ -128,10 +128,9 @@ def collect(objects: dict | None = None, pixels: bool = True, image_size: int = 
 
     Starts are over-provisioned (the expert lifts >= 80% of valve/T-pipe and >= 60% of
     football starts, so N / 0.6 + 4 starts usually suffice), run in rounds of at most
-    `batch` envs (default: all at once; on a CPU keep it <= `envs.batching.CPU_MAX_BATCH`), each with
-    its own seed;
-    rounds continue until N successes, at most `max_rounds` (default: twice the rounds
-    planned). Raises if still short."""
+    `batch` envs (default: all at once; on a CPU at most `envs.batching.CPU_MAX_BATCH`),
+    each with its own seed; rounds continue until N successes, at most `max_rounds`
+    (default: twice the rounds planned). Raises if still short."""
     objects = dict(PAPER_COUNTS if objects is None else objects)
     unknown = sorted(set(objects) - set(scene.OBJECTS))
     if unknown:

@@ -241,8 +241,8 @@ def render_camera(m: mjx.Model, d: mjx.Data, camera, height: int, width: int):
     rgba = jnp.where((matid >= 0)[:, None], m.mat_rgba[jnp.maximum(matid, 0)], m.geom_rgba)
     alive = rgba[:, 3] > 0
 
-    # Nearest hit per geom type, reduced over that type's geoms inside one fusion (no
-    # (ray, geom) array is kept), then over the few types.
+    # Nearest hit per geom type (XLA can fuse each type's tests into its reduction), then
+    # over the few types; no (ray, all geoms) array is concatenated.
     best_t, best_id = [], []
     for t, idx in groups:
         rot = d.geom_xmat[idx]  # (G, 3, 3)
