@@ -49,7 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from envs import expert, scene
+from envs import batching, expert, scene
 from envs.expert_rollout import expert_policy
 
 FORMAT_VERSION = 2
@@ -128,7 +128,8 @@ def collect(objects: dict | None = None, pixels: bool = True, image_size: int = 
 
     Starts are over-provisioned (the expert lifts >= 80% of valve/T-pipe and >= 60% of
     football starts, so N / 0.6 + 4 starts usually suffice), run in rounds of at most
-    `batch` envs (default: all at once; on a CPU at most `envs.batching.CPU_MAX_BATCH`),
+    `batch` envs (default: all at once; on a CPU never more than
+    `envs.batching.CPU_MAX_BATCH`),
     each with its own seed; rounds continue until N successes, at most `max_rounds`
     (default: twice the rounds planned). Raises if still short."""
     objects = dict(PAPER_COUNTS if objects is None else objects)
@@ -142,7 +143,7 @@ def collect(objects: dict | None = None, pixels: bool = True, image_size: int = 
         if n < 1:
             raise ValueError(f"objects[{obj!r}]={n}; need >= 1 demos")
         want = int(math.ceil(n / 0.6)) + 4
-        size = want if batch is None else max(1, min(int(batch), want))
+        size = batching.max_batch(want if batch is None else max(1, min(int(batch), want)))
         rounds = max_rounds or 2 * int(math.ceil(want / size))
         run = _program(f"pickup_{obj}", size, steps, float(noise),
                        tuple(sorted(env_kw.items())))

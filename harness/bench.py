@@ -21,7 +21,7 @@ import jax
 import numpy as np
 
 import envs
-from envs import batching, scene
+from envs import scene
 from harness.rollout import make_random_rollout
 from harness.versions import environment
 
@@ -195,16 +195,12 @@ def resets(objects=scene.OBJECTS, starts: int = 100, pixels: bool = False,
                   image_size=image_size if pixels else None, bc_steps=bc_steps,
                   config=_env_record(envs.make(f"pickup_{objects[0]}", **overrides)),
                   overrides=overrides)
-    gpu = jax.default_backend() == "gpu"
     t0 = time.perf_counter()
-    demos = demos_lib.collect(pixels=pixels, image_size=image_size, seed=0,
-                              batch=None if gpu else batching.CPU_MAX_BATCH,
-                              **overrides)
+    demos = demos_lib.collect(pixels=pixels, image_size=image_size, seed=0, **overrides)
     rec.save(demos={o: int(v["actions"].shape[0]) for o, v in demos["objects"].items()},
              demo_seconds=time.perf_counter() - t0)
     res = resets_lib.evaluate_resets(demos, cfg, starts=starts, seed=0, objects=list(objects),
-                                     chunk=batching.max_batch(starts),
-                                     log=log)
+                                     chunk=starts, log=log)
     for obj, r in res.items():
         rec.add({"object": obj, "starts": starts, **r})
     return rec.save(complete=True)

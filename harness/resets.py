@@ -46,7 +46,7 @@ import numpy as np
 
 import envs
 from algos.bc import BC, BCConfig, make_bc, train
-from envs import demos as demos_lib
+from envs import batching, demos as demos_lib
 from envs.expert_rollout import expert_policy
 from envs.rewards import REST_SPEED
 
@@ -202,14 +202,8 @@ def reset_success(reset_fn, inhand_env, starts: int = 32, seed: int = 0, chunk: 
     in the palm. Runs `jit(vmap(reset_fn))` over chunks of starts."""
     run = jax.jit(jax.vmap(reset_fn))
     keys = jax.random.split(jax.random.PRNGKey(seed), starts)
-    flags = []
-    for i in range(0, starts, chunk):
-        ks = keys[i:i + chunk]
-        if ks.shape[0] < chunk and starts > chunk:  # one shape, one compile
-            ks = jnp.concatenate([ks, keys[: chunk - ks.shape[0]]])
-        ok = np.asarray(in_palm_at_rest(inhand_env, run(ks)))
-        flags.append(ok[: min(chunk, starts - i)])
-    flags = np.concatenate(flags)
+    state = batching.map_chunks(run, keys, batching.max_batch(chunk))
+    flags = np.asarray(in_palm_at_rest(inhand_env, state))
     return float(flags.mean()), flags
 
 
@@ -266,18 +260,14 @@ def evaluate_resets(demos: dict, config: BCConfig, starts: int = 64, seed: int =
         keys = jax.random.split(jax.random.PRNGKey(seed + 1), starts)
         res = {}
         for mode, w in modes.items():
-            ok, lifted = [], []
-            for i in range(0, starts, chunk):
-                ks = keys[i:i + chunk]
-                n = ks.shape[0]
-                if n < chunk and starts > chunk:  # one shape, one compile
-                    ks = jnp.concatenate([ks, keys[: chunk - n]])
-                state, traj = run(ks, multi.params, single.params, jnp.asarray(w))
-                ok.append(np.asarray(in_palm_at_rest(inhand, state))[:n])
-                lifted.append(np.asarray(traj[2])[:n, pickup_steps - 1] > 0.5)
-            res[mode] = float(np.concatenate(ok).mean())
+            def outcome(ks, w=jnp.asarray(w)):
+                state, traj = run(ks, multi.params, single.params, w)
+                return in_palm_at_rest(inhand, state), traj[2][:, pickup_steps - 1]
+
+            ok, lifted = batching.map_chunks(outcome, keys, batching.max_batch(chunk))
+            res[mode] = float(np.asarray(ok).mean())
             if mode == "expert":
-                res["pickup_expert"] = float(np.concatenate(lifted).mean())
+                res["pickup_expert"] = float((np.asarray(lifted) > 0.5).mean())
         log(f"{obj}: single-object BC final loss "
             f"{float(np.mean(s_metrics['bc_loss'][-100:])):.4f}; reset success {res}")
         out[obj] = res

@@ -111,8 +111,7 @@ def _resets(cfg: TrainConfig, out: pathlib.Path, log) -> dict:
         kw = pickup_overrides(cfg)
         log(f"collecting scripted pick-up demos {dict(cfg.reset.demos)} ...")
         demos = demos_lib.collect(dict(cfg.reset.demos), pixels=kw["pixels"],
-                                  image_size=kw["image_size"], seed=cfg.run.seed,
-                                  batch=batching.max_batch(64))
+                                  image_size=kw["image_size"], seed=cfg.run.seed, batch=64)
         tmp = out / "demos.tmp.npz"
         demos_lib.save(tmp, demos)
         tmp.replace(path)
