@@ -4,26 +4,43 @@ from __future__ import annotations
 
 import functools
 import os
+import shutil
 import tempfile
 
-# Tests run tiny batches, so compile time dominates: XLA's CPU backend at optimisation level 0
-# compiles an MJX step ~40% faster and runs it ~2.5x slower, a good trade here. Set before
-# jax initialises its backend; subprocesses inherit it.
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                           " --xla_backend_optimization_level=0").strip()
+# Tests run tiny batches, so compile time dominates. XLA's CPU backend at optimisation level 0
+# compiles an MJX step ~40% faster and runs it ~2.5x slower, a good trade here; its older
+# (non-MLIR) fusion emitters compile the pixel env's step in 7.8 s instead of 13.2 s (jaxlib
+# 0.10.2, 2 cores) and run it no slower. Set before jax initialises its backend;
+# subprocesses (xdist workers, the forced-kill resume test) inherit it.
+_FLAGS = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
+if _FLAGS not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _FLAGS).strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
 import envs  # noqa: E402
 
-# One persistent compilation cache for this session, shared with the subprocesses tests
-# start (the forced-kill resume test): they then load the programs instead of recompiling.
-_CACHE = tempfile.mkdtemp(prefix="reboot-jax-cache-")
+# One persistent compilation cache for the whole run: created by the first process that
+# loads this file (pytest itself, or xdist's controller) and handed through the environment
+# to the xdist workers and to the subprocesses tests start (the forced-kill resume test), so
+# a program compiled by one of them is loaded by the others. A size limit switches on jax's
+# file lock: no process reads an entry another is still writing. Removed at the end.
+_OWNER = "REBOOT_TEST_JAX_CACHE" not in os.environ
+if _OWNER:
+    os.environ["REBOOT_TEST_JAX_CACHE"] = tempfile.mkdtemp(prefix="reboot-jax-cache-")
+_CACHE = os.environ["REBOOT_TEST_JAX_CACHE"]
 for _name, _value in (("jax_compilation_cache_dir", _CACHE),
-                      ("jax_persistent_cache_min_compile_time_secs", 1.0)):
+                      ("jax_persistent_cache_min_compile_time_secs", 1.0),
+                      ("jax_compilation_cache_max_size", 8 << 30)):
     jax.config.update(_name, _value)
     os.environ[_name.upper()] = str(_value)
+
+
+def pytest_sessionfinish(session):
+    if _OWNER:
+        shutil.rmtree(_CACHE, ignore_errors=True)
+
 
 BATCH = 4  # one batch size everywhere, so every test reuses the same compiled step
 

@@ -178,6 +178,26 @@ def test_bc_reset_chooses_the_intended_policy(world):
     assert out.obs["state"].shape == (inhand.observation_size["state"][0],)
 
 
+def test_evaluate_resets_scores_the_same_starts(world, demos):
+    """Appendix F's table (what `reboot bench resets` reports): every mode's rate is a
+    fraction of the starts, and its expert column equals the expert outcome computed
+    directly on the same starts (seed -1 draws world's keys; the program is the world's,
+    so its compiled form comes from the persistent cache)."""
+    lines = []
+    table = resets.evaluate_resets(demos, CFG, starts=STARTS, seed=-1, chunk=STARTS,
+                                   pickup_steps=PICKUP, roll_steps=ROLL, log=lines.append)
+    assert list(table) == ["valve"]
+    row = table["valve"]
+    assert set(row) == {"bc", "bc_multi", "bc_single", "expert", "pickup_expert"}
+    for mode, rate in row.items():
+        assert rate * STARTS == pytest.approx(round(rate * STARTS)), (mode, rate)
+        assert 0.0 <= rate <= 1.0
+    inhand, (state, traj) = world["inhand"], world["expert"]
+    assert row["expert"] == float(np.asarray(resets.in_palm_at_rest(inhand, state)).mean())
+    assert row["pickup_expert"] == float((np.asarray(traj[2])[:, PICKUP - 1] > 0.5).mean())
+    assert len(lines) == 2 and "multi-object BC" in lines[0] and lines[1].startswith("valve")
+
+
 def test_choose_policy_frequencies():
     keys = jax.random.split(jax.random.PRNGKey(5), 20_000)
     pick = lambda w: np.asarray(jax.vmap(lambda k: resets.choose_policy(k, w))(keys))
