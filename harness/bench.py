@@ -21,7 +21,7 @@ import jax
 import numpy as np
 
 import envs
-from envs import scene
+from envs import batching, scene
 from harness.rollout import make_random_rollout
 from harness.versions import environment
 
@@ -136,25 +136,33 @@ def render_bench(task: str = "valve_pose_a", sizes=(1024, 4096), image_sizes=(64
 
 def stability(tasks=("valve_pose_a",), num_envs: int = 256, steps: int = 10_000,
               chunk: int = 1000, out_dir=DEFAULT_OUT, log=print, **overrides) -> pathlib.Path:
+    """NaN resets and ended episodes over `steps` random-action control steps of `num_envs`
+    envs, per task. The envs are independent, so where one program may not vmap them all
+    (the CPU, envs/batching.py) they run as equal groups with their own keys, one group's
+    program after another: the same count of env trajectories, each `steps` long."""
+    group = batching.max_batch(num_envs)
+    groups = -(-num_envs // group)
     rec = _Record(out_dir, "stability", benchmark="stability",
                   config=_env_record(envs.make(tasks[0], **overrides)), overrides=overrides)
     for task in tasks:
         env = envs.make(task, **overrides)
-        fn = make_random_rollout(env, num_envs, chunk)
-        entry = {"task": task, "num_envs": num_envs, "ctrl_steps": 0, "nan_resets": 0,
-                 "episodes_ended": 0, "obs_finite": True, "seconds": 0.0}
+        fn = make_random_rollout(env, group, chunk)
+        entry = {"task": task, "num_envs": group * groups, "envs_per_program": group,
+                 "ctrl_steps": 0, "nan_resets": 0, "episodes_ended": 0, "obs_finite": True,
+                 "seconds": 0.0}
         rec.record["entries"].append(entry)  # updated after every chunk of `chunk` steps
         t0 = time.perf_counter()
         for i in range(max(1, steps // chunk)):
-            out = jax.block_until_ready(fn(jax.random.PRNGKey(i)))
+            for g in range(groups):
+                out = jax.block_until_ready(fn(jax.random.fold_in(jax.random.PRNGKey(i), g)))
+                entry["nan_resets"] += int(out["nan_resets"])
+                entry["episodes_ended"] += int(out["episodes_ended"])
+                entry["obs_finite"] &= bool(out["obs_finite"])
             entry["ctrl_steps"] += chunk
-            entry["nan_resets"] += int(out["nan_resets"])
-            entry["episodes_ended"] += int(out["episodes_ended"])
-            entry["obs_finite"] &= bool(out["obs_finite"])
             entry["seconds"] = time.perf_counter() - t0
             rec.save()
-        log(f"stability {task}: {num_envs} envs x {entry['ctrl_steps']} steps, nan resets "
-            f"{entry['nan_resets']}, episodes ended {entry['episodes_ended']}")
+        log(f"stability {task}: {entry['num_envs']} envs x {entry['ctrl_steps']} steps, nan "
+            f"resets {entry['nan_resets']}, episodes ended {entry['episodes_ended']}")
     return rec.save(complete=True)
 
 

@@ -77,7 +77,8 @@ def _parser() -> argparse.ArgumentParser:
                    "per run, 30000)")
     b.add_argument("--image-sizes", type=int, nargs="+", default=[64, 128],
                    help="render: square image sizes")
-    b.add_argument("--envs", type=int, default=256, help="stability: batch size")
+    b.add_argument("--envs", type=int, default=256,
+                   help="stability: envs (on the CPU, run in groups of 32 one after another)")
     b.add_argument("--starts", type=int, default=100, help="expert, resets: starts per object")
     b.add_argument("--pixels", action="store_true",
                    help="resets: BC from both cameras (first --image-sizes value) + proprio")
