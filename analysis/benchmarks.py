@@ -39,7 +39,8 @@ def _rows(record: dict) -> list[list[str]]:
                          f"{e['ctrl_steps_per_s']:,.0f} ctrl steps/s", settings, where,
                          record["_file"]])
         elif kind == "render":
-            rows.append([f"physics + 2 cameras `{record['task']}`",
+            warp = " (Warp renderer)" if record.get("renderer") == "warp" else ""
+            rows.append([f"physics + 2 cameras `{record['task']}`{warp}",
                          f"{e['num_envs']:,} envs, {e['image_size']}x{e['image_size']}",
                          f"{e['env_steps_per_s']:,.0f} env steps/s", settings, where,
                          record["_file"]])

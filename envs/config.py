@@ -8,6 +8,9 @@ from typing import Any
 from envs.scene import MAX_CONTACTS
 
 
+RENDERERS = ("jax", "warp")
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """Everything static about one env. Changing a field means a new jit compile."""
@@ -30,6 +33,10 @@ class EnvConfig:
     reward_scales: tuple[tuple[str, float], ...] = ()  # overrides of the task's scales
     pixels: bool = False  # add obs["overhead"] and obs["palm"] (uint8 HxWx3); off = free
     image_size: int = 64  # square camera images, 32..256 pixels a side
+    # "jax": the pure-JAX ray caster (default, any backend, vmappable over any batch);
+    # "warp": MJX's Warp renderer (optional warp-lang; vmap over exactly render_batch envs)
+    renderer: str = "jax"
+    render_batch: int = 0  # envs the Warp render context is sized for (renderer="warp")
 
     @property
     def substeps(self) -> int:
@@ -56,6 +63,10 @@ class EnvConfig:
         need(isinstance(self.pixels, bool), "pixels", "True or False")
         need(isinstance(self.image_size, int) and 32 <= self.image_size <= 256, "image_size",
              "an integer 32..256")
+        need(self.renderer in RENDERERS, "renderer", ", ".join(RENDERERS))
+        need(isinstance(self.render_batch, int) and self.render_batch >= 0 and (
+            self.render_batch >= 1 or self.renderer != "warp" or not self.pixels),
+             "render_batch", "an int >= 1 with renderer='warp' (the number of vmapped envs)")
         return self
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from envs import render, rewards, scene
+from envs import render, render_warp, rewards, scene
 from envs.config import EnvConfig
 from envs.tasks import Task
 
@@ -79,6 +79,10 @@ class HandEnv(Env):
         self._neutral = np.array(list(scene.NEUTRAL_FINGERS) * 3 + list(scene.NEUTRAL_THUMB))
         self._open = np.array(list(PICKUP_START_FINGERS) * 4)
         self._scales = rewards.scales(task, config.reward_scales)
+        self._warp = None
+        if config.pixels and config.renderer == "warp":
+            s = config.image_size
+            self._warp = render_warp.make_warp_cameras(m, config.render_batch, s, s, CAMERAS)
         self._obs_size = len(self._finger_q) + 5 + task.action_size + (
             10 if config.privileged else 0)
 
@@ -272,7 +276,9 @@ class HandEnv(Env):
             parts += [data.xipos[self._obj_body] - palm_c, data.xquat[self._obj_body],
                       data.qvel[self._obj_v:self._obj_v + 3]]
         obs = {"state": jnp.concatenate(parts).astype(jnp.float32)}
-        if self.config.pixels:
+        if self.config.pixels and self._warp is not None:
+            obs.update({cam: out[0] for cam, out in self._warp(data).items()})
+        elif self.config.pixels:
             s = self.config.image_size
             for cam in CAMERAS:
                 obs[cam] = render.render_camera(self._mjx_model, data, cam, s, s)[0]

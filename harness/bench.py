@@ -101,18 +101,31 @@ def physics(task: str = "valve_pose_a", sizes=(1024, 4096, 16384), steps: int = 
     return rec.save(complete=True)
 
 
+def check_render_overrides(overrides: dict) -> None:
+    for k in ("renderer", "render_batch", "pixels", "image_size"):
+        if k in overrides:
+            raise ValueError(f"--set {k}: chosen by the render benchmark itself (--renderer, "
+                             "--sizes, --image-sizes); allowed: the physics overrides")
+
+
 def render_bench(task: str = "valve_pose_a", sizes=(1024, 4096), image_sizes=(64, 128),
-                 steps: int = 50, out_dir=DEFAULT_OUT, log=print, **overrides) -> pathlib.Path:
+                 steps: int = 50, renderer: str = "jax", out_dir=DEFAULT_OUT, log=print,
+                 **overrides) -> pathlib.Path:
     """Env steps/s with physics and both cameras rendered every control step, plus the
-    cameras alone (same states, no physics) so the split is on record."""
+    cameras alone (same states, no physics) so the split is on record. `renderer="warp"`
+    times MJX's Warp renderer (optional warp-lang) instead of the pure-JAX one."""
     from envs import render
     from envs.env import CAMERAS
 
-    rec = _Record(out_dir, f"render-{task}", benchmark="render", task=task,
+    check_render_overrides(overrides)
+    envs.make_config(renderer=renderer, **overrides)  # bad values fail before any work
+    rec = _Record(out_dir, f"render-{task}" + ("-warp" if renderer == "warp" else ""),
+                  benchmark="render", task=task, renderer=renderer,
                   config=_env_record(envs.make(task, **overrides)), overrides=overrides)
     for image_size in image_sizes:
-        env = envs.make(task, pixels=True, image_size=int(image_size), **overrides)
         for n in sizes:
+            kw = {"renderer": "warp", "render_batch": int(n)} if renderer == "warp" else {}
+            env = envs.make(task, pixels=True, image_size=int(image_size), **kw, **overrides)
             fn = make_random_rollout(env, int(n), int(steps))
             _, secs = _timed(fn, jax.random.PRNGKey(0))
             rate = n * steps / secs
@@ -122,6 +135,8 @@ def render_bench(task: str = "valve_pose_a", sizes=(1024, 4096), image_sizes=(64
             @jax.jit
             def cameras(d):
                 def one(di):
+                    if renderer == "warp":
+                        return [im[0] for im in env._warp(di).values()]
                     return [render.render_camera(m, di, c, s, s)[0] for c in CAMERAS]
                 return jax.vmap(one)(d)
 
@@ -129,7 +144,7 @@ def render_bench(task: str = "valve_pose_a", sizes=(1024, 4096), image_sizes=(64
             rec.add({"num_envs": int(n), "image_size": int(image_size), "cameras": 2,
                      "ctrl_steps": int(steps), "seconds": secs, "env_steps_per_s": rate,
                      "cameras_only_frames_per_s": n / cam_secs})
-            log(f"render {task} envs={n} {image_size}x{image_size} x2 cameras: "
+            log(f"render {task} ({renderer}) envs={n} {image_size}x{image_size} x2 cameras: "
                 f"{rate:,.0f} env steps/s (cameras alone {n / cam_secs:,.0f}/s)")
     return rec.save(complete=True)
 

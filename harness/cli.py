@@ -77,6 +77,8 @@ def _parser() -> argparse.ArgumentParser:
                    "per run, 30000)")
     b.add_argument("--image-sizes", type=int, nargs="+", default=[64, 128],
                    help="render: square image sizes")
+    b.add_argument("--renderer", choices=["jax", "warp"], default="jax",
+                   help="render: the pure-JAX cameras or MJX's Warp renderer (needs warp-lang)")
     b.add_argument("--envs", type=int, default=256,
                    help="stability: envs (on the CPU, run in groups of 32 one after another)")
     b.add_argument("--starts", type=int, default=100, help="expert, resets: starts per object")
@@ -219,9 +221,10 @@ def main(argv: list[str] | None = None) -> int:
                 path = bench.physics(args.task, args.sizes or [1024, 4096, 16384],
                                      args.steps or 100, **kw)
             elif args.what == "render":
+                bench.check_render_overrides(kw)
                 path = bench.render_bench(args.task, args.sizes or [1024, 4096],
-                                          args.image_sizes,
-                                          args.steps or 50, **kw)
+                                          args.image_sizes, args.steps or 50,
+                                          args.renderer, **kw)
             elif args.what == "stability":
                 path = bench.stability(tuple(args.tasks or [args.task]), args.envs,
                                        args.steps or 10_000, **kw)

@@ -29,6 +29,15 @@ def test_bench_bad_override_is_one_clear_line(tmp_path, capsys):
     assert not list(tmp_path.iterdir())
 
 
+def test_bench_render_refuses_camera_overrides(tmp_path, capsys):
+    """The render benchmark sizes the cameras (and a Warp context) itself."""
+    assert cli.main(["bench", "render", "--sizes", "4", "--out", str(tmp_path), "--set",
+                     "renderer=warp"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--set renderer" in err and "allowed" in err
+    assert not list(tmp_path.iterdir())
+
+
 def test_unknown_task_is_rejected_by_argparse():
     with pytest.raises(SystemExit):
         cli.main(["bench", "physics", "--task", "nope"])
