@@ -120,6 +120,10 @@ class TrainConfig:
                   self.task, "an in-hand task unless run.reward='ground_truth' with the "
                   "env's own reset (reset.oracle=True)")
         envs.make_config(**dict(self.env))  # unknown keys / bad values raise here
+        # the loop vmaps seeds, evaluation episodes and reset programs at different sizes;
+        # a Warp render context holds one fixed batch
+        _need(dict(self.env).get("renderer", "jax") == "jax", "env", "renderer",
+              dict(self.env).get("renderer"), "'jax' in training runs")
 
     def to_dict(self) -> dict:
         return _plain(dataclasses.asdict(self))

@@ -9,6 +9,7 @@ import pytest
 
 import envs
 from envs import render_warp
+from harness import config as config_lib
 from tests.test_render import SIZE, _mj_ray_image
 
 B = 3
@@ -76,6 +77,8 @@ def test_warp_config_is_checked_before_anything_runs():
     with pytest.raises(ValueError, match="renderer='vulkan'; allowed: jax, warp"):
         envs.make("valve_pose_a", renderer="vulkan")
     envs.make_config(renderer="warp")  # no cameras, nothing to size: valid
+    with pytest.raises(ValueError, match="env.renderer='warp': allowed 'jax' in training"):
+        config_lib.build("smoke", "valve_pose_a", {"env.renderer": "warp"})
 
 
 @pytest.mark.skipif(render_warp.available(), reason="warp-lang is installed here")
