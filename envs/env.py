@@ -112,6 +112,12 @@ class HandEnv(Env):
         return self._mjx_model
 
     @property
+    def warp_cameras(self):
+        """renderer='warp': the Warp camera function (`render_warp.make_warp_cameras`) the
+        observations use; None otherwise."""
+        return self._warp
+
+    @property
     def dt(self) -> float:
         return self.config.ctrl_dt
 

@@ -136,7 +136,7 @@ def render_bench(task: str = "valve_pose_a", sizes=(1024, 4096), image_sizes=(64
             def cameras(d):
                 def one(di):
                     if renderer == "warp":
-                        return [im[0] for im in env._warp(di).values()]
+                        return [im[0] for im in env.warp_cameras(di).values()]
                     return [render.render_camera(m, di, c, s, s)[0] for c in CAMERAS]
                 return jax.vmap(one)(d)
 
