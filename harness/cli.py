@@ -153,6 +153,13 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--target", type=float, default=None,
                     help="print the first x where each curve's seed-mean reaches it")
 
+    vc = sub.add_parser("vice-check", help="a VICE run's classifiers vs the ground truth "
+                                           "(held-out goals, random states)")
+    vc.add_argument("run", type=pathlib.Path, help="RUN_DIR of a run with run.reward=vice")
+    vc.add_argument("--states", type=int, default=256, help="random in-hand states")
+    vc.add_argument("--goals", type=int, default=100, help="held-out goal images")
+    vc.add_argument("--seed", type=int, default=1)
+
     t = sub.add_parser("perf-table", help="print or write the README performance table")
     t.add_argument("--write", type=pathlib.Path, default=None)
     return p
@@ -205,6 +212,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.cmd == "plot":
         return _plot(args)
+    if args.cmd == "vice-check":
+        from analysis import reward_quality
+        try:
+            reward_quality.check_run(args.run, args.states, args.goals, args.seed)
+        except (ValueError, FileNotFoundError) as e:
+            print(f"reboot vice-check: {e}", file=sys.stderr)
+            return 2
+        return 0
     if args.cmd == "perf-table":
         from analysis import benchmarks
         if args.write:

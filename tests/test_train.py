@@ -33,6 +33,20 @@ def first_run(tmp_path_factory, smoke):
     return out, rows
 
 
+def test_vice_check_scores_each_seed_from_the_checkpoint(first_run):
+    """`reboot vice-check` on a finished run: one row per seed, written to the run dir."""
+    import json
+
+    from analysis import reward_quality
+    out, _ = first_run
+    report = reward_quality.check_run(out, states=4, goals=2, log=lambda s: None)
+    assert json.loads((out / "reward_quality.json").read_text()) == report
+    assert [r["seed"] for r in report["per_seed"]] == [0]
+    row = report["per_seed"][0]
+    assert 0.0 <= row["heldout_goal_accuracy"] <= 1.0 and 0.0 <= row["state_accuracy"] <= 1.0
+    assert report["heldout_goal_success_rate"] > 0.5  # the appendix-E procedure's images
+
+
 def _params(run_dir, cfg):
     c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
     like = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(cfg.run.seeds)))
