@@ -1,6 +1,7 @@
 """The REBOOT loop end to end on the smoke preset: RUN_DIR contents, results columns,
 resume after a forced kill (same final parameters and rows as an uninterrupted run), a
-prior-data run that reads the first run's buffer, fine-tuning, and the CLI's refusals."""
+prior-data run that reads the first run's buffer, fine-tuning, the CLI's refusals, and
+`reboot vice-check` on the finished run."""
 
 from __future__ import annotations
 
@@ -31,20 +32,6 @@ def first_run(tmp_path_factory, smoke):
     out = tmp_path_factory.mktemp("runs") / "pose_a"
     rows = train.train(smoke, out)
     return out, rows
-
-
-def test_vice_check_scores_each_seed_from_the_checkpoint(first_run):
-    """`reboot vice-check` on a finished run: one row per seed, written to the run dir."""
-    import json
-
-    from analysis import reward_quality
-    out, _ = first_run
-    report = reward_quality.check_run(out, states=4, goals=2, log=lambda s: None)
-    assert json.loads((out / "reward_quality.json").read_text()) == report
-    assert [r["seed"] for r in report["per_seed"]] == [0]
-    row = report["per_seed"][0]
-    assert 0.0 <= row["heldout_goal_accuracy"] <= 1.0 and 0.0 <= row["state_accuracy"] <= 1.0
-    assert report["heldout_goal_success_rate"] > 0.5  # the appendix-E procedure's images
 
 
 def _params(run_dir, cfg):
@@ -152,3 +139,18 @@ def test_prior_and_finetune_runs(first_run, smoke, tmp_path):
     assert int(np.asarray(start.agent.step)[0]) == 0
     ft = train.train(smoke, tmp_path / "ft", finetune_from=src)
     assert ft and (tmp_path / "ft" / "DONE").exists()
+
+
+def test_vice_check_scores_each_seed_from_the_checkpoint(first_run):
+    """`reboot vice-check` on a finished run: one row per seed, written to the run dir
+    (last in the file: it adds reward_quality.json to the shared run)."""
+    import json
+
+    from analysis import reward_quality
+    out, _ = first_run
+    report = reward_quality.check_run(out, states=4, goals=2, log=lambda s: None)
+    assert json.loads((out / "reward_quality.json").read_text()) == report
+    assert [r["seed"] for r in report["per_seed"]] == [0]
+    row = report["per_seed"][0]
+    assert 0.0 <= row["heldout_goal_accuracy"] <= 1.0 and 0.0 <= row["state_accuracy"] <= 1.0
+    assert report["heldout_goal_success_rate"] > 0.5  # the appendix-E procedure's images
