@@ -282,7 +282,7 @@ class HandEnv(Env):
             parts += [data.xipos[self._obj_body] - palm_c, data.xquat[self._obj_body],
                       data.qvel[self._obj_v:self._obj_v + 3]]
         obs = {"state": jnp.concatenate(parts).astype(jnp.float32)}
-        if self.config.pixels and self._warp is not None:
+        if self._warp is not None:  # set only with pixels and renderer="warp"
             obs.update({cam: out[0] for cam, out in self._warp(data).items()})
         elif self.config.pixels:
             s = self.config.image_size

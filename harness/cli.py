@@ -213,9 +213,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "plot":
         return _plot(args)
     if args.cmd == "vice-check":
-        from analysis import reward_quality
+        from harness import reward_check
         try:
-            reward_quality.check_run(args.run, args.states, args.goals, args.seed)
+            reward_check.check_run(args.run, args.states, args.goals, args.seed)
         except (ValueError, FileNotFoundError) as e:
             print(f"reboot vice-check: {e}", file=sys.stderr)
             return 2

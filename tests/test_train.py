@@ -146,9 +146,9 @@ def test_vice_check_scores_each_seed_from_the_checkpoint(first_run):
     (last in the file: it adds reward_quality.json to the shared run)."""
     import json
 
-    from analysis import reward_quality
+    from harness import reward_check
     out, _ = first_run
-    report = reward_quality.check_run(out, states=4, goals=2, log=lambda s: None)
+    report = reward_check.check_run(out, states=4, goals=2, log=lambda s: None)
     assert json.loads((out / "reward_quality.json").read_text()) == report
     assert [r["seed"] for r in report["per_seed"]] == [0]
     row = report["per_seed"][0]
