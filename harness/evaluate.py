@@ -11,35 +11,52 @@ import jax
 import jax.numpy as jnp
 
 
-def make_evaluate(env, agent, vice, reset_env, episodes: int, episode_length: int):
+def make_evaluate(env, agent, vice, reset_env, episodes: int, episode_length: int,
+                  seed_axis: str | None = None):
     """-> evaluate(carry, key, resets) -> {"success", "return"[, "vice_reward"]} over
     `episodes` fresh episodes run side by side, each started by the run's own reset (one
-    seed's agent; vmap the result over seeds)."""
+    seed's agent; vmap the result over seeds, with `axis_name=seed_axis` if given). Steps
+    stop once every episode (of every seed, with `seed_axis`) has ended."""
     L = episode_length
 
     def evaluate(carry, key, resets):
         keys = jax.random.split(key, episodes)
         state = jax.vmap(reset_env, in_axes=(0, None))(keys, resets)
+        zeros = jnp.zeros((episodes,), jnp.float32)
 
-        def step(c, _):
-            state, alive = c
+        def step(c):
+            t, state, alive, sums = c
             action = agent.act(carry.agent, state.obs, key, deterministic=True)
             nxt = jax.vmap(env.step)(state, action)
-            out = {"reward_gt": nxt.reward * alive, "success": nxt.metrics["success"] * alive}
+            on = alive.astype(jnp.float32)
+            sums = {**sums, "return": sums["return"] + nxt.reward * on,
+                    # success on the episode's step L-1 (0 if it ended before)
+                    "success": nxt.metrics["success"] * on}
             if vice is not None:
                 # the classifier's view of the same frames: its mean log p(goal | obs)
-                out["vice_reward"] = vice.reward(carry.vice, nxt.obs) * alive
-                out["alive"] = alive.astype(jnp.float32)
+                sums["vice_reward"] = sums["vice_reward"] + vice.reward(carry.vice, nxt.obs) * on
+                sums["alive"] = sums["alive"] + on
             last = (nxt.done > 0) | (nxt.info["t"] >= L)
             keep = lambda a, b: jnp.where(alive.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
-            return (jax.tree.map(keep, nxt, state), alive & ~last), out
+            return t + 1, jax.tree.map(keep, nxt, state), alive & ~last, sums
 
-        _, out = jax.lax.scan(step, (state, jnp.ones((episodes,), bool)), None, length=L)
-        res = {"success": jnp.mean(out["success"][-1]),
-               "return": jnp.mean(jnp.sum(out["reward_gt"], 0))}
+        def running(c):
+            alive = jnp.any(c[2]).astype(jnp.int32)
+            if seed_axis is not None:
+                alive = jax.lax.pmax(alive, seed_axis)
+            return (c[0] < L) & (alive > 0)
+
+        sums0 = {"return": zeros, "success": zeros}
         if vice is not None:
-            res["vice_reward"] = jnp.sum(out["vice_reward"]) / jnp.maximum(
-                jnp.sum(out["alive"]), 1.0)
+            sums0 = {**sums0, "vice_reward": zeros, "alive": zeros}
+        t, _, _, sums = jax.lax.while_loop(
+            running, step, (jnp.zeros((), jnp.int32), state, jnp.ones((episodes,), bool), sums0))
+        # the loop stops early only when every episode has ended: none reached step L-1
+        res = {"success": jnp.where(t >= L, jnp.mean(sums["success"]), 0.0),
+               "return": jnp.mean(sums["return"])}
+        if vice is not None:
+            res["vice_reward"] = jnp.sum(sums["vice_reward"]) / jnp.maximum(
+                jnp.sum(sums["alive"]), 1.0)
         return res
 
     return evaluate

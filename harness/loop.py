@@ -6,11 +6,16 @@ UTD update after every env step (50/50 prior/online batches, rewards from the cu
 classifier for online and same-object prior rows, the stored static reward for other-object
 prior rows), then one VICE step (goal images vs replay observations).
 
-Episodes end early when the object leaves the palm (the env's `done`); the rest of the
-fixed-length scan is padding: no env step is counted, nothing is stored and no update is
-applied (a `where` on the carry, since under `vmap` a `cond` would run both branches anyway).
+Episodes end early when the object leaves the palm (the env's `done`). The episode is a
+`while_loop` that runs until every seed's episode has ended (at most `episode_length` steps):
+a seed that is done idles (no env step counted, nothing stored, no update applied: a `where`
+on the carry, since under `vmap` a `cond` would run both branches anyway), and no step is
+paid once all are done. Early in training, when episodes last a third of their length, this
+is most of the compute. The loop's predicate is the max over the seed vmap (`seed_axis`, a
+collective), so it is unbatched: a batched predicate would make JAX select the whole carry,
+replay ring included, at every step.
 
-Programs (each `jit(vmap(...))` over seeds, compiled once per run):
+Programs (each `jit(vmap(..., axis_name=seed_axis))` over seeds, compiled once per run):
   iteration(carry, prior, goals, learn, resets, use_prior)  one training iteration as above;
                                  learn=False is a warm-up episode of uniform random actions,
                                  stored, no updates; use_prior=False (per seed) never samples
@@ -81,7 +86,10 @@ def same_object_ids(task: str) -> np.ndarray:
     return np.flatnonzero(OBJECT_OF == envs.TASK_SPECS[task].object)
 
 
-def make_programs(cfg: TrainConfig, prior_capacity: int) -> Programs:
+def make_programs(cfg: TrainConfig, prior_capacity: int,
+                  seed_axis: str | None = None) -> Programs:
+    """`seed_axis`: the name of the vmap axis the caller maps seeds over (see the module
+    docstring); None when the programs run unvmapped."""
     r = cfg.run
     env = envs.make(cfg.task, **env_overrides(cfg))
     spec = {k: jax.ShapeDtypeStruct(tuple(v), jnp.uint8 if k != "state" else jnp.float32)
@@ -144,9 +152,11 @@ def make_programs(cfg: TrainConfig, prior_capacity: int) -> Programs:
         def no_step(agent_state, buf, k_samp, k_upd):
             return agent_state, (jnp.zeros(()), jnp.zeros(()), jnp.zeros(()))
 
-        def step(c, k):
-            agent_state, buf, state, alive, t_env = c
-            k_act, k_rand, k_samp, k_upd = jax.random.split(k, 4)
+        keys = jax.random.split(k_ep, L)
+
+        def step(c):
+            t, agent_state, buf, state, alive, taken, sums = c
+            k_act, k_rand, k_samp, k_upd = jax.random.split(keys[t], 4)
             obs = state.obs
             policy_a = agent.act(agent_state, jax.tree.map(lambda x: x[None], obs), k_act)[0]
             random_a = jax.random.uniform(k_rand, (A,), minval=-1.0, maxval=1.0)
@@ -157,29 +167,44 @@ def make_programs(cfg: TrainConfig, prior_capacity: int) -> Programs:
             tr = {"obs": obs, "next_obs": nxt.obs, "action": action,
                   "reward": nxt.reward, "terminal": terminal, "last": last}
             new_buf = online.add(buf, jax.tree.map(lambda x: jnp.asarray(x)[None], tr))
+            # a seed whose episode has ended idles until every seed's has: `where` on the
+            # carry (XLA turns it on the ring's row update into a masked row write)
             keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(alive, a, b), new, old)
             buf = keep(new_buf, buf)
             new_agent, (closs, q, brew) = jax.lax.cond(learn, learn_step, no_step,
                                                        agent_state, buf, k_samp, k_upd)
             agent_state = keep(new_agent, agent_state)
-            info = {"critic_loss": closs, "q": q, "batch_reward": brew,
-                    "success": nxt.metrics["success"] * alive,
-                    "reward_gt": nxt.reward * alive, "alive": alive.astype(jnp.float32)}
+            on = alive.astype(jnp.float32)
+            sums = {"critic_loss": sums["critic_loss"] + closs * on, "q": sums["q"] + q * on,
+                    "batch_reward": sums["batch_reward"] + brew * on,
+                    "return_gt": sums["return_gt"] + nxt.reward * on,
+                    "success_end": jnp.where(alive, nxt.metrics["success"], sums["success_end"])}
             state = keep(nxt, state)
-            return (agent_state, buf, state, alive & ~last, t_env + alive), info
+            return t + 1, agent_state, buf, state, alive & ~last, taken + alive, sums
 
-        c0 = (carry.agent, carry.online, state, jnp.ones((), bool), jnp.zeros((), jnp.int32))
-        (agent_state, buf, state, _, taken), info = jax.lax.scan(
-            step, c0, jax.random.split(k_ep, L))
+        def running(c):
+            """Until every seed's episode has ended: with `seed_axis` the predicate is the
+            max over the seed vmap, unbatched, so the loop carries no per-seed select of
+            the whole replay ring (what a batched `while_loop` predicate would add)."""
+            alive = c[4]
+            if seed_axis is not None:
+                alive = jax.lax.pmax(alive.astype(jnp.int32), seed_axis) > 0
+            return (c[0] < L) & alive
+
+        zero = jnp.zeros((), jnp.float32)
+        sums0 = {k: zero for k in ("critic_loss", "q", "batch_reward", "return_gt",
+                                   "success_end")}
+        c0 = (jnp.zeros((), jnp.int32), carry.agent, carry.online, state, jnp.ones((), bool),
+              jnp.zeros((), jnp.int32), sums0)
+        _, agent_state, buf, state, _, taken, sums = jax.lax.while_loop(running, step, c0)
         carry = carry.replace(agent=agent_state, online=buf, key=key,
                               env_steps=carry.env_steps + taken,
                               robot_steps=carry.robot_steps + taken + reset_steps,
                               episodes=carry.episodes + 1)
         n = jnp.maximum(taken, 1).astype(jnp.float32)
-        summary = {"episode_steps": taken, "episode_success_end": info["success"][taken - 1],
-                   "episode_return_gt": jnp.sum(info["reward_gt"]),
-                   **{k: jnp.sum(info[k] * info["alive"]) / n
-                      for k in ("critic_loss", "q", "batch_reward")}}
+        summary = {"episode_steps": taken, "episode_success_end": sums["success_end"],
+                   "episode_return_gt": sums["return_gt"],
+                   **{k: sums[k] / n for k in ("critic_loss", "q", "batch_reward")}}
         return carry, summary
 
     def vice_step(carry: Carry, goals, learn):
@@ -207,7 +232,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int) -> Programs:
         carry, v = vice_step(carry, goals, learn)
         return carry, {**s, **v}
 
-    evaluate = make_evaluate(env, agent, vice, reset_env, r.eval_episodes, L)
+    evaluate = make_evaluate(env, agent, vice, reset_env, r.eval_episodes, L, seed_axis)
 
     return Programs(init=init, iteration=iteration, evaluate=evaluate, env=env,
                     online=online, prior=prior, agent=agent, vice=vice, obs_spec=spec,

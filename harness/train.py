@@ -36,6 +36,7 @@ from harness.loop import TASK_IDS, Carry, make_programs
 RESULT_COLUMNS = ("run_id", "seed", "arm", "env_step", "robot_hours", "success", "return",
                   "vice_accuracy", "vice_reward", "episodes", "wall_s")
 ROBOT_STEPS_PER_HOUR = 36_000  # 10 Hz
+SEED_AXIS = "seeds"  # the vmap axis of the run's seeds (the episode loops reduce over it)
 
 
 class RunError(ValueError):
@@ -86,11 +87,12 @@ class Compiled(NamedTuple):
 def compiled(cfg: TrainConfig, prior_capacity: int) -> Compiled:
     """The run's jitted programs, cached per (config, prior capacity), so a resumed or
     repeated run in the same process compiles nothing again."""
-    programs = make_programs(cfg, prior_capacity)
-    iteration = jax.jit(jax.vmap(programs.iteration, in_axes=(0, None, None, None, None, 0)),
-                        donate_argnums=0)
+    programs = make_programs(cfg, prior_capacity, seed_axis=SEED_AXIS)
+    iteration = jax.jit(jax.vmap(programs.iteration, in_axes=(0, None, None, None, None, 0),
+                                 axis_name=SEED_AXIS), donate_argnums=0)
     return Compiled(programs, jax.jit(jax.vmap(programs.init)), iteration,
-                    jax.jit(jax.vmap(programs.evaluate, in_axes=(0, 0, None))),
+                    jax.jit(jax.vmap(programs.evaluate, in_axes=(0, 0, None),
+                                     axis_name=SEED_AXIS)),
                     jax.jit(programs.vice.reward) if programs.vice is not None else None)
 
 
