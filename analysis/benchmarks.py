@@ -61,7 +61,7 @@ def _rows(record: dict) -> list[list[str]]:
                          record["_file"]])
         elif kind == "update":
             rows.append([f"RLPD update, {e['kind']}",
-                         f"{e['seeds']} seeds, UTD {e['utd']}, batch {e['batch_size']}",
+                         f"{e['seeds']} seed{'s' if e['seeds'] != 1 else ''}, UTD {e['utd']}, batch {e['batch_size']}",
                          f"{e['critic_updates_per_s']:,.0f} critic updates/s", "-", where,
                          record["_file"]])
         elif kind == "sac":
