@@ -26,7 +26,8 @@ import jax.numpy as jnp
 import optax
 
 from algos import drq
-from algos.networks import ENCODERS, Critic, TanhGaussianActor, pixel_keys, tanh_gaussian_sample
+from algos.networks import (ENCODERS, Critic, TanhGaussianActor, check_conv_kwargs, pixel_keys,
+                            tanh_gaussian_sample)
 from algos.validate import checker
 
 
@@ -70,6 +71,7 @@ class RLPDConfig:
              "hidden", "a non-empty tuple of ints >= 1")
         need(self.init_temperature > 0.0, "init_temperature", "> 0")
         need(self.encoder in ENCODERS, "encoder", f"one of {sorted(ENCODERS)}")
+        check_conv_kwargs(self, self.encoder_kwargs)
 
 
 @flax.struct.dataclass

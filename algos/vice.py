@@ -57,7 +57,7 @@ import optax
 
 from algos import drq
 from algos import mobilenet as mn
-from algos.networks import ConvEncoder, SpatialLearnedEmbeddings, pixel_keys
+from algos.networks import ConvEncoder, SpatialLearnedEmbeddings, check_conv_kwargs, pixel_keys
 from algos.validate import checker
 
 _NORM_EPS = 1e-12  # inside the sqrt of the gradient norm: d sqrt(s)/ds is inf at s = 0
@@ -65,23 +65,14 @@ _NORM_EPS = 1e-12  # inside the sqrt of the gradient norm: d sqrt(s)/ds is inf a
 
 # ----------------------------------------------------------------------------- networks
 
-class FloatConvEncoder(nn.Module):
-    """ConvEncoder's layers for float images in [0, 1] (mixup blends pixels, not bytes).
-
-    Same submodule order and names as `networks.ConvEncoder`, so the parameter trees match."""
-
-    features: Sequence[int] = ConvEncoder.features
-    strides: Sequence[int] = ConvEncoder.strides
-    num_spatial: int = ConvEncoder.num_spatial
-    latent: int = ConvEncoder.latent
+class FloatConvEncoder(ConvEncoder):
+    """ConvEncoder's layers for float images in [0, 1] (mixup blends pixels, not bytes):
+    the same fields and parameter tree."""
 
     @nn.compact
     def __call__(self, x):
         assert jnp.issubdtype(x.dtype, jnp.floating) and x.shape[-1] == 3, (x.dtype, x.shape)
-        for f, s in zip(self.features, self.strides):
-            x = nn.relu(nn.Conv(f, (3, 3), strides=(s, s), padding="VALID")(x))
-        x = SpatialLearnedEmbeddings(self.num_spatial)(x)
-        return jnp.tanh(nn.LayerNorm()(nn.Dense(self.latent)(x)))
+        return self.trunk(x)
 
 
 class FloatMobileNetEncoder(mn.MobileNetEncoder):
@@ -214,6 +205,7 @@ class VICEConfig:
              and all(isinstance(p, tuple) and len(p) == 2 and isinstance(p[0], str)
                      for p in self.encoder_kwargs),
              "encoder_kwargs", "a tuple of (name, value) pairs")
+        check_conv_kwargs(self, self.encoder_kwargs)
         need(self.cameras is None or (isinstance(self.cameras, tuple) and len(self.cameras) >= 1
                                       and all(isinstance(c, str) for c in self.cameras)),
              "cameras", "None or a non-empty tuple of camera names")

@@ -60,8 +60,12 @@ def _rows(record: dict) -> list[list[str]]:
                          f"{e['bc_single']:.0%}, expert {e['expert']:.0%})", settings, where,
                          record["_file"]])
         elif kind == "update":
-            rows.append([f"RLPD update, {e['kind']}",
-                         f"{e['seeds']} seed{'s' if e['seeds'] != 1 else ''}, UTD {e['utd']}, batch {e['batch_size']}",
+            enc = e.get("encoder_kwargs") or {}
+            enc = (f" ({enc.get('conv', 'lax')} conv, {enc.get('dtype', 'float32')})"
+                   if enc else "")
+            seeds = f"{e['seeds']} seed{'s' if e['seeds'] != 1 else ''}"
+            rows.append([f"RLPD update, {e['kind']}{enc}",
+                         f"{seeds}, UTD {e['utd']}, batch {e['batch_size']}",
                          f"{e['critic_updates_per_s']:,.0f} critic updates/s", "-", where,
                          record["_file"]])
         elif kind == "sac":

@@ -230,12 +230,22 @@ def resets(objects=scene.OBJECTS, starts: int = 100, pixels: bool = False,
 
 
 def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_seeds=(1, 8),
-           out_dir=DEFAULT_OUT, log=print) -> pathlib.Path:
+           out_dir=DEFAULT_OUT, log=print, convs=("lax",), dtypes=("float32",),
+           split: bool = True) -> pathlib.Path:
+    """`convs` x `dtypes`: the pixel agent's conv-encoder variants (networks.Conv)."""
+    from algos.networks import COMPUTE_DTYPES, CONV_IMPLS
     from harness import bench_update
 
+    for name, vals, allowed in (("conv", convs, CONV_IMPLS),
+                                ("encoder-dtype", dtypes, tuple(COMPUTE_DTYPES))):
+        bad = [v for v in vals if v not in allowed]
+        if bad or not vals:
+            raise ValueError(f"--{name} {' '.join(bad)}: allowed {', '.join(allowed)}")
+    variants = tuple((("conv", c), ("dtype", d)) for c in convs for d in dtypes)
     rec = _Record(out_dir, "update", benchmark="update", memory=[])
     result = bench_update.run(tuple(seeds), tuple(kinds), iters, tuple(memory_seeds), log=log,
-                              on_entry=rec.add, on_memory=lambda m: rec.save(memory=m))
+                              on_entry=rec.add, on_memory=lambda m: rec.save(memory=m),
+                              pixel_variants=variants, split=split)
     return rec.save(complete=True, config=result["config"])
 
 

@@ -11,6 +11,7 @@ the critic gradient (encoder included) and the actor gradient.
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import time
 
@@ -154,6 +155,7 @@ def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters:
     secs = _time(s.program("full", iters))
     entry = {"kind": kind, "seeds": n, "iters": iters, "utd": cfg.utd,
              "batch_size": cfg.batch_size, "seconds": secs,
+             **({"encoder_kwargs": dict(cfg.encoder_kwargs)} if kind == "pixels" else {}),
              "critic_updates_per_s": n * iters * cfg.utd / secs,
              "updates_per_s": n * iters / secs}
     if split:
@@ -164,7 +166,8 @@ def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters:
         entry["split_ms_per_update"]["full"] = 1e3 * secs / iters
         entry["split_note"] = ("critic/actor/augment: one gradient on one minibatch "
                                "(update runs utd critic steps + 1 actor step)")
-    log(f"update {kind} seeds={n}: {entry['critic_updates_per_s']:,.0f} critic updates/s"
+    enc = "".join(f" {k}={v}" for k, v in entry.get("encoder_kwargs", {}).items())
+    log(f"update {kind}{enc} seeds={n}: {entry['critic_updates_per_s']:,.0f} critic updates/s"
         + (f"  split ms {', '.join(f'{k} {v:.2f}' for k, v in entry['split_ms_per_update'].items())}"
            if split else ""))
     del s
@@ -197,9 +200,13 @@ def memory(n: int, cfg: RLPDConfig, online_capacity: int = 200_000,
 
 def run(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50,
         memory_seeds=(1, 8), cfg: RLPDConfig | None = None, log=print,
-        on_entry=lambda e: None, on_memory=lambda m: None) -> dict:
+        on_entry=lambda e: None, on_memory=lambda m: None,
+        pixel_variants: tuple = ((),), split: bool = True) -> dict:
     """-> {"entries", "memory", "config"}; `on_entry(entry)` / `on_memory(list)` see each
-    result as soon as it is measured (the benchmark file is rewritten after each)."""
+    result as soon as it is measured (the benchmark file is rewritten after each).
+    `pixel_variants`: conv-encoder `encoder_kwargs` to time the pixel agent with, each in
+    turn (e.g. `(("conv", "gemm"), ("dtype", "bfloat16"))`; `()` is the config's own).
+    `split`: time the pieces at the largest seed count (five more compiles per kind)."""
     cfg = cfg or RLPDConfig()
     mem = []
     for n in memory_seeds:
@@ -216,8 +223,11 @@ def run(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50,
     # the time split (five more compiles each) only at the largest seed count
     entries = []
     for k in kinds:
-        for n in seeds:
-            entries.append(throughput(k, n, cfg, iters=iters, split=(n == max(seeds)), log=log))
-            on_entry(entries[-1])
+        for variant in (pixel_variants if k == "pixels" else ((),)):
+            c = dataclasses.replace(cfg, encoder_kwargs=tuple(cfg.encoder_kwargs) + variant)
+            for n in seeds:
+                entries.append(throughput(k, n, c, iters=iters, split=split and n == max(seeds),
+                                          log=log))
+                on_entry(entries[-1])
     return {"entries": entries, "memory": mem,
             "config": {k: v for k, v in cfg.__dict__.items() if not k.startswith("_")}}

@@ -91,6 +91,12 @@ def _parser() -> argparse.ArgumentParser:
                    default=["state", "pixels"], help="update: agent kinds")
     b.add_argument("--memory-seeds", type=int, nargs="*", default=[1, 8],
                    help="update: pixel agents with 200K+60K buffers for the memory entry")
+    b.add_argument("--conv", nargs="+", default=["lax"], metavar="IMPL",
+                   help="update: pixel encoder conv lowerings to time (lax, gemm)")
+    b.add_argument("--encoder-dtype", nargs="+", default=["float32"], metavar="DTYPE",
+                   help="update: pixel encoder compute dtypes to time (float32, bfloat16)")
+    b.add_argument("--no-split", action="store_true",
+                   help="update: skip the time split (five compiles per kind and variant)")
     b.add_argument("--eval-every", type=int, default=3000, help="sac: env steps per eval")
     b.add_argument("--target-return", type=float, default=None,
                    help="sac: return to reach (default: half-way from lowest to highest)")
@@ -245,7 +251,9 @@ def main(argv: list[str] | None = None) -> int:
                                        args.steps or 10_000, **kw)
             elif args.what == "update":
                 path = bench.update(args.seeds, args.kinds, args.steps or 50,
-                                    args.memory_seeds, out_dir=kw["out_dir"])
+                                    args.memory_seeds, out_dir=kw["out_dir"],
+                                    convs=tuple(args.conv), dtypes=tuple(args.encoder_dtype),
+                                    split=not args.no_split)
             elif args.what == "sac":
                 path = bench.sac(args.task, args.steps or 30_000, args.eval_every,
                                  args.seeds[0] if len(args.seeds) == 1 else 2,
