@@ -47,7 +47,7 @@ are looked up by the same names as `networks.ENCODERS`, in `VICE_ENCODERS`.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, NamedTuple, Sequence
+from typing import Callable, NamedTuple
 
 import flax.linen as nn
 import flax.struct
