@@ -26,8 +26,8 @@ import jax.numpy as jnp
 import optax
 
 from algos import drq
-from algos.networks import (ENCODERS, Critic, TanhGaussianActor, check_conv_kwargs, pixel_keys,
-                            tanh_gaussian_sample)
+from algos.networks import (ENCODERS, Critic, Ensemble, TanhGaussianActor, check_conv_kwargs,
+                            pixel_keys, tanh_gaussian_sample)
 from algos.validate import checker
 
 
@@ -127,6 +127,15 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
     def q(params, feats, action):
         return critic.apply({"params": params}, feats, action, method=Critic.q)
 
+    # the target needs only the M drawn critics: gather their parameters and run an
+    # ensemble of M (a fifth of the target forward at N=10, M=2), same values as all N
+    # followed by a selection
+    subset_ensemble = Ensemble(tuple(cfg.hidden), M, cfg.critic_layer_norm)
+
+    def q_subset(params, feats, action, subset):
+        members = jax.tree.map(lambda x: x[subset], params["ensemble"])
+        return subset_ensemble.apply({"params": members}, feats, action)
+
     def policy(actor_params, feats, eps):
         mean, log_std = actor.apply({"params": actor_params}, feats)
         return tanh_gaussian_sample(mean, log_std, eps)
@@ -151,8 +160,8 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
         - alpha log pi(a'|s')), a' = tanh(mu + sigma eps) from the current actor."""
         next_feats = jax.lax.stop_gradient(encode(cp, batch["next_obs"]))
         next_a, next_logp = policy(ap, next_feats, next_eps)
-        next_qs = q(tp, encode(tp, batch["next_obs"]), next_a)  # [N, B]
-        next_q = jnp.min(next_qs[subset], axis=0)
+        next_qs = q_subset(tp, encode(tp, batch["next_obs"]), next_a, subset)  # [M, B]
+        next_q = jnp.min(next_qs, axis=0)
         if cfg.backup_entropy:
             next_q = next_q - jnp.exp(log_alpha) * next_logp
         y = batch["reward"] + cfg.discount * batch["discount_mask"] * next_q
