@@ -159,6 +159,10 @@ def check_conv_kwargs(cfg, kwargs: tuple) -> None:
     """Validate the conv encoder's `conv` / `dtype` entries of `encoder_kwargs` before
     anything is traced (one line naming the value and the allowed ones)."""
     kw = dict(kwargs)
+    for key in ("conv", "dtype"):
+        if key in kw and cfg.encoder != "conv":
+            raise ValueError(f"{type(cfg).__name__}.encoder_kwargs {key}={kw[key]!r}: allowed "
+                             f"only with encoder='conv' (got {cfg.encoder!r})")
     for key, allowed in (("conv", CONV_IMPLS), ("dtype", tuple(COMPUTE_DTYPES))):
         if key in kw and kw[key] not in allowed:
             raise ValueError(f"{type(cfg).__name__}.encoder_kwargs {key}={kw[key]!r}: must be "

@@ -71,6 +71,10 @@ class RLPDConfig:
              "hidden", "a non-empty tuple of ints >= 1")
         need(self.init_temperature > 0.0, "init_temperature", "> 0")
         need(self.encoder in ENCODERS, "encoder", f"one of {sorted(ENCODERS)}")
+        need(isinstance(self.encoder_kwargs, tuple)
+             and all(isinstance(p, tuple) and len(p) == 2 and isinstance(p[0], str)
+                     for p in self.encoder_kwargs),
+             "encoder_kwargs", "a tuple of (name, value) pairs")
         check_conv_kwargs(self, self.encoder_kwargs)
 
 

@@ -22,6 +22,12 @@ def _overrides(pairs: list[str]) -> dict:
         else:
             if value in ("true", "false", "True", "False"):
                 value = value.lower() == "true"
+            elif value.startswith("["):  # a list, e.g. agent.encoder_kwargs=[[conv,gemm]]
+                import yaml
+                try:
+                    value = yaml.safe_load(value)
+                except yaml.YAMLError:
+                    raise SystemExit(f"--set {pair!r}: not a list (e.g. [[conv,gemm]])")
         out[key] = value
     return out
 

@@ -58,3 +58,5 @@ def test_bad_encoder_kwargs_are_refused_before_tracing(cfg_cls):
         cfg_cls(encoder_kwargs=(("conv", "fft"),))
     with pytest.raises(ValueError, match="encoder_kwargs dtype='float16'"):
         cfg_cls(encoder_kwargs=(("dtype", "float16"),))
+    with pytest.raises(ValueError, match="conv='gemm': allowed only with encoder='conv'"):
+        cfg_cls(encoder="mobilenet", encoder_kwargs=(("conv", "gemm"),))

@@ -80,3 +80,16 @@ def test_resets_rows_in_the_table(tmp_path):
     (tmp_path / "resets-cpu.json").write_text(json.dumps(rec))
     assert ("| BC reset `tpipe` (state) | 100 starts | 81% (multi 78%, single 89%, expert 88%)"
             in benchmarks.table(tmp_path))
+
+
+def test_set_values_parse_lists_and_refuse_bad_encoder_options(tmp_path, capsys):
+    sets = cli._overrides(["agent.encoder_kwargs=[[conv,gemm],[dtype,bfloat16]]",
+                           "agent.utd=1", "run.pixels=false"])
+    assert sets == {"agent.encoder_kwargs": [["conv", "gemm"], ["dtype", "bfloat16"]],
+                    "agent.utd": 1, "run.pixels": False}
+    with pytest.raises(SystemExit, match="not a list"):
+        cli._overrides(["agent.encoder_kwargs=[[conv,"])
+    assert cli.main(["bench", "update", "--conv", "fft", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "reboot bench: --conv fft: allowed lax, gemm"
+    assert not list(tmp_path.iterdir())
