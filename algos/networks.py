@@ -145,12 +145,14 @@ class Conv(nn.Module):
         if self.impl == "lax":
             y = jax.lax.conv_general_dilated(x, kernel, (sh, sw), "VALID",
                                              dimension_numbers=("NHWC", "HWIO", "NHWC"))
-        else:
+        elif self.impl == "gemm":
             h, w = x.shape[1:3]
             ho, wo = (h - kh) // sh + 1, (w - kw) // sw + 1
             views = [x[:, i:i + sh * (ho - 1) + 1:sh, j:j + sw * (wo - 1) + 1:sw]
                      for i in range(kh) for j in range(kw)]
             y = jnp.concatenate(views, axis=-1) @ kernel.reshape(kh * kw * c, self.features)
+        else:
+            raise ValueError(f"Conv.impl={self.impl!r}: must be one of {CONV_IMPLS}")
         y = y + bias.astype(dt)
         return y.reshape(lead + y.shape[1:])
 
