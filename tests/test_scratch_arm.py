@@ -1,6 +1,7 @@
-"""run.scratch_seeds: from-scratch lanes in a --prior run's vmapped program. State-based
-with the ground-truth reward (cheap compiles on a CPU), a synthetic prior, no training run;
-its own file so pytest-xdist runs it beside tests/test_train.py."""
+"""run.scratch_seeds: from-scratch lanes in a --prior run's vmapped program, and the seeds'
+shared episode loop. State-based with the ground-truth reward (cheap compiles on a CPU), a
+synthetic prior, no training run; its own file so pytest-xdist runs it beside
+tests/test_train.py, and one compiled program for all its tests."""
 
 from __future__ import annotations
 
@@ -40,6 +41,41 @@ def test_scratch_lane_ignores_the_prior():
     for a, b in zip(with_data, without):
         np.testing.assert_array_equal(a[1], b[1])  # the scratch lane
     assert max(np.abs(a[0] - b[0]).max() for a, b in zip(with_data, without)) > 0
+
+
+def test_a_seed_that_ends_first_is_unchanged_while_the_others_run():
+    """The episode loop runs until every vmapped seed's episode has ended; a seed that
+    ended first idles, and its results must be those it gets when it never waits: nothing
+    stored, counted or updated meanwhile. (The scratch test's program, two lanes, reused:
+    with an empty prior both lanes run the same algorithm.)"""
+    cfg = config.build("smoke", "valve_pose_a", {**STATE_GT, "run.seeds": 1,
+                                                 "run.scratch_seeds": 1})
+    c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
+    prior = c.programs.prior.init()
+
+    def run(seeds):
+        carry = c.init(jax.vmap(jax.random.PRNGKey)(np.asarray(seeds)))
+        steps = []
+        for i in range(3):  # a warm-up episode, then two learning episodes
+            carry, m = c.iteration(carry, prior, {}, jnp.asarray(i > 0), {},
+                                   jnp.ones((len(seeds),), bool))
+            steps.append(np.asarray(m["episode_steps"]))
+        return carry, np.stack(steps, 1)
+
+    # seed 1's warm-up episode ends at step 5 and seed 0's second episode at step 8, the
+    # others run all 10: paired, each seed idles while the other runs; paired with itself,
+    # neither ever idles (the loop stops when both are done)
+    mixed, steps = run([1, 0])
+    L = cfg.run.episode_length
+    assert (steps < L).any() and (steps[0] != steps[1]).any(), steps
+    np.testing.assert_array_equal(np.asarray(mixed.env_steps), steps.sum(1))
+    for lane, seed in enumerate([1, 0]):
+        alone, alone_steps = run([seed, seed])
+        assert (alone_steps[0] == alone_steps[1]).all()
+        np.testing.assert_array_equal(alone_steps[lane], steps[lane])
+        # the same compiled program, lane by lane: bit for bit
+        for x, y in zip(jax.tree.leaves(alone), jax.tree.leaves(mixed)):
+            np.testing.assert_array_equal(np.asarray(x)[lane], np.asarray(y)[lane])
 
 
 def test_arm_names_and_refusals(tmp_path):
