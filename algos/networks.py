@@ -157,9 +157,15 @@ class Conv(nn.Module):
         return y.reshape(lead + y.shape[1:])
 
 
-def check_conv_kwargs(cfg, kwargs: tuple) -> None:
-    """Validate the conv encoder's `conv` / `dtype` entries of `encoder_kwargs` before
-    anything is traced (one line naming the value and the allowed ones)."""
+def check_encoder_kwargs(cfg) -> None:
+    """Validate an agent or classifier config's `encoder_kwargs` before anything is traced:
+    a tuple of (name, value) pairs, and the conv encoder's `conv` / `dtype` entries (one
+    line naming the value and the allowed ones)."""
+    kwargs = cfg.encoder_kwargs
+    if not (isinstance(kwargs, tuple) and all(isinstance(p, tuple) and len(p) == 2
+                                              and isinstance(p[0], str) for p in kwargs)):
+        raise ValueError(f"{type(cfg).__name__}.encoder_kwargs={kwargs!r}: must be a tuple "
+                         "of (name, value) pairs")
     kw = dict(kwargs)
     for key in ("conv", "dtype"):
         if key in kw and cfg.encoder != "conv":

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import optax
 
 from algos import drq
-from algos.networks import (ENCODERS, Critic, Ensemble, TanhGaussianActor, check_conv_kwargs,
+from algos.networks import (ENCODERS, Critic, Ensemble, TanhGaussianActor, check_encoder_kwargs,
                             pixel_keys, tanh_gaussian_sample)
 from algos.validate import checker
 
@@ -71,11 +71,7 @@ class RLPDConfig:
              "hidden", "a non-empty tuple of ints >= 1")
         need(self.init_temperature > 0.0, "init_temperature", "> 0")
         need(self.encoder in ENCODERS, "encoder", f"one of {sorted(ENCODERS)}")
-        need(isinstance(self.encoder_kwargs, tuple)
-             and all(isinstance(p, tuple) and len(p) == 2 and isinstance(p[0], str)
-                     for p in self.encoder_kwargs),
-             "encoder_kwargs", "a tuple of (name, value) pairs")
-        check_conv_kwargs(self, self.encoder_kwargs)
+        check_encoder_kwargs(self)
 
 
 @flax.struct.dataclass

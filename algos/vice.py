@@ -57,7 +57,7 @@ import optax
 
 from algos import drq
 from algos import mobilenet as mn
-from algos.networks import ConvEncoder, SpatialLearnedEmbeddings, check_conv_kwargs, pixel_keys
+from algos.networks import ConvEncoder, SpatialLearnedEmbeddings, check_encoder_kwargs, pixel_keys
 from algos.validate import checker
 
 _NORM_EPS = 1e-12  # inside the sqrt of the gradient norm: d sqrt(s)/ds is inf at s = 0
@@ -201,11 +201,7 @@ class VICEConfig:
         for f in ("feature_dropout", "head_dropout"):
             need(0.0 <= getattr(self, f) < 1.0, f, "in [0, 1)")
         need(self.encoder in VICE_ENCODERS, "encoder", f"one of {sorted(VICE_ENCODERS)}")
-        need(isinstance(self.encoder_kwargs, tuple)
-             and all(isinstance(p, tuple) and len(p) == 2 and isinstance(p[0], str)
-                     for p in self.encoder_kwargs),
-             "encoder_kwargs", "a tuple of (name, value) pairs")
-        check_conv_kwargs(self, self.encoder_kwargs)
+        check_encoder_kwargs(self)
         need(self.cameras is None or (isinstance(self.cameras, tuple) and len(self.cameras) >= 1
                                       and all(isinstance(c, str) for c in self.cameras)),
              "cameras", "None or a non-empty tuple of camera names")
