@@ -229,20 +229,9 @@ def camera_rays(m: mjx.Model, d: mjx.Data, cid: int, height: int, width: int):
     return d.cam_xpos[cid], dirs, 1.0 / norm[..., 0]
 
 
-def render_camera(m: mjx.Model, d: mjx.Data, camera, height: int, width: int):
-    """-> (rgb uint8[H, W, 3], depth float32[H, W], geom_id int32[H, W]) for one camera."""
-    cid = camera_id(m, camera)
-    groups = _groups(np.asarray(m.geom_type, np.int32).tobytes(),
-                     np.asarray(m.geom_group, np.int32).tobytes(), m.ngeom)
-    origin, dirs, cos_axis = camera_rays(m, d, cid, height, width)
-    rays = dirs.reshape(-1, 3)
-
-    matid = jnp.asarray(m.geom_matid)
-    rgba = jnp.where((matid >= 0)[:, None], m.mat_rgba[jnp.maximum(matid, 0)], m.geom_rgba)
-    alive = rgba[:, 3] > 0
-
-    # Nearest hit per geom type (XLA can fuse each type's tests into its reduction), then
-    # over the few types; no (ray, all geoms) array is concatenated.
+def _nearest_by_type(groups, m, d, origin, rays, alive):
+    """Nearest hit per geom type as one (ray, geom) array each, reduced over the geoms
+    (XLA can fuse each type's tests into its reduction), then over the few types."""
     best_t, best_id = [], []
     for t, idx in groups:
         rot = d.geom_xmat[idx]  # (G, 3, 3)
@@ -255,9 +244,56 @@ def render_camera(m: mjx.Model, d: mjx.Data, camera, height: int, width: int):
         best_id.append(jnp.asarray(idx, jnp.int32)[k])
     best_t, best_id = jnp.stack(best_t, 1), jnp.stack(best_id, 1)  # (R, types)
     k = jnp.argmin(best_t, axis=1)
-    t_hit = jnp.min(best_t, axis=1)
+    return jnp.min(best_t, axis=1), jnp.take_along_axis(best_id, k[:, None], 1)[:, 0]
+
+
+def _nearest_by_loop(groups, m, d, origin, rays, alive, unroll=1):
+    """Nearest hit as a loop over geoms (types in a fixed order, geoms in ascending id)
+    carrying each ray's nearest distance and id: every step is one elementwise pass over
+    the rays, so no (ray, geom) intermediate exists. Strict `<` keeps the first of equal
+    distances, as argmin does in `_nearest_by_type`."""
+    n = rays.shape[0]
+    carry = (jnp.full((n,), _INF), jnp.full((n,), -1, jnp.int32))
+    for t, idx in groups:
+        fn = jax.vmap(_RAY[t], (None, None, 0))
+        ids = jnp.asarray(idx, jnp.int32)
+
+        def body(i, c, fn=fn, ids=ids):
+            g = ids[i]
+            rot = d.geom_xmat[g]
+            p_loc = _rot_t(rot, origin - d.geom_xpos[g])
+            v_loc = _rot_t(rot[None], rays)
+            dist = jnp.where(alive[g], fn(m.geom_size[g], p_loc, v_loc), _INF)
+            closer = dist < c[0]
+            return jnp.where(closer, dist, c[0]), jnp.where(closer, g, c[1])
+
+        carry = jax.lax.fori_loop(0, len(idx), body, carry, unroll=unroll)
+    return carry
+
+
+_NEAREST = {"reduce": _nearest_by_type, "loop": _nearest_by_loop}
+
+
+def render_camera(m: mjx.Model, d: mjx.Data, camera, height: int, width: int, *,
+                  method: str = "reduce"):
+    """-> (rgb uint8[H, W, 3], depth float32[H, W], geom_id int32[H, W]) for one camera.
+    `method` picks how the nearest hit is found ("reduce": per-type (ray, geom) arrays
+    reduced over geoms; "loop": a loop over geoms); both give the same images."""
+    if method not in _NEAREST:
+        raise ValueError(f"method={method!r}; allowed: {', '.join(_NEAREST)}")
+    cid = camera_id(m, camera)
+    groups = _groups(np.asarray(m.geom_type, np.int32).tobytes(),
+                     np.asarray(m.geom_group, np.int32).tobytes(), m.ngeom)
+    origin, dirs, cos_axis = camera_rays(m, d, cid, height, width)
+    rays = dirs.reshape(-1, 3)
+
+    matid = jnp.asarray(m.geom_matid)
+    rgba = jnp.where((matid >= 0)[:, None], m.mat_rgba[jnp.maximum(matid, 0)], m.geom_rgba)
+    alive = rgba[:, 3] > 0
+
+    t_hit, gid = _NEAREST[method](groups, m, d, origin, rays, alive)
     hit = jnp.isfinite(t_hit)
-    gid = jnp.where(hit, jnp.take_along_axis(best_id, k[:, None], 1)[:, 0], -1)
+    gid = jnp.where(hit, gid, -1)
 
     g = jnp.maximum(gid, 0)
     t_safe = jnp.where(hit, t_hit, 0.0)
