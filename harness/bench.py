@@ -22,6 +22,7 @@ import numpy as np
 
 import envs
 from envs import batching, scene
+from harness import atomic
 from harness.rollout import make_random_rollout
 from harness.versions import environment
 
@@ -68,10 +69,8 @@ class _Record:
 
     def save(self, complete: bool = False, **fields) -> pathlib.Path:
         self.record.update(fields, complete=complete)
-        tmp = self.path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(self.record, indent=2, sort_keys=True) + "\n")
-        tmp.replace(self.path)
-        return self.path
+        return atomic.write_text(self.path,
+                                 json.dumps(self.record, indent=2, sort_keys=True) + "\n")
 
 
 def _timed(fn, *args):

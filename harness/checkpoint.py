@@ -11,13 +11,14 @@ beyond `keep` are deleted after the pointer moves.
 from __future__ import annotations
 
 import json
-import os
 import pathlib
 import shutil
 
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
+
+from harness import atomic
 
 
 def _dir(run_dir) -> pathlib.Path:
@@ -41,9 +42,7 @@ def save(run_dir, chunk: int, carry, rows: list[dict], keep: int = 2) -> pathlib
     ckptr.save(path, jax.tree.map(np.asarray, carry))
     ckptr.wait_until_finished()
     (path / "rows.json").write_text(json.dumps(rows))
-    tmp = root / "LATEST.tmp"
-    tmp.write_text(str(chunk))
-    os.replace(tmp, root / "LATEST")
+    atomic.write_text(root / "LATEST", str(chunk))
     done = sorted(int(p.name) for p in root.iterdir() if p.name.isdigit())
     for old in done[:-keep]:
         if old != chunk:

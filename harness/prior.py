@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from algos import replay
+from harness import atomic
 
 
 def _chronological(state: dict) -> np.ndarray:
@@ -59,10 +60,8 @@ def save_source(path, state: replay.BufferState, seed_index: int, rewards: np.nd
     arrays.update(action=take(state.data["action"]), terminal=take(state.data["terminal"]),
                   reward=np.asarray(rewards, np.float32), valid=take(state.valid),
                   ptr=np.asarray(state.ptr[seed_index, 0]))
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, format_version=FORMAT_VERSION, task=task, **arrays)
-    tmp.replace(path)
-    return path
+    return atomic.replace_with(path, lambda tmp: np.savez_compressed(
+        tmp, format_version=FORMAT_VERSION, task=task, **arrays))
 
 
 def build_prior(sources: list[dict], num_transitions: int | None, seed: int = 0,

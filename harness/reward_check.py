@@ -20,6 +20,7 @@ import envs
 from analysis.reward_quality import seed_report
 from envs import batching
 from envs.env import CAMERAS
+from harness import atomic
 
 HELDOUT_SEED = 10_000  # goal images of a check come from seeds a run never uses
 
@@ -96,9 +97,7 @@ def check_run(run_dir, states: int = 256, goals: int = 100, seed: int = 1,
            "seed": seed, "states_success_rate": float(rs["success"].mean()),
            "heldout_goal_success_rate": float(held["success"].mean()), "per_seed": rows}
     path = run_dir / "reward_quality.json"
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(out, indent=2) + "\n")
-    tmp.replace(path)
+    atomic.write_text(path, json.dumps(out, indent=2) + "\n")
     log(f"ground truth: {out['states_success_rate']:.0%} of random states and "
         f"{out['heldout_goal_success_rate']:.0%} of held-out goal images succeed; wrote {path}")
     return out

@@ -29,7 +29,7 @@ import numpy as np
 import yaml
 
 from envs import batching
-from harness import checkpoint, prior as prior_lib
+from harness import atomic, checkpoint, prior as prior_lib
 from harness.config import TrainConfig, from_dict
 from harness.loop import TASK_IDS, Carry, make_programs
 
@@ -69,9 +69,7 @@ def _goals(cfg: TrainConfig, out: pathlib.Path) -> dict:
             return {k: f[k] for k in ("overhead", "palm")}
     from envs import goals
     g = goals.collect(cfg.task, cfg.run.goal_images, cfg.run.image_size, seed=cfg.run.seed)
-    tmp = out / "goals.tmp.npz"
-    np.savez_compressed(tmp, **g)
-    tmp.replace(path)
+    atomic.replace_with(path, lambda tmp: np.savez_compressed(tmp, **g))
     return {k: g[k] for k in ("overhead", "palm")}
 
 
@@ -114,9 +112,7 @@ def _resets(cfg: TrainConfig, out: pathlib.Path, log) -> dict:
         log(f"collecting scripted pick-up demos {dict(cfg.reset.demos)} ...")
         demos = demos_lib.collect(dict(cfg.reset.demos), pixels=kw["pixels"],
                                   image_size=kw["image_size"], seed=cfg.run.seed, batch=64)
-        tmp = out / "demos.tmp.npz"
-        demos_lib.save(tmp, demos)
-        tmp.replace(path)
+        atomic.replace_with(path, lambda tmp: demos_lib.save(tmp, demos))
     obj = envs_object(cfg.task)
     _, multi, single = prepare_bc(demos, obj, cfg.reset.bc,
                                   jax.random.PRNGKey(cfg.run.seed + 7919))
@@ -174,10 +170,7 @@ def arm_names(seeds: int, scratch_seeds: int, has_prior: bool, finetune: bool) -
 def write_results(out: pathlib.Path, rows: list[dict], columns=RESULT_COLUMNS) -> None:
     """rows -> out/results.jsonl (every key) and out/results.parquet (`columns`; None =
     every key any row has), each replaced atomically."""
-    jsonl = out / "results.jsonl"
-    tmp = out / "results.jsonl.tmp"
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    tmp.replace(jsonl)
+    atomic.write_text(out / "results.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
     try:
         import pyarrow as pa
         import pyarrow.parquet as pq
@@ -185,9 +178,7 @@ def write_results(out: pathlib.Path, rows: list[dict], columns=RESULT_COLUMNS) -
         return
     columns = columns or list(dict.fromkeys(k for r in rows for k in r))
     cols = {c: [r.get(c) for r in rows] for c in columns}
-    tmp = out / "results.parquet.tmp"
-    pq.write_table(pa.table(cols), tmp)
-    tmp.replace(out / "results.parquet")
+    atomic.replace_with(out / "results.parquet", lambda tmp: pq.write_table(pa.table(cols), tmp))
 
 
 class _Progress:
@@ -227,9 +218,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
         return [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
     out.mkdir(parents=True, exist_ok=True)
     if not resume:
-        tmp = out / "config.yaml.tmp"
-        tmp.write_text(yaml.safe_dump(meta, sort_keys=True))
-        tmp.replace(out / "config.yaml")
+        atomic.write_text(out / "config.yaml", yaml.safe_dump(meta, sort_keys=True))
 
     r = cfg.run
     goals = _goals(cfg, out) if r.reward == "vice" else {}
