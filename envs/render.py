@@ -247,7 +247,7 @@ def _nearest_by_type(groups, m, d, origin, rays, alive):
     return jnp.min(best_t, axis=1), jnp.take_along_axis(best_id, k[:, None], 1)[:, 0]
 
 
-def _nearest_by_loop(groups, m, d, origin, rays, alive, unroll=1):
+def _nearest_by_loop(groups, m, d, origin, rays, alive):
     """Nearest hit as a loop over geoms (types in a fixed order, geoms in ascending id)
     carrying each ray's nearest distance and id: every step is one elementwise pass over
     the rays, so no (ray, geom) intermediate exists. Strict `<` keeps the first of equal
@@ -267,7 +267,7 @@ def _nearest_by_loop(groups, m, d, origin, rays, alive, unroll=1):
             closer = dist < c[0]
             return jnp.where(closer, dist, c[0]), jnp.where(closer, g, c[1])
 
-        carry = jax.lax.fori_loop(0, len(idx), body, carry, unroll=unroll)
+        carry = jax.lax.fori_loop(0, len(idx), body, carry)
     return carry
 
 
