@@ -9,6 +9,8 @@ from envs.scene import MAX_CONTACTS
 
 
 RENDERERS = ("jax", "warp")
+# nearest-hit searches of the pure-JAX renderer (`envs.render.render_camera(method=...)`)
+RENDER_METHODS = ("reduce", "loop")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +39,9 @@ class EnvConfig:
     # "warp": MJX's Warp renderer (optional warp-lang; vmap over exactly render_batch envs)
     renderer: str = "jax"
     render_batch: int = 0  # envs the Warp render context is sized for (renderer="warp")
+    # renderer="jax": "reduce" ((ray, geom) arrays reduced per geom type) or "loop" (a loop
+    # over geoms carrying each ray's nearest hit); same images, different GPU kernels
+    render_method: str = "reduce"
 
     @property
     def substeps(self) -> int:
@@ -64,6 +69,7 @@ class EnvConfig:
         need(isinstance(self.image_size, int) and 32 <= self.image_size <= 256, "image_size",
              "an integer 32..256")
         need(self.renderer in RENDERERS, "renderer", ", ".join(RENDERERS))
+        need(self.render_method in RENDER_METHODS, "render_method", ", ".join(RENDER_METHODS))
         need(isinstance(self.render_batch, int) and self.render_batch >= 0 and (
             self.render_batch >= 1 or self.renderer != "warp" or not self.pixels),
              "render_batch", "an int >= 1 with renderer='warp' (the number of vmapped envs)")

@@ -287,6 +287,7 @@ class HandEnv(Env):
         elif self.config.pixels:
             s = self.config.image_size
             for cam in CAMERAS:
-                obs[cam] = render.render_camera(self._mjx_model, data, cam, s, s)[0]
+                obs[cam] = render.render_camera(self._mjx_model, data, cam, s, s,
+                                                method=self.config.render_method)[0]
         return obs
 

@@ -56,7 +56,9 @@ def _rollout(task: str, image_size: int):
         state, _ = jax.lax.scan(close, state, None, length=CLOSE_STEPS)
         state, _ = jax.lax.scan(jiggle, state, jax.random.split(k1, RANDOM_STEPS))
         images = {cam: render.render_camera(env.mjx_model, state.pipeline_state, cam,
-                                            image_size, image_size)[0] for cam in CAMERAS}
+                                            image_size, image_size,
+                                            method=env.config.render_method)[0]
+                  for cam in CAMERAS}
         return images, state.metrics["angle_error"], state.metrics["in_palm"]
 
     return jax.jit(jax.vmap(one))

@@ -23,6 +23,8 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from envs.config import RENDER_METHODS
+
 VISIBLE_GROUPS = (0, 1, 2)
 BACKGROUND = (0.12, 0.12, 0.14)
 _INF = jnp.inf
@@ -272,6 +274,7 @@ def _nearest_by_loop(groups, m, d, origin, rays, alive):
 
 
 _NEAREST = {"reduce": _nearest_by_type, "loop": _nearest_by_loop}
+assert tuple(_NEAREST) == RENDER_METHODS  # env configs validate against the same names
 
 
 def render_camera(m: mjx.Model, d: mjx.Data, camera, height: int, width: int, *,

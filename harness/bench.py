@@ -136,7 +136,9 @@ def render_bench(task: str = "valve_pose_a", sizes=(1024, 4096), image_sizes=(64
                 def one(di):
                     if renderer == "warp":
                         return [im[0] for im in env.warp_cameras(di).values()]
-                    return [render.render_camera(m, di, c, s, s)[0] for c in CAMERAS]
+                    return [render.render_camera(m, di, c, s, s,
+                                                 method=env.config.render_method)[0]
+                            for c in CAMERAS]
                 return jax.vmap(one)(d)
 
             _, cam_secs = _timed(cameras, states.pipeline_state)

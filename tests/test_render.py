@@ -101,6 +101,8 @@ def test_loop_method_matches_reduce(camera, get_compiled):
     assert np.abs(rgb1.astype(int) - rgb0).max() <= 1
     with pytest.raises(ValueError, match="method='scan'; allowed: reduce, loop"):
         render.render_camera(env.mjx_model, state.pipeline_state, camera, 8, 8, method="scan")
+    with pytest.raises(ValueError, match="render_method='scan'; allowed: reduce, loop"):
+        envs.make("valve_pose_a", pixels=True, render_method="scan")
 
 
 def test_pixels_obs_and_validation():
