@@ -57,9 +57,25 @@ def _check_run_dir(out: pathlib.Path, meta: dict) -> bool:
     old = yaml.safe_load(cfg_path.read_text())
     if old != meta:
         state = "a finished" if (out / "DONE").exists() else "an unfinished"
-        raise RunError(f"{out} holds {state} run with another config (run_id "
-                       f"{old.get('run_id')}, this one {meta['run_id']}); choose a new --out")
+        raise RunError(f"{out} holds {state} run with another config ({_differences(old, meta)})"
+                       "; choose a new --out")
     return True
+
+
+def _differences(old: dict, new: dict, limit: int = 3) -> str:
+    """'key: old -> new' for the first differing (dotted) keys of two run metas."""
+    def flat(d, prefix=""):
+        out = {}
+        for k, v in (d or {}).items():
+            if isinstance(v, dict):
+                out.update(flat(v, f"{prefix}{k}."))
+            else:
+                out[f"{prefix}{k}"] = v
+        return out
+    a, b = flat(old), flat(new)
+    keys = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k) and k != "run_id"]
+    text = ", ".join(f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in keys[:limit])
+    return text + (f", and {len(keys) - limit} more" if len(keys) > limit else "")
 
 
 def _goals(cfg: TrainConfig, out: pathlib.Path) -> dict:
@@ -216,14 +232,15 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     if resume and (out / "DONE").exists():
         log(f"{out}: run {cfg.run_id} already finished")
         return [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    # the prior data is checked (and its ring, whose shape is static, built) before
+    # anything is written, so a bad --prior / --init-transitions leaves no half-made RUN_DIR
+    prior_state = _prior_state(cfg, priors, init_transitions)
     out.mkdir(parents=True, exist_ok=True)
     if not resume:
         atomic.write_text(out / "config.yaml", yaml.safe_dump(meta, sort_keys=True))
 
     r = cfg.run
     goals = _goals(cfg, out) if r.reward == "vice" else {}
-    # the prior ring's shape is static: build it first, then compile with its capacity
-    prior_state = _prior_state(cfg, priors, init_transitions)
     cap = (int(prior_state.valid.shape[1]) if prior_state is not None
            else max(cfg.run.prior_capacity, 4))
     c = compiled(cfg, cap)

@@ -79,6 +79,7 @@ def test_finished_run_refuses_other_config(first_run, smoke, capsys):
                "--set", "agent.utd=1"])
     err = capsys.readouterr().err
     assert rc == 2 and "another config" in err and err.count("\n") == 1
+    assert "config.agent.utd: 2 -> 1" in err  # names what differs
     assert (out / "DONE").exists() and (out / "buffer-seed0.npz").exists()  # nothing lost
 
 
@@ -128,6 +129,7 @@ def test_prior_and_finetune_runs(first_run, smoke, tmp_path):
     assert meta["init_transitions"] == 20 and meta["prior"] == [str(src)]
     with pytest.raises(ValueError, match="init_transitions"):
         train.train(smoke, tmp_path / "too_many", priors=[src], init_transitions=10**6)
+    assert not (tmp_path / "too_many").exists()  # refused before anything was written
     # fine-tuning starts from the source's actor and critics, with fresh optimisers
     c = train.compiled(smoke, max(smoke.run.prior_capacity, 4))
     like = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(smoke.run.seeds)))
