@@ -12,8 +12,12 @@ from __future__ import annotations
 
 import json
 import pathlib
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # pandas is imported where it is used, so importing this module is cheap
+    import pandas
 
 X_AXES = ("env_step", "robot_hours")
 
