@@ -1,0 +1,90 @@
+#!/usr/bin/env bash
+# The GPU measurements the README table and the open issues still need, as named stages
+# run one after another inside one time budget (each stage gets what is left, so a call
+# cut short still returns every file written so far). Benchmark JSON goes to OUT/bench
+# (copy it into analysis/benchmarks/ afterwards), training runs' rows to OUT/runs/NAME.
+#
+#   bash analysis/benchmarks/gpu_suite.sh OUT BUDGET_S STAGE [STAGE ...]
+#
+# Stages:
+#   render-ab    physics + both 64x64 cameras at 4,096 envs, nearest-hit search reduce vs loop
+#   render128    the same at 128x128, 4,096 and 1,024 envs, with the faster search of render-ab
+#   memory       pixel agent with 200K + 60K buffers at 1 and 8 seeds (bytes, peak, how many fit)
+#   encoder-ab   pixel update at 8 seeds: conv lax | gemm x float32 | bfloat16
+#   state-split  state update at 32 seeds with the time split
+#   gt-curves    ground-truth state RLPD (UTD 4, 4 seeds) on valve_pose_a and reposition_valve
+#   sac          Brax SAC vs our RLPD at UTD 1 and 4, same env and budget
+#   vice         pixel VICE at 32x32: valve_pose_a from scratch, then valve_pose_b with its
+#                buffers as prior data plus from-scratch lanes in the same program
+set -u
+OUT=${1:?OUT dir}; BUDGET=${2:?budget in seconds}; shift 2
+STAGES="render-ab render128 memory encoder-ab state-split gt-curves sac vice"
+for stage in "$@"; do  # every name is checked before anything runs
+  case " $STAGES " in *" $stage "*) ;; *)
+    echo "gpu_suite.sh: stage=$stage; allowed: ${STAGES// /, }" >&2; exit 2 ;; esac
+done
+B=$OUT/bench; mkdir -p "$B" "$OUT/runs"
+T0=$(date +%s)
+if command -v reboot >/dev/null; then rb() { reboot "$@"; }
+else rb() { python3 -c 'import sys; from harness.cli import main; sys.exit(main())' "$@"; }; fi
+left() { echo $(( BUDGET - ($(date +%s) - T0) )); }
+# step CAP CMD...: run CMD for at most min(CAP, what is left) seconds; skip when < 20 s left
+step() {
+  local cap=$1 lim; shift; lim=$(left); [ "$cap" -lt "$lim" ] && lim=$cap
+  if [ "$lim" -lt 20 ]; then echo "=== skipped (budget): $*"; return; fi
+  echo "=== [$(( $(date +%s) - T0 ))s] $* (limit ${lim}s)"
+  timeout -k 5 "$lim" "$@"; echo "=== rc=$?"
+}
+faster_search() {  # the render_method with the higher env_steps_per_s among OUT's files
+  python3 - "$B" <<'PY'
+import glob, json, sys
+rate = {}
+for f in glob.glob(sys.argv[1] + "/render-*.json"):
+    d = json.load(open(f))
+    for e in d["entries"]:
+        rate[(d.get("overrides") or {}).get("render_method", "reduce")] = e["env_steps_per_s"]
+print(max(rate, key=rate.get) if rate else "reduce")
+PY
+}
+train_run() {  # NAME CAP ARGS... : a `reboot train` whose rows and config come back
+  local name=$1 cap=$2; shift 2; local d=/tmp/gpu_suite_runs/$name
+  mkdir -p "$OUT/runs/$name"
+  step "$cap" rb train --out "$d" "$@" > "$OUT/runs/$name/log.txt" 2>&1
+  tr '\r' '\n' < "$OUT/runs/$name/log.txt" | grep -v '^WARNING' | tail -3
+  cp "$d/results.jsonl" "$d/config.yaml" "$OUT/runs/$name/" 2>/dev/null
+}
+GT="run.pixels=false run.reward=ground_truth env.privileged=true"
+VICE="run.image_size=32 run.total_env_steps=12000 run.eval_every=3000 run.eval_episodes=16"
+
+for stage in "$@"; do
+  case $stage in
+    render-ab)
+      step 110 rb bench render --sizes 4096 --image-sizes 64 --steps 25 --out "$B"
+      step 110 rb bench render --sizes 4096 --image-sizes 64 --steps 25 --out "$B" \
+        --set render_method=loop ;;
+    render128)
+      step 150 rb bench render --sizes 4096 1024 --image-sizes 128 --steps 25 --out "$B" \
+        --set render_method="$(faster_search)" ;;
+    memory)
+      step 120 rb bench update --kinds pixels --seeds 1 --memory-seeds 1 8 --no-split \
+        --out "$B" ;;
+    encoder-ab)
+      step 200 rb bench update --kinds pixels --seeds 8 --memory-seeds --conv lax gemm \
+        --encoder-dtype float32 bfloat16 --no-split --out "$B" ;;
+    state-split)
+      step 100 rb bench update --kinds state --seeds 32 --memory-seeds --out "$B" ;;
+    gt-curves)
+      for t in valve_pose_a reposition_valve; do
+        train_run "gt_$t" 300 --task "$t" --preset small --seeds 4 \
+          --set $GT run.total_env_steps=48000 run.eval_every=6000
+      done ;;
+    sac)
+      step 450 rb bench sac --steps 20000 --eval-every 2000 --seeds 2 --out "$B" ;;
+    vice)
+      train_run vice_pose_a 300 --task valve_pose_a --preset small --seeds 4 --set $VICE
+      train_run vice_pose_b 300 --task valve_pose_b --preset small --seeds 4 \
+        --prior /tmp/gpu_suite_runs/vice_pose_a --init-transitions 36000 \
+        --set $VICE run.scratch_seeds=4 ;;
+  esac
+done
+ls -la "$B" "$OUT"/runs/* 2>/dev/null
