@@ -39,10 +39,10 @@ def _rows(record: dict) -> list[list[str]]:
                          f"{e['ctrl_steps_per_s']:,.0f} ctrl steps/s", settings, where,
                          record["_file"]])
         elif kind == "render":
-            warp = " (Warp renderer)" if record.get("renderer") == "warp" else ""
             method = (record.get("overrides") or {}).get("render_method", "reduce")
-            warp += "" if warp or method == "reduce" else f" ({method} search)"
-            rows.append([f"physics + 2 cameras `{record['task']}`{warp}",
+            how = (" (Warp renderer)" if record.get("renderer") == "warp"
+                   else "" if method == "reduce" else f" ({method} search)")
+            rows.append([f"physics + 2 cameras `{record['task']}`{how}",
                          f"{e['num_envs']:,} envs, {e['image_size']}x{e['image_size']}",
                          f"{e['env_steps_per_s']:,.0f} env steps/s", settings, where,
                          record["_file"]])

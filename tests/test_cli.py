@@ -93,3 +93,17 @@ def test_set_values_parse_lists_and_refuse_bad_encoder_options(tmp_path, capsys)
     err = capsys.readouterr().err.strip()
     assert err == "reboot bench: --conv fft: allowed lax, gemm"
     assert not list(tmp_path.iterdir())
+
+
+def test_render_rows_name_the_search_and_renderer(tmp_path):
+    import json
+    env = {"card": "X", "date": "d", "jax": "j", "mujoco": "m"}
+    entry = {"num_envs": 4096, "image_size": 64, "env_steps_per_s": 50_000.0}
+    for name, extra in (("render-a.json", {}), ("render-b.json", {"overrides": {
+            "render_method": "loop"}}), ("render-c.json", {"renderer": "warp"})):
+        (tmp_path / name).write_text(json.dumps({"benchmark": "render", "task": "t",
+                                                 "env": env, "entries": [entry], **extra}))
+    rows = [r for r in benchmarks.table(tmp_path).splitlines() if "cameras" in r]
+    assert [r.split(" | ")[0] for r in rows] == [
+        "| physics + 2 cameras `t`", "| physics + 2 cameras `t` (loop search)",
+        "| physics + 2 cameras `t` (Warp renderer)"]
