@@ -35,13 +35,13 @@ step() {
   echo "=== [$(( $(date +%s) - T0 ))s] $* (limit ${lim}s)"
   timeout -k 5 "$lim" "$@"; echo "=== rc=$?"
 }
-faster_search() {  # the render_method with the higher env_steps_per_s among OUT's files
+faster_search() {  # the render_method with the higher 64x64 env_steps_per_s in OUT's files
   python3 - "$B" <<'PY'
 import glob, json, sys
 rate = {}
 for f in glob.glob(sys.argv[1] + "/render-*.json"):
     d = json.load(open(f))
-    for e in d["entries"]:
+    for e in (e for e in d["entries"] if e["image_size"] == 64):
         rate[(d.get("overrides") or {}).get("render_method", "reduce")] = e["env_steps_per_s"]
 print(max(rate, key=rate.get) if rate else "reduce")
 PY
