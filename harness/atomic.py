@@ -1,9 +1,10 @@
 """Whole-file replacement, so a run killed mid-write leaves the previous file intact.
 
-Every file a run or benchmark writes (config, results, buffers, goal images, demos, JSON
-records, the checkpoint pointer) goes through here: the new contents are written next to
-the target and moved over it in one `os.replace`; a writer that fails leaves no partial
-file behind and the old one untouched.
+The files a run or benchmark replaces in place (config, results, buffers, goal images,
+demos, JSON records, the checkpoint pointer) go through here; a checkpoint's own files sit
+in a new directory that only the pointer, moved last, makes current. The new contents are
+written next to the target and moved over it in one `os.replace`; a writer that fails
+leaves no partial file behind and the old one untouched.
 """
 
 from __future__ import annotations
