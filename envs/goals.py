@@ -31,8 +31,8 @@ FORMAT_VERSION = 1
 
 
 @functools.lru_cache(maxsize=8)
-def _rollout(task: str, image_size: int):
-    env = envs.make(task, reset_offset=0.0, finger_noise=0.0)
+def _rollout(task: str, image_size: int, render_method: str):
+    env = envs.make(task, reset_offset=0.0, finger_noise=0.0, render_method=render_method)
     obj_q = env.mj_model.jnt_qposadr[env.mj_model.joint("object").id]
     yaw = GOAL_YAW[task]
     goal_quat = jnp.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
@@ -64,14 +64,18 @@ def _rollout(task: str, image_size: int):
     return jax.jit(jax.vmap(one))
 
 
-def collect(task: str, num_images: int = 400, image_size: int = 64, seed: int = 0) -> dict:
-    """-> {"overhead", "palm": uint8[N, S, S, 3], "angle_error", "in_palm", "success"}."""
+def collect(task: str, num_images: int = 400, image_size: int = 64, seed: int = 0,
+            render_method: str = "reduce") -> dict:
+    """-> {"overhead", "palm": uint8[N, S, S, 3], "angle_error", "in_palm", "success"}.
+
+    `render_method` is the env option of that name (same images, only the speed differs),
+    so a run's `env.render_method` reaches its goal collection too."""
     if task not in GOAL_YAW:
         raise ValueError(f"task={task!r} has no goal images; allowed: {', '.join(GOAL_YAW)}")
-    envs.make_config(image_size=image_size)  # validates the size (32..256)
+    envs.make_config(image_size=image_size, render_method=render_method)  # validates both
     if num_images < 1:
         raise ValueError(f"num_images={num_images}; allowed: >= 1")
-    fn = _rollout(task, image_size)
+    fn = _rollout(task, image_size, render_method)
     keys = jax.random.split(jax.random.PRNGKey(seed), num_images)
     images, angle, in_palm = batching.map_chunks(fn, keys, batching.max_batch(num_images))
     angle, in_palm = np.asarray(angle), np.asarray(in_palm) > 0.5

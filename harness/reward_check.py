@@ -80,7 +80,8 @@ def check_run(run_dir, states: int = 256, goals: int = 100, seed: int = 1,
     like = c.init(jax.vmap(jax.random.PRNGKey)(jnp.arange(n_seeds)))
     chunk, carry, _ = checkpoint.restore(run_dir, like)
     size = cfg.run.image_size
-    held = goals_lib.collect(cfg.task, goals, size, seed=HELDOUT_SEED + seed)
+    held = goals_lib.collect(cfg.task, goals, size, seed=HELDOUT_SEED + seed,
+                             render_method=dict(cfg.env).get("render_method", "reduce"))
     rs = random_states(cfg.task, states, size, seed=HELDOUT_SEED + seed)
     logits_fn = jax.jit(c.programs.vice.logits)
     rows = []

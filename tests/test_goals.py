@@ -1,7 +1,9 @@
 """Goal images: the appendix-E procedure yields in-pose images with ground-truth labels."""
 
 import numpy as np
+import pytest
 
+from envs import goals
 from harness import cli
 
 
@@ -25,3 +27,8 @@ def test_goal_images_refuse_bad_size(tmp_path, capsys):
     assert cli.main(["goals", "--task", "tpipe", "--out", str(tmp_path), "--size", "8"]) == 2
     assert "image_size" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
+
+
+def test_goal_images_refuse_bad_render_method():
+    with pytest.raises(ValueError, match="render_method='scan'; allowed: reduce, loop"):
+        goals.collect("tpipe", 1, 32, render_method="scan")
