@@ -201,16 +201,20 @@ def write_results(out: pathlib.Path, rows: list[dict], columns=RESULT_COLUMNS) -
 class _Progress:
     """One status line: steps/s, success, ETA (stderr, so stdout stays parseable)."""
 
-    def __init__(self, total: int, stream=sys.stderr):
+    def __init__(self, total: int, stream=sys.stderr, done: int = 0):
         self.total, self.t0, self.stream = total, time.perf_counter(), stream
+        self.first, self.success = done, float("nan")  # a resumed run's rate counts anew
 
-    def update(self, done: int, success: float, extra: str = ""):
+    def update(self, done: int, success: float | None = None, extra: str = ""):
+        """`success` from the latest evaluation; None keeps the last one shown."""
+        self.success = self.success if success is None else success
         dt = time.perf_counter() - self.t0
-        rate = done / dt if dt > 0 else 0.0
+        rate = (done - self.first) / dt if dt > 0 else 0.0
         eta = (self.total - done) / rate if rate > 0 else float("inf")
         bar = "#" * int(30 * done / self.total)
+        shown = "-" if np.isnan(self.success) else f"{self.success:.2f}"
         print(f"\r[{bar:<30}] {done:,}/{self.total:,} env steps  {rate:,.0f} steps/s  "
-              f"success {success:.2f}  ETA {eta:,.0f} s {extra}", end="", file=self.stream,
+              f"success {shown}  ETA {eta:,.0f} s {extra}", end="", file=self.stream,
               flush=True)
 
     def close(self):
@@ -276,17 +280,22 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
         carry, rows, start = like, [], 0
         if finetune_from is not None:
             carry = _finetune(carry, pathlib.Path(finetune_from), like)
-    bar = _Progress(n_chunks * r.eval_every)
+    bar = _Progress(n_chunks * r.eval_every, done=int(np.mean(np.asarray(carry.env_steps))))
     t_start = time.perf_counter()
     for chunk in range(start, n_chunks):
         if max_chunks is not None and chunk - start >= max_chunks:
             break
-        metrics = {}
+        metrics, queued = {}, None
         for e in range(eps_per_chunk):
             learn = chunk * eps_per_chunk + e >= warm_eps
             carry, m = iteration(carry, prior_state, goals, jnp.asarray(learn), resets,
                                  use_prior)
             metrics = m if learn else metrics
+            # the bar shows the episode before the one just queued, so reading its step
+            # count waits only for work already done and the device queue stays full
+            if queued is not None:
+                bar.update(int(np.mean(np.asarray(queued))))
+            queued = carry.env_steps
         ev = evaluate(carry, jax.vmap(lambda k: jax.random.fold_in(k, chunk))(keys), resets)
         ev = jax.tree.map(np.asarray, ev)
         env_steps = np.asarray(carry.env_steps)

@@ -156,3 +156,17 @@ def test_vice_check_scores_each_seed_from_the_checkpoint(first_run):
     row = report["per_seed"][0]
     assert 0.0 <= row["heldout_goal_accuracy"] <= 1.0 and 0.0 <= row["state_accuracy"] <= 1.0
     assert report["heldout_goal_success_rate"] > 0.5  # the appendix-E procedure's images
+
+
+def test_progress_line_counts_a_resumed_runs_rate_anew(monkeypatch):
+    import io
+    clock = iter([100.0, 110.0, 120.0, 130.0])
+    monkeypatch.setattr(train.time, "perf_counter", lambda: next(clock))
+    stream = io.StringIO()
+    bar = train._Progress(10_000, stream=stream, done=4_000)  # resumed at 4,000 steps
+    bar.update(5_000)  # per episode: no evaluation yet this session
+    assert "5,000/10,000 env steps  100 steps/s  success -  ETA 50 s" in stream.getvalue()
+    bar.update(6_000, 0.25)
+    bar.update(7_000)  # the evaluation's success stays on the line until the next one
+    assert stream.getvalue().endswith("7,000/10,000 env steps  100 steps/s  success 0.25  "
+                                      "ETA 30 s ")
