@@ -52,7 +52,13 @@ class ResetConfig:
 
 @dataclasses.dataclass(frozen=True)
 class RunConfig:
-    """Schedule. Env steps count in-hand control steps of one agent (one env per seed)."""
+    """Schedule. Env steps count in-hand control steps of one agent (one env per seed).
+
+    The schedule is in episodes: a run is total_env_steps / episode_length episodes and
+    evaluates every eval_every / episode_length of them (one compiled program for all
+    seeds). An episode that ends early (a drop) counts only its live steps, so a row's
+    `env_step` (the count actually taken) is at most the nominal one, and lower while the
+    policy still drops the object."""
 
     total_env_steps: int = 120_000
     eval_every: int = 12_000
