@@ -292,10 +292,11 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
                                  use_prior)
             metrics = m if learn else metrics
             # the bar shows the episode before the one just queued, so reading its step
-            # count waits only for work already done and the device queue stays full
+            # count waits only for work already done and the device queue stays full (a
+            # copy: the next iteration donates the carry, deleting its own arrays)
             if queued is not None:
                 bar.update(int(np.mean(np.asarray(queued))))
-            queued = carry.env_steps
+            queued = jnp.copy(carry.env_steps)
         ev = evaluate(carry, jax.vmap(lambda k: jax.random.fold_in(k, chunk))(keys), resets)
         ev = jax.tree.map(np.asarray, ev)
         env_steps = np.asarray(carry.env_steps)
