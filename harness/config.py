@@ -125,11 +125,17 @@ class TrainConfig:
             _need(self.run.reward == "ground_truth" and self.reset.oracle, "train", "task",
                   self.task, "an in-hand task unless run.reward='ground_truth' with the "
                   "env's own reset (reset.oracle=True)")
-        envs.make_config(**dict(self.env))  # unknown keys / bad values raise here
+        env = self.env_config  # unknown keys / bad values raise here
         # the loop vmaps seeds, evaluation episodes and reset programs at different sizes;
         # a Warp render context holds one fixed batch
-        _need(dict(self.env).get("renderer", "jax") == "jax", "env", "renderer",
-              dict(self.env).get("renderer"), "'jax' in training runs")
+        _need(env.renderer == "jax", "env", "renderer", env.renderer, "'jax' in training runs")
+
+    @property
+    def env_config(self):
+        """The env options with this run's overrides and the defaults filled in (what the
+        run's envs use, e.g. the render_method that goal collection follows too)."""
+        import envs
+        return envs.make_config(**dict(self.env))
 
     def to_dict(self) -> dict:
         return _plain(dataclasses.asdict(self))

@@ -81,7 +81,7 @@ def check_run(run_dir, states: int = 256, goals: int = 100, seed: int = 1,
     chunk, carry, _ = checkpoint.restore(run_dir, like)
     size = cfg.run.image_size
     held = goals_lib.collect(cfg.task, goals, size, seed=HELDOUT_SEED + seed,
-                             render_method=dict(cfg.env).get("render_method", "reduce"))
+                             render_method=cfg.env_config.render_method)
     rs = random_states(cfg.task, states, size, seed=HELDOUT_SEED + seed)
     logits_fn = jax.jit(c.programs.vice.logits)
     rows = []

@@ -85,7 +85,7 @@ def _goals(cfg: TrainConfig, out: pathlib.Path) -> dict:
             return {k: f[k] for k in ("overhead", "palm")}
     from envs import goals
     g = goals.collect(cfg.task, cfg.run.goal_images, cfg.run.image_size, seed=cfg.run.seed,
-                      render_method=dict(cfg.env).get("render_method", "reduce"))
+                      render_method=cfg.env_config.render_method)
     atomic.replace_with(path, lambda tmp: np.savez_compressed(tmp, **g))
     return {k: g[k] for k in ("overhead", "palm")}
 

@@ -5,6 +5,7 @@ prior-data run that reads the first run's buffer, fine-tuning, the CLI's refusal
 
 from __future__ import annotations
 
+import io
 import os
 import pathlib
 import signal
@@ -159,7 +160,6 @@ def test_vice_check_scores_each_seed_from_the_checkpoint(first_run):
 
 
 def test_progress_line_counts_a_resumed_runs_rate_anew(monkeypatch):
-    import io
     clock = iter([100.0, 110.0, 120.0, 130.0])
     monkeypatch.setattr(train.time, "perf_counter", lambda: next(clock))
     stream = io.StringIO()
