@@ -119,6 +119,12 @@ def time_to(agg, target: float, x: str = "env_step") -> dict:
     return res
 
 
+def seeds_label(n) -> str:
+    """'1 seed', '4 seeds': how many seeds a curve averages, for legends and summaries."""
+    n = int(n)
+    return f"{n} seed" + ("" if n == 1 else "s")
+
+
 def plot(agg, out, y_label: str = "success", x: str = "env_step", title: str | None = None):
     """Mean with its confidence band per (run, arm) -> PNG at `out` (headless)."""
     import matplotlib
@@ -127,7 +133,7 @@ def plot(agg, out, y_label: str = "success", x: str = "env_step", title: str | N
 
     fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
     for (run, arm), g in agg.groupby(["run", "arm"], sort=False):
-        label = f"{run} ({arm}, {int(g['seeds'].max())} seeds)"
+        label = f"{run} ({arm}, {seeds_label(g['seeds'].max())})"
         line, = ax.plot(g[x], g["mean"], marker="o", ms=3, label=label)
         ax.fill_between(g[x], g["ci_lo"], g["ci_hi"], color=line.get_color(), alpha=0.2)
     ax.set_xlabel("env steps" if x == "env_step" else "robot hours")

@@ -36,4 +36,17 @@ def map_chunks(fn, keys, batch: int):
     return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:n], *parts)
 
 
-__all__ = ["CPU_MAX_BATCH", "map_chunks", "max_batch"]
+def per_lane(tree, ref):
+    """`tree` with every leaf made data-dependent on `ref` (values unchanged; XLA drops the
+    selects). Under a vmap, a loop carry that starts as a constant (a fresh state's zero
+    velocities and reward, a step count, a running sum) but turns per-lane in the body makes
+    the `scan`/`while_loop` batching rule trace the whole body again with the corrected
+    carry: for a body holding the MJX step, cameras and agent updates that doubles seconds
+    of tracing. Tie the initial carry to a per-lane value (a key, a counter) instead."""
+    ref = jnp.ravel(jax.random.key_data(ref) if jax.dtypes.issubdtype(
+        getattr(ref, "dtype", None), jax.dtypes.prng_key) else jnp.asarray(ref))[0]
+    flag = ref == ref  # always true, but one value per lane
+    return jax.tree.map(lambda x: jnp.where(flag, x, x), tree)
+
+
+__all__ = ["CPU_MAX_BATCH", "map_chunks", "max_batch", "per_lane"]

@@ -17,7 +17,7 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from envs import render, render_warp, rewards, scene
+from envs import batching, render, render_warp, rewards, scene
 from envs.config import EnvConfig
 from envs.tasks import Task
 
@@ -85,6 +85,12 @@ class HandEnv(Env):
             self._warp = render_warp.make_warp_cameras(m, config.render_batch, s, s, CAMERAS)
         self._obs_size = len(self._finger_q) + 5 + task.action_size + (
             10 if config.privileged else 0)
+        # Each jitted program that calls reset/step (a training iteration, an evaluation,
+        # goal collection, a reset program) would otherwise trace the MJX step and the
+        # cameras anew, seconds a time; through one jit per env the traced step is reused
+        # (XLA inlines the call, so the compiled programs are unchanged).
+        self._jit_reset = jax.jit(self._reset)
+        self._jit_step = jax.jit(self._step)
 
     # --- Brax Env interface -------------------------------------------------------------
     @property
@@ -126,9 +132,18 @@ class HandEnv(Env):
         return self.config.episode_length
 
     def reset(self, rng: jax.Array) -> State:
+        return self._jit_reset(rng)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        return self._jit_step(state, action)
+
+    def _reset(self, rng: jax.Array) -> State:
         data, info, metrics = self._fresh(rng)
         obs = self._obs(data, info["prev_action"])
-        return State(data, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
+        # per env under a vmap over keys, constants (zero velocities, reward, t) included,
+        # so scans over steps trace their body once (envs.batching.per_lane)
+        return batching.per_lane(State(data, obs, jnp.zeros(()), jnp.zeros(()), metrics, info),
+                                 rng)
 
     def state_from_data(self, data: mjx.Data, rng: jax.Array) -> State:
         """A fresh episode of this env starting from `data`, any physics state of the same
@@ -157,9 +172,10 @@ class HandEnv(Env):
         metrics = {**rewards.initial_metrics(self.task, self._scales, meas),
                    "nan_reset": jnp.zeros(())}
         obs = self._obs(data, action)
-        return State(data, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
+        return batching.per_lane(State(data, obs, jnp.zeros(()), jnp.zeros(()), metrics, info),
+                                 rng)
 
-    def step(self, state: State, action: jax.Array) -> State:
+    def _step(self, state: State, action: jax.Array) -> State:
         action = jnp.clip(action, -1.0, 1.0)
         data = state.pipeline_state
         data = data.replace(ctrl=self._ctrl(data.ctrl, action))

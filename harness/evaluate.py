@@ -10,6 +10,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from envs.batching import per_lane
+
 
 def make_evaluate(env, agent, vice, reset_env, episodes: int, episode_length: int,
                   seed_axis: str | None = None):
@@ -49,8 +51,9 @@ def make_evaluate(env, agent, vice, reset_env, episodes: int, episode_length: in
         sums0 = {"return": zeros, "success": zeros}
         if vice is not None:
             sums0 = {**sums0, "vice_reward": zeros, "alive": zeros}
-        t, _, _, sums = jax.lax.while_loop(
-            running, step, (jnp.zeros((), jnp.int32), state, jnp.ones((episodes,), bool), sums0))
+        # per seed from the start (the counter stays shared): the body is traced once
+        t, _, _, sums = jax.lax.while_loop(running, step, (jnp.zeros((), jnp.int32), *per_lane(
+            (state, jnp.ones((episodes,), bool), sums0), key)))
         # the loop stops early only when every episode has ended: none reached step L-1
         res = {"success": jnp.where(t >= L, jnp.mean(sums["success"]), 0.0),
                "return": jnp.mean(sums["return"])}

@@ -37,6 +37,7 @@ import envs
 from algos import replay
 from algos.rlpd import make_rlpd
 from algos.vice import make_vice, sample_goals
+from envs import batching
 from harness.config import TrainConfig
 from harness.evaluate import make_evaluate
 
@@ -194,8 +195,11 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         zero = jnp.zeros((), jnp.float32)
         sums0 = {k: zero for k in ("critic_loss", "q", "batch_reward", "return_gt",
                                    "success_end")}
-        c0 = (jnp.zeros((), jnp.int32), carry.agent, carry.online, state, jnp.ones((), bool),
-              jnp.zeros((), jnp.int32), sums0)
+        # the step counter stays shared by the seeds; the rest is per seed from the start
+        # (agent and ring already are), so the loop body is traced once under the seed vmap
+        alive0, taken0, state, sums0 = batching.per_lane(
+            (jnp.ones((), bool), jnp.zeros((), jnp.int32), state, sums0), carry.episodes)
+        c0 = (jnp.zeros((), jnp.int32), carry.agent, carry.online, state, alive0, taken0, sums0)
         _, agent_state, buf, state, _, taken, sums = jax.lax.while_loop(running, step, c0)
         carry = carry.replace(agent=agent_state, online=buf, key=key,
                               env_steps=carry.env_steps + taken,

@@ -81,9 +81,13 @@ def test_bad_inputs_name_the_field(tmp_path):
 def test_plot_cli_writes_png_and_prints_time_to_target(tmp_path, capsys):
     a = _run_dir(tmp_path, "pose_a", {"scratch": [[0.0, 0.2, 0.4]] * 4})
     b = _run_dir(tmp_path, "pose_b", {"prior": [[0.3, 0.5, 0.9]] * 2})
+    c = _run_dir(tmp_path, "pose_c", {"prior": [[0.1, 0.2, 0.3]]})
     png = tmp_path / "fig" / "curves.png"
-    assert cli.main(["plot", str(a), str(b), "--out", str(png), "--target", "0.4"]) == 0
+    assert cli.main(["plot", str(a), str(b), str(c), "--out", str(png),
+                     "--target", "0.4"]) == 0
     out = capsys.readouterr().out
+    assert "pose_a [scratch] 4 seeds: final success 0.400" in out
+    assert "pose_c [prior] 1 seed: final" in out
     assert "pose_a [scratch]: success >= 0.4 at env_step 3,000" in out
     assert "pose_b [prior]: success >= 0.4 at env_step 2,000" in out
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import io
 import os
+import shutil
 import pathlib
 import signal
 import subprocess
@@ -94,8 +95,12 @@ def test_bad_override_names_field(capsys):
 
 def test_resume_after_kill_matches_uninterrupted(first_run, smoke, tmp_path):
     """SIGKILL a CLI run right after its first checkpoint, resume in-process: final
-    parameters and result rows equal the uninterrupted run's (first_run)."""
+    parameters and result rows equal the uninterrupted run's (first_run). The killed run
+    starts with first_run's goal images (same task and seed, so the same images: collecting
+    them again would only cost the subprocess another trace of the camera program)."""
     out = tmp_path / "killed"
+    out.mkdir()
+    shutil.copy(first_run[0] / "goals.npz", out / "goals.npz")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen(
         [sys.executable, "-c", "from harness.cli import main; import sys; "
@@ -151,7 +156,9 @@ def test_vice_check_scores_each_seed_from_the_checkpoint(first_run):
 
     from harness import reward_check
     out, _ = first_run
-    report = reward_check.check_run(out, states=4, goals=2, log=lambda s: None)
+    # as many held-out goals as the run collected: the same compiled goal program serves
+    n_goals = len(np.load(out / "goals.npz")["overhead"])
+    report = reward_check.check_run(out, states=4, goals=n_goals, log=lambda s: None)
     assert json.loads((out / "reward_quality.json").read_text()) == report
     assert [r["seed"] for r in report["per_seed"]] == [0]
     row = report["per_seed"][0]
