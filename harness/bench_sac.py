@@ -136,10 +136,10 @@ def compare(task: str = "valve_pose_a", total: int = 30_000, eval_every: int = 3
             seeds: int = 2, target_return: float | None = None, log=print) -> dict:
     """-> {"task", "target_return", "entries": one per method}. Without a target, it is
     half-way from the lowest to the highest mean evaluation return any method reached."""
-    if total < 2 * eval_every or eval_every < 100 or eval_every % 100 or total <= START_STEPS:
+    if total < 2 * eval_every or eval_every < START_STEPS or eval_every % 100:
         raise ValueError(f"total={total}, eval_every={eval_every}; allowed: eval_every a "
-                         f"multiple of 100, total >= 2 * eval_every and > {START_STEPS} "
-                         "(the random warm-up)")
+                         f"multiple of 100 and >= {START_STEPS} (the random warm-up ends "
+                         "before the first evaluation), total >= 2 * eval_every")
     curves = {}
     for utd in (1, 4):
         t0 = time.perf_counter()

@@ -54,11 +54,13 @@ class ResetConfig:
 class RunConfig:
     """Schedule. Env steps count in-hand control steps of one agent (one env per seed).
 
-    The schedule is in episodes: a run is total_env_steps / episode_length episodes and
-    evaluates every eval_every / episode_length of them (one compiled program for all
-    seeds). An episode that ends early (a drop) counts only its live steps, so a row's
-    `env_step` (the count actually taken) is at most the nominal one, and lower while the
-    policy still drops the object."""
+    The schedule is in env steps actually taken: every seed is evaluated once it has taken
+    eval_every more of them (total_env_steps in all). An episode that ends early (a drop)
+    counts only its live steps, so seeds reach a mark after different numbers of episodes;
+    in the one compiled program for all seeds, a seed that reaches it first sits out until
+    the others have too. A row's `env_step` is at the mark or less than one episode past.
+    Warm-up (start_steps of uniform random actions) is counted in episodes of
+    episode_length and fits before the first evaluation."""
 
     total_env_steps: int = 120_000
     eval_every: int = 12_000
@@ -89,7 +91,8 @@ class RunConfig:
               f"a positive multiple of episode_length ({self.episode_length})")
         _need(self.eval_episodes >= 1, w, "eval_episodes", self.eval_episodes, ">= 1")
         _need(self.episode_length >= 2, w, "episode_length", self.episode_length, ">= 2")
-        _need(self.start_steps >= 0, w, "start_steps", self.start_steps, ">= 0")
+        _need(0 <= self.start_steps <= self.eval_every, w, "start_steps", self.start_steps,
+              f"0..eval_every ({self.eval_every}): warm-up ends before the first evaluation")
         _need(self.online_capacity >= 4 * self.episode_length, w, "online_capacity",
               self.online_capacity, f">= 4 episodes ({4 * self.episode_length})")
         _need(isinstance(self.prior_capacity, int) and (self.prior_capacity == 0 or

@@ -16,10 +16,13 @@ collective), so it is unbatched: a batched predicate would make JAX select the w
 replay ring included, at every step.
 
 Programs (each `jit(vmap(..., axis_name=seed_axis))` over seeds, compiled once per run):
-  iteration(carry, prior, goals, learn, resets, use_prior)  one training iteration as above;
-                                 learn=False is a warm-up episode of uniform random actions,
-                                 stored, no updates; use_prior=False (per seed) never samples
-                                 the prior data: the from-scratch arm in the same program
+  iteration(carry, prior, goals, learn, resets, use_prior, until)  one training iteration as
+                                 above; learn=False is a warm-up episode of uniform random
+                                 actions, stored, no updates; use_prior=False (per seed) never
+                                 samples the prior data: the from-scratch arm in the same
+                                 program; a seed whose env steps already reach `until` (per
+                                 seed) sits the iteration out, its carry unchanged, so the
+                                 caller can bring every seed to the same evaluation point
   evaluate(carry, key)           N deterministic episodes on fresh envs, ground-truth success
 Python runs only between chunks of iterations (evaluation, checkpoint, results row).
 """
@@ -58,7 +61,7 @@ class Carry:
 
 class Programs(NamedTuple):
     init: Callable  # key -> Carry (one seed)
-    iteration: Callable  # (carry, prior, goals, learn, resets, use_prior) -> (carry, metrics)
+    iteration: Callable  # (carry, prior, goals, learn, resets, use_prior, until) -> (carry, m)
     evaluate: Callable
     env: Any
     online: replay.Buffer
@@ -135,10 +138,11 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         is_live = ~batch["is_prior"] | jnp.isin(batch["task_id"], live_ids)
         return {**batch, "reward": jnp.where(is_live, live, batch["reward"])}
 
-    def episode(carry: Carry, prior_state, learn, resets, use_prior):
+    def episode(carry: Carry, prior_state, learn, resets, use_prior, active):
         """One episode; `learn` (an unbatched traced bool) picks policy actions + updates
         over uniform random actions without updates (warm-up). Unbatched, so under the seed
-        vmap `lax.cond` still runs one branch only, and both phases share one program."""
+        vmap `lax.cond` still runs one branch only, and both phases share one program.
+        `active=False`: the seed takes no step and its carry comes back unchanged."""
         key, k_reset, k_ep = jax.random.split(carry.key, 3)
         state = reset_env(k_reset, resets)
         # an arm without prior data sees an empty prior ring, so the sampler falls back to
@@ -198,20 +202,21 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         # the step counter stays shared by the seeds; the rest is per seed from the start
         # (agent and ring already are), so the loop body is traced once under the seed vmap
         alive0, taken0, state, sums0 = batching.per_lane(
-            (jnp.ones((), bool), jnp.zeros((), jnp.int32), state, sums0), carry.episodes)
+            (active, jnp.zeros((), jnp.int32), state, sums0), carry.episodes)
         c0 = (jnp.zeros((), jnp.int32), carry.agent, carry.online, state, alive0, taken0, sums0)
         _, agent_state, buf, state, _, taken, sums = jax.lax.while_loop(running, step, c0)
-        carry = carry.replace(agent=agent_state, online=buf, key=key,
+        carry = carry.replace(agent=agent_state, online=buf,
+                              key=jnp.where(active, key, carry.key),
                               env_steps=carry.env_steps + taken,
-                              robot_steps=carry.robot_steps + taken + reset_steps,
-                              episodes=carry.episodes + 1)
+                              robot_steps=carry.robot_steps + taken + reset_steps * active,
+                              episodes=carry.episodes + active)
         n = jnp.maximum(taken, 1).astype(jnp.float32)
         summary = {"episode_steps": taken, "episode_success_end": sums["success_end"],
                    "episode_return_gt": sums["return_gt"],
                    **{k: sums[k] / n for k in ("critic_loss", "q", "batch_reward")}}
         return carry, summary
 
-    def vice_step(carry: Carry, goals, learn):
+    def vice_step(carry: Carry, goals, learn, active):
         if not use_vice:
             return carry, {}
         key, k_g, k_n, k_u = jax.random.split(carry.key, 4)
@@ -226,15 +231,21 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
             return vstate, (jnp.zeros(()), jnp.zeros(()))
 
         vstate, (acc, loss) = jax.lax.cond(learn, do, skip, carry.vice)
-        return carry.replace(vice=vstate, key=key), {"vice_accuracy": acc, "vice_loss": loss}
+        keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(active, a, b), new, old)
+        return (carry.replace(vice=keep(vstate, carry.vice), key=keep(key, carry.key)),
+                {"vice_accuracy": acc, "vice_loss": loss})
 
-    def iteration(carry, prior_state, goals, learn, resets, use_prior=True):
+    def iteration(carry, prior_state, goals, learn, resets, use_prior=True, until=None):
         """Algorithm 1, one iteration (`learn=False`: a warm-up episode, nothing trained).
         `resets`: the BC reset policies' params and choice weights ({} for the oracle);
-        `use_prior`: a bool, False for a from-scratch arm."""
-        carry, s = episode(carry, prior_state, learn, resets, jnp.asarray(use_prior, bool))
-        carry, v = vice_step(carry, goals, learn)
-        return carry, {**s, **v}
+        `use_prior`: a bool, False for a from-scratch arm; `until`: env steps after which
+        the seed sits out (None: never). Metrics say whether the seed ran (`active`)."""
+        active = (jnp.ones((), bool) if until is None
+                  else carry.env_steps < jnp.asarray(until, jnp.int32))
+        carry, s = episode(carry, prior_state, learn, resets, jnp.asarray(use_prior, bool),
+                           active)
+        carry, v = vice_step(carry, goals, learn, active)
+        return carry, {**s, **v, "active": active}
 
     evaluate = make_evaluate(env, agent, vice, reset_env, r.eval_episodes, L, seed_axis)
 

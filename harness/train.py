@@ -9,9 +9,11 @@ RUN_DIR layout:
   DONE                written last; a finished run refuses a different config
 
 Schedule: `start_steps / episode_length` warm-up episodes of random actions, then
-iterations; a chunk of `eval_every / episode_length` episodes ends with evaluation, results
-rows and a checkpoint. Budgets count episodes of `episode_length` steps; an episode cut short
-by a drop takes fewer env steps, and the rows report the steps actually taken.
+iterations. Chunk k ends once every seed has taken (k + 1) * eval_every env steps (capped at
+total_env_steps) with evaluation, results rows and a checkpoint. Episodes cut short by a drop
+take fewer steps, so seeds get there after different numbers of episodes; one that arrives
+first sits the remaining iterations out. A row's `env_step` is the seed's own count: at the
+mark or less than one episode past it.
 """
 
 from __future__ import annotations
@@ -103,7 +105,7 @@ def compiled(cfg: TrainConfig, prior_capacity: int) -> Compiled:
     """The run's jitted programs, cached per (config, prior capacity), so a resumed or
     repeated run in the same process compiles nothing again."""
     programs = make_programs(cfg, prior_capacity, seed_axis=SEED_AXIS)
-    iteration = jax.jit(jax.vmap(programs.iteration, in_axes=(0, None, None, None, None, 0),
+    iteration = jax.jit(jax.vmap(programs.iteration, in_axes=(0, None, None, None, None, 0, 0),
                                  axis_name=SEED_AXIS), donate_argnums=0)
     return Compiled(programs, jax.jit(jax.vmap(programs.init)), iteration,
                     jax.jit(jax.vmap(programs.evaluate, in_axes=(0, 0, None),
@@ -268,8 +270,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     iteration, evaluate = c.iteration, c.evaluate
 
     L = r.episode_length
-    warm_eps = -(-r.start_steps // L)
-    eps_per_chunk = r.eval_every // L
+    warm_eps = -(-r.start_steps // L)  # all in chunk 0 (RunConfig: start_steps <= eval_every)
     n_chunks = -(-r.total_env_steps // r.eval_every)
     if resume and checkpoint.latest(out) is not None:
         chunk, carry, rows = checkpoint.restore(out, like)
@@ -280,23 +281,33 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
         carry, rows, start = like, [], 0
         if finetune_from is not None:
             carry = _finetune(carry, pathlib.Path(finetune_from), like)
-    bar = _Progress(n_chunks * r.eval_every, done=int(np.mean(np.asarray(carry.env_steps))))
+    bar = _Progress(r.total_env_steps, done=int(np.mean(np.asarray(carry.env_steps))))
     t_start = time.perf_counter()
     for chunk in range(start, n_chunks):
         if max_chunks is not None and chunk - start >= max_chunks:
             break
-        metrics, queued = {}, None
-        for e in range(eps_per_chunk):
-            learn = chunk * eps_per_chunk + e >= warm_eps
-            carry, m = iteration(carry, prior_state, goals, jnp.asarray(learn), resets,
-                                 use_prior)
-            metrics = m if learn else metrics
-            # the bar shows the episode before the one just queued, so reading its step
-            # count waits only for work already done and the device queue stays full (a
-            # copy: the next iteration donates the carry, deleting its own arrays)
-            if queued is not None:
-                bar.update(int(np.mean(np.asarray(queued))))
-            queued = jnp.copy(carry.env_steps)
+        # every seed runs episodes until it has taken `target` env steps; one that gets
+        # there first sits out (carry unchanged) until the others have too
+        target = min((chunk + 1) * r.eval_every, r.total_env_steps)
+        until = jnp.full((n_seeds,), target, jnp.int32)
+        metrics, queued, e = {}, None, 0
+        while (behind := target - int(np.min(np.asarray(carry.env_steps)))) > 0:
+            # as many episodes as the seed furthest behind needs if none drops, queued
+            # without waiting; then look again
+            for _ in range(-(-behind // L)):
+                learn = chunk > 0 or e >= warm_eps
+                carry, m = iteration(carry, prior_state, goals, jnp.asarray(learn), resets,
+                                     use_prior, until)
+                e += 1
+                if learn:  # each seed keeps the metrics of the last episode it ran
+                    metrics = m if not metrics else jax.tree.map(
+                        lambda new, old: jnp.where(m["active"], new, old), m, metrics)
+                # the bar shows the episode before the one just queued, so reading its
+                # step count waits only for work already done and the device queue stays
+                # full (a copy: the next iteration donates the carry, deleting its arrays)
+                if queued is not None:
+                    bar.update(int(np.mean(np.asarray(queued))))
+                queued = jnp.copy(carry.env_steps)
         ev = evaluate(carry, jax.vmap(lambda k: jax.random.fold_in(k, chunk))(keys), resets)
         ev = jax.tree.map(np.asarray, ev)
         env_steps = np.asarray(carry.env_steps)

@@ -13,6 +13,7 @@ import pytest
 from harness import config, train
 
 STATE_GT = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged": True}
+NEVER = jnp.full((2,), 2**30, jnp.int32)  # `until` per lane: no lane sits out
 
 
 def test_scratch_lane_ignores_the_prior():
@@ -34,7 +35,8 @@ def test_scratch_lane_ignores_the_prior():
     def run(prior_state):
         carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(2)))
         for _ in range(2):
-            carry, _ = c.iteration(carry, prior_state, {}, jnp.asarray(True), {}, use_prior)
+            carry, _ = c.iteration(carry, prior_state, {}, jnp.asarray(True), {}, use_prior,
+                                   NEVER)
         return [np.asarray(x) for x in jax.tree.leaves(carry.agent.critic_params)]
 
     with_data, without = run(full), run(empty)
@@ -58,7 +60,7 @@ def test_a_seed_that_ends_first_is_unchanged_while_the_others_run():
         steps = []
         for i in range(3):  # a warm-up episode, then two learning episodes
             carry, m = c.iteration(carry, prior, {}, jnp.asarray(i > 0), {},
-                                   jnp.ones((len(seeds),), bool))
+                                   jnp.ones((len(seeds),), bool), NEVER)
             steps.append(np.asarray(m["episode_steps"]))
         return carry, np.stack(steps, 1)
 
@@ -76,6 +78,30 @@ def test_a_seed_that_ends_first_is_unchanged_while_the_others_run():
         # the same compiled program, lane by lane: bit for bit
         for x, y in zip(jax.tree.leaves(alone), jax.tree.leaves(mixed)):
             np.testing.assert_array_equal(np.asarray(x)[lane], np.asarray(y)[lane])
+
+
+def test_a_seed_at_its_mark_sits_the_iteration_out():
+    """`until`: a lane that has taken its steps comes back bit for bit unchanged (keys,
+    agent, ring, counters), while the other lane runs its episode (and learns)."""
+    cfg = config.build("smoke", "valve_pose_a", {**STATE_GT, "run.seeds": 1,
+                                                 "run.scratch_seeds": 1})
+    c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
+    prior = c.programs.prior.init()
+    both = jnp.ones((2,), bool)
+    carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(2)))
+    carry, _ = c.iteration(carry, prior, {}, jnp.asarray(False), {}, both, NEVER)
+    before = [np.asarray(x) for x in jax.tree.leaves(carry)]
+    steps = np.asarray(carry.env_steps)
+    until = jnp.asarray([steps[0], 2**30], jnp.int32)  # lane 0 is at its mark
+    after, m = c.iteration(carry, prior, {}, jnp.asarray(True), {}, both, until)
+    assert np.asarray(m["active"]).tolist() == [False, True]
+    assert np.asarray(m["episode_steps"])[0] == 0
+    moved = False
+    for x, y in zip(before, jax.tree.leaves(after)):
+        np.testing.assert_array_equal(x[0], np.asarray(y)[0])
+        moved |= not np.array_equal(x[1], np.asarray(y)[1])
+    assert moved and np.asarray(after.episodes).tolist() == [1, 2]
+    assert np.asarray(after.env_steps)[1] > steps[1]
 
 
 def test_arm_names_and_refusals(tmp_path):

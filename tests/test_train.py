@@ -57,8 +57,9 @@ def test_run_dir_contents(first_run, smoke):
     n_evals = -(-r.total_env_steps // r.eval_every)
     assert len(table["env_step"]) == n_evals * r.seeds
     steps = table["env_step"]
-    assert all(b > a for a, b in zip(steps, steps[1:]))  # one seed: increasing env steps
-    assert all(0 < s <= r.total_env_steps for s in steps)
+    # one seed: evaluated at each mark of eval_every env steps taken, or < 1 episode past
+    marks = [min((k + 1) * r.eval_every, r.total_env_steps) for k in range(n_evals)]
+    assert all(m <= s < m + r.episode_length for m, s in zip(marks, steps)), (marks, steps)
     # robot hours count every control step at 10 Hz (oracle resets cost none)
     assert np.allclose(table["robot_hours"], np.array(steps) / 36_000)
     assert all(0.0 <= a <= 1.0 for a in table["vice_accuracy"])
@@ -91,6 +92,11 @@ def test_bad_override_names_field(capsys):
                "--set", "run.reward=typo"])
     err = capsys.readouterr().err
     assert rc == 2 and "run.reward" in err and "vice" in err
+    # warm-up must end before the first evaluation (the schedule counts it in chunk 0)
+    rc = main(["train", "--task", "valve_pose_a", "--preset", "smoke", "--out", "/nonexistent",
+               "--set", "run.start_steps=30"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "run.start_steps" in err and "eval_every (20)" in err
 
 
 def test_resume_after_kill_matches_uninterrupted(first_run, smoke, tmp_path):
