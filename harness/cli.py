@@ -286,8 +286,9 @@ def _plot(args) -> int:
         return 2
     for (run, arm), g in agg.groupby(["run", "arm"], sort=False):
         last = g.iloc[-1]
-        print(f"{run} [{arm}] {curves.seeds_label(last['seeds'])}: final {args.y} {last['mean']:.3f} "
-              f"(CI {last['ci_lo']:.3f}..{last['ci_hi']:.3f}) at {args.x} {last[args.x]:,.0f}")
+        print(f"{run} [{arm}] {curves.seeds_label(last['seeds'])}: final {args.y} "
+              f"{last['mean']:.3f} (CI {last['ci_lo']:.3f}..{last['ci_hi']:.3f}) at {args.x} "
+              f"{last[args.x]:,.0f}")
     if args.target is not None:
         for (run, arm), x in curves.time_to(agg, args.target, args.x).items():
             print(f"{run} [{arm}]: {args.y} >= {args.target} "
