@@ -212,8 +212,9 @@ class _Progress:
         self.success = self.success if success is None else success
         dt = time.perf_counter() - self.t0
         rate = (done - self.first) / dt if dt > 0 else 0.0
-        eta = (self.total - done) / rate if rate > 0 else float("inf")
-        bar = "#" * int(30 * done / self.total)
+        # seeds stop at a mark or less than one episode past it: the mean may pass the total
+        eta = max(self.total - done, 0) / rate if rate > 0 else float("inf")
+        bar = "#" * int(30 * min(done, self.total) / self.total)
         shown = "-" if np.isnan(self.success) else f"{self.success:.2f}"
         print(f"\r[{bar:<30}] {done:,}/{self.total:,} env steps  {rate:,.0f} steps/s  "
               f"success {shown}  ETA {eta:,.0f} s {extra}", end="", file=self.stream,
