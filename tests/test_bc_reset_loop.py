@@ -24,11 +24,25 @@ def _check(out, rows):
 
 
 def test_bc_reset_mode_runs_state(tmp_path):
+    """Two seeds, whose barely trained pick-ups drop the object at different times: each
+    seed is evaluated once it has taken its eval_every env steps (not after a fixed number
+    of episodes), the one that gets there first waiting for the other."""
     cfg = config.build("smoke", "valve_pose_a", {**RESET, "run.pixels": False,
                                                  "run.reward": "ground_truth",
-                                                 "env.privileged": True})
+                                                 "env.privileged": True, "run.seeds": 2})
     out = tmp_path / "bc_state"
-    _check(out, train.train(cfg, out))
+    rows = train.train(cfg, out)
+    _check(out, rows)
+    r = cfg.run
+    for row in rows:
+        mark = min((row["chunk"] + 1) * r.eval_every, r.total_env_steps)
+        assert mark <= row["env_step"] < mark + r.episode_length, row
+        assert row["robot_hours"] * 36_000 == pytest.approx(row["env_step"]
+                                                            + 10 * row["episodes"])
+    # drops happened, so some chunk took a seed more episodes than eval_every / L: the
+    # case the env-step schedule exists for
+    per_chunk = r.eval_every // r.episode_length
+    assert any(row["episodes"] > (row["chunk"] + 1) * per_chunk for row in rows), rows
 
 
 @pytest.mark.slow
