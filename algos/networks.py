@@ -175,6 +175,19 @@ def check_encoder_kwargs(cfg) -> None:
         if key in kw and kw[key] not in allowed:
             raise ValueError(f"{type(cfg).__name__}.encoder_kwargs {key}={kw[key]!r}: must be "
                              f"one of {allowed}")
+    if cfg.encoder != "conv":
+        return
+    layers = {}
+    for key in ("features", "strides"):
+        v = kw.get(key, getattr(ConvEncoder, key))
+        if not (isinstance(v, tuple) and v and all(isinstance(x, int) and x >= 1 for x in v)):
+            raise ValueError(f"{type(cfg).__name__}.encoder_kwargs {key}={v!r}: must be a "
+                             "non-empty tuple of positive ints, one per conv layer")
+        layers[key] = v
+    if len(layers["features"]) != len(layers["strides"]):
+        raise ValueError(f"{type(cfg).__name__}.encoder_kwargs features={layers['features']!r}"
+                         f" and strides={layers['strides']!r}: must have one entry per layer "
+                         "each (same length)")
 
 
 class ConvEncoder(nn.Module):
@@ -196,6 +209,10 @@ class ConvEncoder(nn.Module):
     def trunk(self, x):
         """Float images in [0, 1] -> latent (the classifier's encoder calls this directly)."""
         for i, (f, s) in enumerate(zip(self.features, self.strides)):
+            if min(x.shape[-3:-1]) < 3:
+                raise ValueError(f"ConvEncoder strides={tuple(self.strides)}: conv layer {i} "
+                                 f"gets a {x.shape[-3]}x{x.shape[-2]} map, smaller than its "
+                                 "3x3 kernel; use smaller strides or larger images")
             x = nn.relu(Conv(f, (3, 3), (s, s), self.conv, self.dtype, name=f"Conv_{i}")(x))
         x = SpatialLearnedEmbeddings(self.num_spatial)(x.astype(jnp.float32))
         return jnp.tanh(nn.LayerNorm()(nn.Dense(self.latent)(x)))

@@ -63,7 +63,9 @@ def _rows(record: dict) -> list[list[str]]:
                          record["_file"]])
         elif kind == "update":
             enc = e.get("encoder_kwargs") or {}
-            enc = (f" ({enc.get('conv', 'lax')} conv, {enc.get('dtype', 'float32')})"
+            strides = ("" if "strides" not in enc else
+                       ", strides " + ",".join(str(x) for x in enc["strides"]))
+            enc = (f" ({enc.get('conv', 'lax')} conv, {enc.get('dtype', 'float32')}{strides})"
                    if enc else "")
             seeds = f"{e['seeds']} seed{'s' if e['seeds'] != 1 else ''}"
             rows.append([f"RLPD update, {e['kind']}{enc}",

@@ -232,9 +232,11 @@ def resets(objects=scene.OBJECTS, starts: int = 100, pixels: bool = False,
 
 def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_seeds=(1, 8),
            out_dir=DEFAULT_OUT, log=print, convs=("lax",), dtypes=("float32",),
-           split: bool = True) -> pathlib.Path:
-    """`convs` x `dtypes`: the pixel agent's conv-encoder variants (networks.Conv)."""
+           split: bool = True, strides=()) -> pathlib.Path:
+    """`convs` x `dtypes` x `strides`: the pixel agent's conv-encoder variants
+    (networks.Conv; `strides` are per-layer tuples, `()` keeps the config's own)."""
     from algos.networks import COMPUTE_DTYPES, CONV_IMPLS
+    from algos.rlpd import RLPDConfig
     from harness import bench_update
 
     for name, vals, allowed in (("conv", convs, CONV_IMPLS),
@@ -242,7 +244,13 @@ def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_
         bad = [v for v in vals if v not in allowed]
         if bad or not vals:
             raise ValueError(f"--{name} {' '.join(bad)}: allowed {', '.join(allowed)}")
-    variants = tuple((("conv", c), ("dtype", d)) for c in convs for d in dtypes)
+    variants = tuple((("conv", c), ("dtype", d)) + ((("strides", tuple(st)),) if st else ())
+                     for c in convs for d in dtypes for st in (tuple(strides) or ((),)))
+    for v in variants:  # every variant is checked before anything is measured
+        try:
+            RLPDConfig(encoder_kwargs=v)
+        except ValueError as e:
+            raise ValueError(f"--encoder-strides: {e}") from None
     rec = _Record(out_dir, "update", benchmark="update", memory=[])
     result = bench_update.run(tuple(seeds), tuple(kinds), iters, tuple(memory_seeds), log=log,
                               on_entry=rec.add, on_memory=lambda m: rec.save(memory=m),

@@ -32,6 +32,15 @@ def _overrides(pairs: list[str]) -> dict:
     return out
 
 
+def _int_tuple(text: str) -> tuple[int, ...]:
+    """'2,1,1,1' -> (2, 1, 1, 1), for argparse (its error names the option)."""
+    try:
+        return tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated ints, "
+                                         "e.g. 2,1,1,1") from None
+
+
 def _train(args) -> int:
     from harness import config as hconfig
     from harness import train
@@ -101,6 +110,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="update: pixel encoder conv lowerings to time (lax, gemm)")
     b.add_argument("--encoder-dtype", nargs="+", default=["float32"], metavar="DTYPE",
                    help="update: pixel encoder compute dtypes to time (float32, bfloat16)")
+    b.add_argument("--encoder-strides", nargs="+", default=[], metavar="S,S,S,S",
+                   type=_int_tuple,
+                   help="update: pixel conv-encoder strides per layer to time, e.g. 2,1,1,1 "
+                        "2,2,1,1 (default: the config's own)")
     b.add_argument("--no-split", action="store_true",
                    help="update: skip the time split (five compiles per kind and variant)")
     b.add_argument("--eval-every", type=int, default=3000, help="sac: env steps per eval")
@@ -259,7 +272,8 @@ def main(argv: list[str] | None = None) -> int:
                 path = bench.update(args.seeds, args.kinds, args.steps or 50,
                                     args.memory_seeds, out_dir=kw["out_dir"],
                                     convs=tuple(args.conv), dtypes=tuple(args.encoder_dtype),
-                                    split=not args.no_split)
+                                    split=not args.no_split,
+                                    strides=tuple(args.encoder_strides))
             elif args.what == "sac":
                 path = bench.sac(args.task, args.steps or 30_000, args.eval_every,
                                  args.seeds[0] if len(args.seeds) == 1 else 2,

@@ -60,3 +60,21 @@ def test_bad_encoder_kwargs_are_refused_before_tracing(cfg_cls):
         cfg_cls(encoder_kwargs=(("dtype", "float16"),))
     with pytest.raises(ValueError, match="conv='gemm': allowed only with encoder='conv'"):
         cfg_cls(encoder="mobilenet", encoder_kwargs=(("conv", "gemm"),))
+    with pytest.raises(ValueError, match=r"encoder_kwargs strides=\(2, 0\): must be a "
+                                         "non-empty tuple of positive ints"):
+        cfg_cls(encoder_kwargs=(("features", (8, 8)), ("strides", (2, 0))))
+    with pytest.raises(ValueError, match=r"features=\(32, 32, 32, 32\) and strides=\(2, 2\): "
+                                         "must have one entry per layer"):
+        cfg_cls(encoder_kwargs=(("strides", (2, 2)),))
+
+
+def test_encoder_strides_shrink_the_map_and_too_small_a_map_is_named():
+    img = jnp.zeros((1, 64, 64, 3), jnp.uint8)
+    enc = ConvEncoder(strides=(2, 2, 2, 2))
+    params = enc.init(jax.random.PRNGKey(0), img)
+    # 64 -> 31 -> 15 -> 7 -> 3 (VALID 3x3): the spatial embedding's kernel is [3, 3, C, F]
+    assert params["params"]["SpatialLearnedEmbeddings_0"]["kernel"].shape[:2] == (3, 3)
+    assert enc.apply(params, img).shape == (1, 50)
+    with pytest.raises(ValueError, match=r"strides=\(2, 2, 2, 2\): conv layer 3 gets a 1x1 "
+                                         "map, smaller than its 3x3 kernel"):
+        enc.init(jax.random.PRNGKey(0), jnp.zeros((1, 16, 16, 3), jnp.uint8))  # 7, 3, 1

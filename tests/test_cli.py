@@ -92,6 +92,14 @@ def test_set_values_parse_lists_and_refuse_bad_encoder_options(tmp_path, capsys)
     assert cli.main(["bench", "update", "--conv", "fft", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert err == "reboot bench: --conv fft: allowed lax, gemm"
+    assert cli.main(["bench", "update", "--encoder-strides", "2,2", "--out",
+                     str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("reboot bench: --encoder-strides: RLPDConfig.encoder_kwargs "
+                          "features=(32, 32, 32, 32) and strides=(2, 2): must have one entry")
+    with pytest.raises(SystemExit):  # argparse names the option
+        cli.main(["bench", "update", "--encoder-strides", "2,x"])
+    assert "--encoder-strides: '2,x': expected comma-separated ints" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
 
 
@@ -107,3 +115,24 @@ def test_render_rows_name_the_search_and_renderer(tmp_path):
     assert [r.split(" | ")[0] for r in rows] == [
         "| physics + 2 cameras `t`", "| physics + 2 cameras `t` (loop search)",
         "| physics + 2 cameras `t` (Warp renderer)"]
+
+
+def test_update_rows_name_the_encoder_variant(tmp_path):
+    import json
+    env = {"card": "X", "date": "d", "jax": "j", "mujoco": "m"}
+    base = {"kind": "pixels", "seeds": 8, "utd": 4, "batch_size": 256,
+            "critic_updates_per_s": 1234.0}
+    entries = [{**base, "encoder_kwargs": {"conv": "gemm", "dtype": "bfloat16"}},
+               {**base, "encoder_kwargs": {"conv": "lax", "dtype": "float32",
+                                           "strides": [2, 2, 1, 1]}},
+               {**base, "kind": "state", "seeds": 1}]
+    (tmp_path / "update-a.json").write_text(json.dumps({"benchmark": "update", "env": env,
+                                                        "entries": entries}))
+    rows = [r.split(" | ")[:3] for r in benchmarks.table(tmp_path).splitlines()
+            if "RLPD update" in r]
+    assert rows == [
+        ["| RLPD update, pixels (gemm conv, bfloat16)", "8 seeds, UTD 4, batch 256",
+         "1,234 critic updates/s"],
+        ["| RLPD update, pixels (lax conv, float32, strides 2,2,1,1)",
+         "8 seeds, UTD 4, batch 256", "1,234 critic updates/s"],
+        ["| RLPD update, state", "1 seed, UTD 4, batch 256", "1,234 critic updates/s"]]
