@@ -22,6 +22,7 @@ import numpy as np
 from algos import drq, replay
 from algos.networks import pixel_keys
 from algos.rlpd import RLPDConfig, make_rlpd, redq_subset
+from harness import hlo_census
 from harness.loop import example_transition
 
 
@@ -132,10 +133,15 @@ class _Setup:
                 return body(c, k, online, prior, batch)
             return jax.lax.scan(step, state, jax.random.split(key, iters))
 
-        fn = jax.jit(jax.vmap(run))
         keys = jax.random.split(jax.random.PRNGKey(1), self.n)
         args = (self.agent_state, self.online, self.prior, self.batch, keys)
-        return lambda: fn(*args)
+        compiled = jax.jit(jax.vmap(run)).lower(*args).compile()
+
+        def thunk():
+            return compiled(*args)
+
+        thunk.hlo = compiled.as_text  # the optimised program, for the kernel census
+        return thunk
 
 
 def _time(thunk, repeats: int = 2) -> float:
@@ -148,16 +154,30 @@ def _time(thunk, repeats: int = 2) -> float:
     return float(best)
 
 
+def _kernels(hlo: str, iters: int) -> dict:
+    """Kernel launches per agent-update of the full program (`harness.hlo_census`), the
+    ten most frequent opcodes with theirs."""
+    try:
+        c = hlo_census.census(hlo)
+    except ValueError as e:  # keep the rate; say why the count is missing
+        return {"kernels_per_update": None, "kernel_census_error": str(e)}
+    return {"kernels_per_update": c["kernels"] / iters,
+            "kernels_per_update_by_op": {k: v / iters for k, v in
+                                         list(c["by_op"].items())[:10]}}
+
+
 def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters: int = 50,
                capacity: int = 10_000, image_size: int = 64, split: bool = True,
                log=print) -> dict:
     s = _Setup(kind, n, cfg, action_size, capacity, capacity, image_size)
-    secs = _time(s.program("full", iters))
+    full = s.program("full", iters)
+    secs = _time(full)
+    kernels = _kernels(full.hlo(), iters)
     entry = {"kind": kind, "seeds": n, "iters": iters, "utd": cfg.utd,
              "batch_size": cfg.batch_size, "seconds": secs,
              **({"encoder_kwargs": dict(cfg.encoder_kwargs)} if kind == "pixels" else {}),
              "critic_updates_per_s": n * iters * cfg.utd / secs,
-             "updates_per_s": n * iters / secs}
+             "updates_per_s": n * iters / secs, **kernels}
     if split:
         parts = ["sample", "update", "critic", "actor"] + (["augment"] if s.cams else [])
         # ms per agent-update (one env step's worth of learning), each piece alone
@@ -168,6 +188,7 @@ def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters:
                                "(update runs utd critic steps + 1 actor step)")
     enc = "".join(f" {k}={v}" for k, v in entry.get("encoder_kwargs", {}).items())
     log(f"update {kind}{enc} seeds={n}: {entry['critic_updates_per_s']:,.0f} critic updates/s"
+        f" ({entry['kernels_per_update'] or 0:,.0f} kernels per update)"
         + (f"  split ms {', '.join(f'{k} {v:.2f}' for k, v in entry['split_ms_per_update'].items())}"
            if split else ""))
     del s
