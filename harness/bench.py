@@ -22,7 +22,7 @@ import numpy as np
 
 import envs
 from envs import batching, scene
-from harness import atomic
+from harness import atomic, hlo_census
 from harness.rollout import make_random_rollout
 from harness.versions import environment
 
@@ -141,10 +141,16 @@ def render_bench(task: str = "valve_pose_a", sizes=(1024, 4096), image_sizes=(64
                             for c in CAMERAS]
                 return jax.vmap(one)(d)
 
-            _, cam_secs = _timed(cameras, states.pipeline_state)
+            compiled = cameras.lower(states.pipeline_state).compile()
+            _, cam_secs = _timed(compiled, states.pipeline_state)
+            try:  # kernel launches of the two cameras over the batch (harness/hlo_census)
+                cam_kernels = hlo_census.census(compiled.as_text())["kernels"]
+            except ValueError:
+                cam_kernels = None
             rec.add({"num_envs": int(n), "image_size": int(image_size), "cameras": 2,
                      "ctrl_steps": int(steps), "seconds": secs, "env_steps_per_s": rate,
-                     "cameras_only_frames_per_s": n / cam_secs})
+                     "cameras_only_frames_per_s": n / cam_secs,
+                     "cameras_kernels": cam_kernels})
             log(f"render {task} ({renderer}) envs={n} {image_size}x{image_size} x2 cameras: "
                 f"{rate:,.0f} env steps/s (cameras alone {n / cam_secs:,.0f}/s)")
     return rec.save(complete=True)
