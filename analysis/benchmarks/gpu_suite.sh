@@ -26,8 +26,11 @@ for stage in "$@"; do  # every name is checked before anything runs
 done
 B=$OUT/bench; mkdir -p "$B" "$OUT/runs"
 T0=$(date +%s)
-if command -v reboot >/dev/null; then rb() { reboot "$@"; }
-else rb() { python3 -c 'import sys; from harness.cli import main; sys.exit(main())' "$@"; }; fi
+# `rb` must be a program (timeout runs it), not a shell function
+RBIN=/tmp/gpu_suite_bin; mkdir -p "$RBIN"; export PATH="$RBIN:$PATH"
+if command -v reboot >/dev/null; then ln -sf "$(command -v reboot)" "$RBIN/rb"
+else printf '#!/bin/sh\nexec python3 -c "import sys; from harness.cli import main; sys.exit(main())" "$@"\n' \
+  > "$RBIN/rb"; chmod +x "$RBIN/rb"; fi
 left() { echo $(( BUDGET - ($(date +%s) - T0) )); }
 # step CAP CMD...: run CMD for at most min(CAP, what is left) seconds; skip when < 20 s left
 step() {
