@@ -1,0 +1,48 @@
+"""`analysis/benchmarks/gpu_suite.sh` without a GPU: every stage reaches `reboot` (a stand-in
+that records its arguments) and every recorded command line parses with the real CLI, so
+a stage cannot fail on the device for a typo or a shell mistake."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import subprocess
+
+
+from harness import cli
+
+SUITE = pathlib.Path(__file__).resolve().parent.parent / "analysis" / "benchmarks" / "gpu_suite.sh"
+STAGES = ("render-ab render128 memory encoder-ab strides state-split gt-curves sac "
+          "vice").split()
+
+
+def test_every_stage_runs_a_command_the_cli_accepts(tmp_path):
+    fake = tmp_path / "bin" / "reboot"
+    fake.parent.mkdir()
+    log = tmp_path / "calls.jsonl"
+    fake.write_text("#!/usr/bin/env python3\nimport json, sys\n"
+                    f"open({str(log)!r}, 'a').write(json.dumps(sys.argv[1:]) + '\\n')\n")
+    fake.chmod(0o755)
+    env = {**os.environ, "PATH": f"{fake.parent}{os.pathsep}{os.environ['PATH']}"}
+    out = subprocess.run(["bash", str(SUITE), str(tmp_path / "out"), "600", *STAGES],
+                         env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "rc=127" not in out.stdout and "rc=126" not in out.stdout, out.stdout
+    calls = [json.loads(line) for line in log.read_text().splitlines()]
+    assert [c[0] for c in calls].count("bench") == 8 and [c[0] for c in calls].count(
+        "train") == 4, calls
+    parser = cli._parser()
+    for argv in calls:
+        parser.parse_args(argv)  # exits (fails the test) on an unknown option
+    strides = next(c for c in calls if "--encoder-strides" in c)
+    assert strides[strides.index("--encoder-strides") + 1:][:3] == ["2,1,1,1", "2,2,1,1",
+                                                                    "2,2,2,2"]
+
+
+def test_an_unknown_stage_is_refused_before_anything_runs(tmp_path):
+    out = subprocess.run(["bash", str(SUITE), str(tmp_path), "60", "render-ab", "nope"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert out.stderr.strip().startswith("gpu_suite.sh: stage=nope; allowed: render-ab,")
+    assert not (tmp_path / "bench").exists()
