@@ -21,7 +21,7 @@ def load(bench_dir=BENCH_DIR) -> list[dict]:
 
 def _settings(record: dict) -> str:
     cfg = record.get("config")
-    if not cfg:
+    if not cfg or "substeps" not in cfg:  # update files record the agent's config
         return "not recorded"
     text = (f"{cfg['substeps']}x{cfg['timestep']} s, {cfg['solver_iterations']}/"
             f"{cfg['ls_iterations']} iters")
@@ -39,9 +39,11 @@ def _rows(record: dict) -> list[list[str]]:
                          f"{e['ctrl_steps_per_s']:,.0f} ctrl steps/s", settings, where,
                          record["_file"]])
         elif kind == "render":
-            method = (record.get("overrides") or {}).get("render_method", "reduce")
+            # files before the env config named it ran "reduce", the default until then
+            method = ((record.get("overrides") or {}).get("render_method")
+                      or (record.get("config") or {}).get("render_method", "reduce"))
             how = (" (Warp renderer)" if record.get("renderer") == "warp"
-                   else "" if method == "reduce" else f" ({method} search)")
+                   else f" ({method} search)")
             rows.append([f"physics + 2 cameras `{record['task']}`{how}",
                          f"{e['num_envs']:,} envs, {e['image_size']}x{e['image_size']}",
                          f"{e['env_steps_per_s']:,.0f} env steps/s", settings, where,

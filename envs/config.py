@@ -39,9 +39,10 @@ class EnvConfig:
     # "warp": MJX's Warp renderer (optional warp-lang; vmap over exactly render_batch envs)
     renderer: str = "jax"
     render_batch: int = 0  # envs the Warp render context is sized for (renderer="warp")
-    # renderer="jax": "reduce" ((ray, geom) arrays reduced per geom type) or "loop" (a loop
-    # over geoms carrying each ray's nearest hit); same images, different GPU kernels
-    render_method: str = "reduce"
+    # renderer="jax": "loop" (a loop over geoms carrying each ray's nearest hit; default:
+    # 80.8K vs 53.0K env steps/s with two 64x64 cameras at 4,096 envs on an H200) or
+    # "reduce" ((ray, geom) arrays reduced per geom type); same images, different kernels
+    render_method: str = "loop"
 
     @property
     def substeps(self) -> int:

@@ -278,10 +278,11 @@ assert tuple(_NEAREST) == RENDER_METHODS  # env configs validate against the sam
 
 
 def render_camera(m: mjx.Model, d: mjx.Data, camera, height: int, width: int, *,
-                  method: str = "reduce"):
+                  method: str = "loop"):
     """-> (rgb uint8[H, W, 3], depth float32[H, W], geom_id int32[H, W]) for one camera.
-    `method` picks how the nearest hit is found ("reduce": per-type (ray, geom) arrays
-    reduced over geoms; "loop": a loop over geoms); both give the same images."""
+    `method` picks how the nearest hit is found ("loop": a loop over geoms carrying each
+    ray's nearest hit, one elementwise pass per geom; "reduce": per-type (ray, geom) arrays
+    reduced over geoms, which on a GPU go through memory); both give the same images."""
     if method not in _NEAREST:
         raise ValueError(f"method={method!r}; allowed: {', '.join(_NEAREST)}")
     cid = camera_id(m, camera)

@@ -37,7 +37,7 @@ def _env_record(env) -> dict:
             "timestep": c.timestep, "substeps": c.substeps, "solver": "Newton",
             "cone": "pyramidal", "solver_iterations": c.solver_iterations,
             "ls_iterations": c.ls_iterations, "max_contacts": c.max_contacts,
-            "contacts": _ncon(env)}
+            "contacts": _ncon(env), "render_method": c.render_method}
 
 
 def _ncon(env) -> int:

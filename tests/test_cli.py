@@ -108,13 +108,15 @@ def test_render_rows_name_the_search_and_renderer(tmp_path):
     env = {"card": "X", "date": "d", "jax": "j", "mujoco": "m"}
     entry = {"num_envs": 4096, "image_size": 64, "env_steps_per_s": 50_000.0}
     for name, extra in (("render-a.json", {}), ("render-b.json", {"overrides": {
-            "render_method": "loop"}}), ("render-c.json", {"renderer": "warp"})):
+            "render_method": "loop"}}), ("render-c.json", {"renderer": "warp"}),
+            ("render-d.json", {"config": {"render_method": "loop"}})):
         (tmp_path / name).write_text(json.dumps({"benchmark": "render", "task": "t",
                                                  "env": env, "entries": [entry], **extra}))
     rows = [r for r in benchmarks.table(tmp_path).splitlines() if "cameras" in r]
     assert [r.split(" | ")[0] for r in rows] == [
-        "| physics + 2 cameras `t`", "| physics + 2 cameras `t` (loop search)",
-        "| physics + 2 cameras `t` (Warp renderer)"]
+        # a file without the field ran "reduce", the default before "loop"
+        "| physics + 2 cameras `t` (reduce search)", "| physics + 2 cameras `t` (loop search)",
+        "| physics + 2 cameras `t` (Warp renderer)", "| physics + 2 cameras `t` (loop search)"]
 
 
 def test_update_rows_name_the_encoder_variant(tmp_path):

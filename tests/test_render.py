@@ -15,7 +15,7 @@ SIZE = 32
 
 
 @functools.lru_cache(maxsize=None)
-def _renderer(camera: str, method: str = "reduce"):
+def _renderer(camera: str, method: str = envs.EnvConfig.render_method):
     fn = lambda m, d: render.render_camera(m, d, camera, SIZE, SIZE, method=method)
     return jax.jit(jax.vmap(fn, (None, 0)))
 
@@ -86,15 +86,15 @@ def test_overhead_conventions_hand_derived(get_compiled):
 
 
 @pytest.mark.parametrize("camera", ["overhead", "palm"])
-def test_loop_method_matches_reduce(camera, get_compiled):
-    """The geom-loop search finds the same nearest hits as the per-type reduction (which
-    the test above holds to mj_ray): same ids, depth and colours up to float rounding."""
+def test_reduce_method_matches_loop(camera, get_compiled):
+    """The per-type reduction finds the same nearest hits as the default geom-loop search
+    (which the test above holds to mj_ray): same ids, depth and colours up to rounding."""
     env, reset, step = get_compiled("valve_pose_a")
     state = reset(jax.random.split(jax.random.PRNGKey(3), BATCH))
     state = step(state, jax.random.uniform(jax.random.PRNGKey(4), (BATCH, env.action_size),
                                            minval=-1, maxval=1))
     ref, got = (map(np.asarray, _renderer(camera, m)(env.mjx_model, state.pipeline_state))
-                for m in ("reduce", "loop"))
+                for m in ("loop", "reduce"))
     (rgb0, depth0, gid0), (rgb1, depth1, gid1) = ref, got
     np.testing.assert_array_equal(gid1, gid0)
     np.testing.assert_allclose(depth1, depth0, atol=1e-6)

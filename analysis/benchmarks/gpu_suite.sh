@@ -46,8 +46,8 @@ rate = {}
 for f in glob.glob(sys.argv[1] + "/render-*.json"):
     d = json.load(open(f))
     for e in (e for e in d["entries"] if e["image_size"] == 64):
-        rate[(d.get("overrides") or {}).get("render_method", "reduce")] = e["env_steps_per_s"]
-print(max(rate, key=rate.get) if rate else "reduce")
+        rate[(d.get("overrides") or {}).get("render_method") or d["config"]["render_method"]] = e["env_steps_per_s"]
+print(max(rate, key=rate.get) if rate else "loop")
 PY
 }
 train_run() {  # NAME CAP ARGS... : a `reboot train` whose rows and config come back
@@ -63,7 +63,8 @@ VICE="run.image_size=32 run.total_env_steps=12000 run.eval_every=3000 run.eval_e
 for stage in "$@"; do
   case $stage in
     render-ab)
-      step 110 rb bench render --sizes 4096 --image-sizes 64 --steps 25 --out "$B"
+      step 110 rb bench render --sizes 4096 --image-sizes 64 --steps 25 --out "$B" \
+        --set render_method=reduce
       step 110 rb bench render --sizes 4096 --image-sizes 64 --steps 25 --out "$B" \
         --set render_method=loop ;;
     render128)
