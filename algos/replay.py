@@ -123,7 +123,7 @@ def make_buffer(capacity: int, example_transition: dict, num_envs: int = 1,
         v = state.valid.reshape(-1).astype(jnp.float32)
         empty = jnp.sum(v) == 0
         p = jnp.where(empty, jnp.ones_like(v), v)
-        flat = jax.random.choice(key, E * C, (batch_size,), p=p / jnp.sum(p))
+        flat = _draw(key, p / jnp.sum(p), batch_size)
         e, i = flat // C, flat % C
         j = (i + 1) % C
         out = {k: state.data[k][e, i] for k in keys[1:]}
@@ -133,6 +133,17 @@ def make_buffer(capacity: int, example_transition: dict, num_envs: int = 1,
         return out
 
     return Buffer(init=init, add=add, sample=sample, size=size, capacity=capacity, num_envs=E)
+
+
+def _draw(key: jax.Array, p: jax.Array, n: int) -> jax.Array:
+    """`n` indices drawn with replacement with probabilities `p`: the same draws as
+    `jax.random.choice(key, p.size, (n,), p=p)`, but its binary search is unrolled
+    (`searchsorted(method="scan_unrolled")`): the default is a while loop, which on a GPU
+    pays a kernel and a device-to-host check per halving (18 for a 200K ring), twice per
+    minibatch draw."""
+    cdf = jnp.cumsum(p)
+    r = cdf[-1] * (1 - jax.random.uniform(key, (n,), dtype=cdf.dtype))
+    return jnp.searchsorted(cdf, r, method="scan_unrolled").astype(jnp.int32)
 
 
 def make_prior_buffer(capacity: int, example_transition: dict, num_envs: int = 1) -> Buffer:

@@ -119,3 +119,22 @@ def test_save_load_roundtrip(buf, tmp_path):
 def test_bad_capacity():
     with pytest.raises(ValueError, match="capacity"):
         replay.make_buffer(10, example(), num_envs=3)
+
+
+def test_draws_match_jax_choice_and_never_pick_an_invalid_slot():
+    """`_draw` is jax.random.choice's sampler with the binary search unrolled: the same
+    indices for the same key, and zero-probability slots are never drawn."""
+    p = jax.random.uniform(jax.random.PRNGKey(0), (1000,))
+    p = jnp.where(jnp.arange(1000) % 7 == 3, 0.0, p)  # every 7th slot invalid
+    p = p / jnp.sum(p)
+    for seed in range(3):
+        key = jax.random.PRNGKey(seed)
+        got = np.asarray(replay._draw(key, p, 4096))
+        want = np.asarray(jax.random.choice(key, 1000, (4096,), p=p))
+        np.testing.assert_array_equal(got, want)
+        assert not np.any(got % 7 == 3) and got.min() >= 0 and got.max() < 1000
+    # no loop beyond the random bits' own (threefry is a loop on the CPU only)
+    loops = [jax.jit(f).lower(key).as_text().count("stablehlo.while") for f in
+             (lambda k: replay._draw(k, p, 8), lambda k: jax.random.uniform(k, (8,)),
+              lambda k: jax.random.choice(k, 1000, (8,), p=p))]
+    assert loops[0] == loops[1] < loops[2], loops
