@@ -21,6 +21,26 @@ _INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?[\w.\-]+\s*=\s*.*?\s([a-z][a-z0-9\-]*)\(
 _REF = re.compile(r"\b(calls|to_apply|condition|body)=%?([\w.\-]+)"
                   r"|\b(branch_computations)=\{([^}]*)\}")
 _TRIP = re.compile(r'"known_trip_count":\{"n":"(\d+)"\}')
+_OPNAME = re.compile(r'op_name="([^"]*)"')
+# path components that name a transformation or loop plumbing, not the code that ran
+_PLUMBING = re.compile(r"^(jit\(run\)|jit\(main\)|vmap\(\)|while|body|cond|closed_call|"
+                       r"checkpoint|remat|pjit)$")
+_WRAP = re.compile(r"^(jit|vmap|jvp|transpose|pjit|remat|checkpoint)\((.*)\)$")
+
+
+def scope(op_name: str, depth: int = 2) -> str:
+    """The code an instruction came from, as the first `depth` named components of its
+    `op_name` (transformations unwrapped, `transpose(...)` marked `bwd:`), without the
+    primitive itself; "(unnamed)" when nothing but plumbing is left."""
+    parts = []
+    for raw in op_name.split("/"):
+        bwd, x = False, raw
+        while (m := _WRAP.match(x)):
+            bwd |= m.group(1) == "transpose"
+            x = m.group(2)
+        if x and not _PLUMBING.match(raw) and not _PLUMBING.match(x):
+            parts.append(("bwd:" if bwd else "") + x)
+    return "/".join(parts[:-1][:depth]) or "(unnamed)"
 
 
 def _computations(hlo: str) -> tuple[dict[str, list[str]], str]:
@@ -42,9 +62,11 @@ def _computations(hlo: str) -> tuple[dict[str, list[str]], str]:
 
 
 def census(hlo: str) -> dict:
-    """-> {"kernels": launches per run of the program, "by_op": {opcode: launches}}."""
+    """-> {"kernels": launches per run of the program, "by_op": {opcode: launches},
+    "by_scope": {where in the code (`scope`): launches}}."""
     comps, entry = _computations(hlo)
     counts: Counter = Counter()
+    scopes: Counter = Counter()
 
     def walk(name: str, mult: int, depth: int = 0):
         if depth > 64:
@@ -65,6 +87,9 @@ def census(hlo: str) -> dict:
                     walk(r, mult, depth + 1)
             else:
                 counts[op] += mult
+                name = _OPNAME.search(line)
+                scopes[scope(name.group(1)) if name else "(unnamed)"] += mult
 
     walk(entry, 1)
-    return {"kernels": int(sum(counts.values())), "by_op": dict(counts.most_common())}
+    return {"kernels": int(sum(counts.values())), "by_op": dict(counts.most_common()),
+            "by_scope": dict(scopes.most_common())}

@@ -36,8 +36,7 @@ def test_every_stage_runs_a_command_the_cli_accepts(tmp_path):
     for argv in calls:
         parser.parse_args(argv)  # exits (fails the test) on an unknown option
     strides = next(c for c in calls if "--encoder-strides" in c)
-    assert strides[strides.index("--encoder-strides") + 1:][:3] == ["2,1,1,1", "2,2,1,1",
-                                                                    "2,2,2,2"]
+    assert strides[strides.index("--encoder-strides") + 1:][:2] == ["2,2,1,1", "2,2,2,2"]
 
 
 def test_an_unknown_stage_is_refused_before_anything_runs(tmp_path):

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from harness.hlo_census import census
+from harness.hlo_census import census, scope
 
 HLO = """HloModule m
 
@@ -33,7 +33,7 @@ HLO = """HloModule m
   %t.1 = (s32[], f32[4]{0}) parameter(0)
   %x = f32[4]{0} get-tuple-element(%t.1), index=1
   %f = f32[4]{0} fusion(%x), kind=kLoop, calls=%fused_computation
-  %g = f32[4]{0} custom-call(%f), custom_call_target="__cublas$gemm"
+  %g = f32[4]{0} custom-call(%f), custom_call_target="__cublas$gemm", metadata={op_name="jit(run)/while/body/transpose(jvp(Critic.q))/ensemble/Dense_0/dot_general"}
   %j = s32[] get-tuple-element(%t.1), index=0
   ROOT %out = (s32[], f32[4]{0}) tuple(%j, %g)
 }
@@ -63,6 +63,17 @@ def test_counts_launches_per_trip_and_skips_fused_and_bookkeeping_ops():
     assert got["by_op"] == {"fusion": 4, "custom-call": 3, "compare": 3, "negate": 1,
                             "reduce": 1}
     assert got["kernels"] == 12
+    # the gemm names its Flax module (backward pass), the loop fusion has no name
+    assert got["by_scope"] == {"(unnamed)": 9, "bwd:Critic.q/ensemble": 3}
+
+
+def test_scope_unwraps_transformations_and_drops_the_primitive():
+    name = ("jit(run)/vmap()/while/body/closed_call/transpose(jvp(Critic.encode))/"
+            "obs_encoder/enc_palm/Conv_0/conv_general_dilated")
+    assert scope(name) == "bwd:Critic.encode/obs_encoder"
+    assert scope(name, depth=4) == "bwd:Critic.encode/obs_encoder/enc_palm/Conv_0"
+    assert scope("jit(run)/vmap()/while/body/closed_call/jit(_normal)/erf_inv") == "_normal"
+    assert scope("jit(run)/vmap()/while/body/closed_call/add") == "(unnamed)"
 
 
 def test_a_compiled_scan_grows_by_its_body_per_iteration():
@@ -93,3 +104,5 @@ def test_update_benchmark_entry_records_kernels_per_update():
     # an update is dozens of kernels at least (2 critic steps, actor, temperature, Adam)
     assert e["kernels_per_update"] > 20
     assert sum(e["kernels_per_update_by_op"].values()) <= e["kernels_per_update"]
+    assert sum(e["kernels_per_update_by_scope"].values()) <= e["kernels_per_update"]
+    assert any(k.startswith("bwd:Critic") for k in e["kernels_per_update_by_scope"])

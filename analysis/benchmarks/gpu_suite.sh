@@ -11,7 +11,8 @@
 #   render128    the same at 128x128, 4,096 and 1,024 envs, with the faster search of render-ab
 #   memory       pixel agent with 200K + 60K buffers at 1 and 8 seeds (bytes, peak, how many fit)
 #   encoder-ab   pixel update at 8 seeds: conv lax | gemm x float32 | bfloat16
-#   strides      pixel update at 1 and 8 seeds, conv strides 2,1,1,1 | 2,2,1,1 | 2,2,2,2
+#   strides      pixel update at 8 seeds, conv strides 2,2,1,1 | 2,2,2,2 (2,1,1,1 and
+#                1 seed: session 13, H200)
 #   state-split  state update at 32 seeds with the time split
 #   gt-curves    ground-truth state RLPD (UTD 4, 4 seeds) on valve_pose_a and reposition_valve
 #   sac          Brax SAC vs our RLPD at UTD 1 and 4, same env and budget
@@ -77,8 +78,8 @@ for stage in "$@"; do
       step 200 rb bench update --kinds pixels --seeds 8 --memory-seeds --conv lax gemm \
         --encoder-dtype float32 bfloat16 --no-split --out "$B" ;;
     strides)
-      step 200 rb bench update --kinds pixels --seeds 1 8 --memory-seeds \
-        --encoder-strides 2,1,1,1 2,2,1,1 2,2,2,2 --no-split --out "$B" ;;
+      step 160 rb bench update --kinds pixels --seeds 8 --memory-seeds \
+        --encoder-strides 2,2,1,1 2,2,2,2 --no-split --steps 20 --out "$B" ;;
     state-split)
       step 100 rb bench update --kinds state --seeds 32 --memory-seeds --out "$B" ;;
     gt-curves)
