@@ -47,7 +47,8 @@ rate = {}
 for f in glob.glob(sys.argv[1] + "/render-*.json"):
     d = json.load(open(f))
     for e in (e for e in d["entries"] if e["image_size"] == 64):
-        rate[(d.get("overrides") or {}).get("render_method") or d["config"]["render_method"]] = e["env_steps_per_s"]
+        rate[(d.get("overrides") or {}).get("render_method")
+             or d.get("config", {}).get("render_method", "reduce")] = e["env_steps_per_s"]
 print(max(rate, key=rate.get) if rate else "loop")
 PY
 }
