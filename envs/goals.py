@@ -65,7 +65,7 @@ def _rollout(task: str, image_size: int, render_method: str):
 
 
 def collect(task: str, num_images: int = 400, image_size: int = 64, seed: int = 0,
-            render_method: str = "loop") -> dict:
+            render_method: str = envs.EnvConfig.render_method) -> dict:
     """-> {"overhead", "palm": uint8[N, S, S, 3], "angle_error", "in_palm", "success"}.
 
     `render_method` is the env option of that name (same images, only the speed differs),

@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs.config import RENDER_METHODS
+from envs.config import RENDER_METHODS, EnvConfig
 
 VISIBLE_GROUPS = (0, 1, 2)
 BACKGROUND = (0.12, 0.12, 0.14)
@@ -278,7 +278,7 @@ assert tuple(_NEAREST) == RENDER_METHODS  # env configs validate against the sam
 
 
 def render_camera(m: mjx.Model, d: mjx.Data, camera, height: int, width: int, *,
-                  method: str = "loop"):
+                  method: str = EnvConfig.render_method):
     """-> (rgb uint8[H, W, 3], depth float32[H, W], geom_id int32[H, W]) for one camera.
     `method` picks how the nearest hit is found ("loop": a loop over geoms carrying each
     ray's nearest hit, one elementwise pass per geom; "reduce": per-type (ray, geom) arrays
