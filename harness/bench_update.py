@@ -22,7 +22,7 @@ import numpy as np
 from algos import drq, replay
 from algos.networks import pixel_keys
 from algos.rlpd import RLPDConfig, make_rlpd, redq_subset
-from harness import hlo_census
+from harness import hlo_census, kernel_profile
 from harness.loop import example_transition
 
 
@@ -76,8 +76,8 @@ class _Setup:
         spec = obs_spec(kind, image_size=image_size)
         self.cams = pixel_keys(spec)
         self.agent = make_rlpd(cfg, spec, action_size)
-        ex = example_transition(spec, action_size)
-        online = replay.make_buffer(online_capacity, ex)
+        ex = self.example = example_transition(spec, action_size)
+        online = self.online_buffer = replay.make_buffer(online_capacity, ex)
         prior = replay.make_prior_buffer(prior_capacity, ex)
         self.sampler = replay.make_mixed_sampler(online, prior, cfg.batch_size,
                                                  num_batches=cfg.utd)
@@ -170,7 +170,9 @@ def _kernels(hlo: str, iters: int) -> dict:
 
 def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters: int = 50,
                capacity: int = 10_000, image_size: int = 64, split: bool = True,
-               log=print) -> dict:
+               profile: bool = False, log=print) -> dict:
+    """One entry: the full program's rate and kernel count; with `split`, each piece timed
+    alone; with `profile`, the full program's device time by code scope (`kernel_profile`)."""
     s = _Setup(kind, n, cfg, action_size, capacity, capacity, image_size)
     full = s.program("full", iters)
     secs = _time(full)
@@ -180,6 +182,8 @@ def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters:
              **({"encoder_kwargs": dict(cfg.encoder_kwargs)} if kind == "pixels" else {}),
              "critic_updates_per_s": n * iters * cfg.utd / secs,
              "updates_per_s": n * iters / secs, **kernels}
+    if profile:
+        entry["profile_per_update"] = kernel_profile.profile(full, full.hlo(), per=iters)
     if split:
         parts = ["sample", "update", "critic", "actor"] + (["augment"] if s.cams else [])
         # ms per agent-update (one env step's worth of learning), each piece alone
@@ -192,19 +196,48 @@ def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters:
     log(f"update {kind}{enc} seeds={n}: {entry['critic_updates_per_s']:,.0f} critic updates/s"
         f" ({entry['kernels_per_update'] or 0:,.0f} kernels per update)"
         + (f"  split ms {', '.join(f'{k} {v:.2f}' for k, v in entry['split_ms_per_update'].items())}"
-           if split else ""))
+           if split else "")
+        + (f"  busy {entry['profile_per_update']['busy_fraction']:.2f}" if profile else ""))
     del s
     gc.collect()
     return entry
 
 
+def _train_like(s: "_Setup", iters: int):
+    """The training loop's memory pattern: agent state and online buffer in a donated carry,
+    one transition added and one full update per step. (Closing the buffers over a scan
+    without donating them, as the timed programs do, lets XLA copy them into the loop.)"""
+    ag, sampler, online = s.agent, s.sampler, s.online_buffer
+    step_tr = jax.tree.map(lambda x: x[None], {**s.example, "next_obs": s.example["obs"],
+                                               "last": jnp.zeros((), bool)})
+
+    def run(state, online_st, prior_st, key):
+        def step(c, k):
+            st, on = c
+            k1, k2 = jax.random.split(k)
+            on = online.add(on, step_tr)
+            st, m = ag.update(st, sampler(on, prior_st, k1), k2)
+            return (st, on), m["critic_loss"]
+        (state, online_st), loss = jax.lax.scan(step, (state, online_st),
+                                                jax.random.split(key, iters))
+        return state, online_st, loss
+
+    keys = jax.random.split(jax.random.PRNGKey(2), s.n)
+    compiled = jax.jit(jax.vmap(run), donate_argnums=(0, 1)).lower(
+        s.agent_state, s.online, s.prior, keys).compile()
+    s.agent_state, s.online, _ = compiled(s.agent_state, s.online, s.prior, keys)
+    jax.block_until_ready(s.online)
+    return compiled
+
+
 def memory(n: int, cfg: RLPDConfig, online_capacity: int = 200_000,
            prior_capacity: int = 60_000, image_size: int = 64, action_size: int = 16,
            log=print) -> dict:
-    """Pixel agents with the issue's buffers: bytes per transition and peak device memory
-    after a few full updates."""
+    """Pixel agents with the issue's buffers: bytes per transition, XLA's own account of
+    the training-like program (arguments, outputs, scratch, what donation aliases) and the
+    allocator's peak after running it."""
     s = _Setup("pixels", n, cfg, action_size, online_capacity, prior_capacity, image_size)
-    jax.block_until_ready(s.program("full", 2)())
+    ma = _train_like(s, 2).memory_analysis()
     image_bytes = 2 * image_size * image_size * 3
     entry = {"kind": "pixels", "seeds": n, "online_capacity": online_capacity,
              "prior_capacity": prior_capacity, "image_size": image_size,
@@ -213,35 +246,60 @@ def memory(n: int, cfg: RLPDConfig, online_capacity: int = 200_000,
              "buffer_bytes_per_agent": s.online_bytes_per_transition
              * (online_capacity + prior_capacity),
              "agent_param_bytes": _nbytes(jax.tree.map(lambda x: x[0], s.agent_state)),
+             **({f"program_{k}_bytes": int(getattr(ma, f"{k}_size_in_bytes"))
+                 for k in ("argument", "output", "alias", "temp")} if ma else {}),
              **_peak_bytes()}
     log(f"memory pixels seeds={n}: {entry['bytes_per_transition']:,.0f} B/transition "
-        f"(frame {image_bytes:,} B), peak {entry['peak_bytes_in_use']} B")
+        f"(frame {image_bytes:,} B), update scratch {entry.get('program_temp_bytes')} B, "
+        f"peak {entry['peak_bytes_in_use']} B")
     del s
     gc.collect()
     return entry
 
 
+def _program_bytes(m: dict) -> int | None:
+    """Device bytes the training-like program needs at once by XLA's account: inputs,
+    outputs not aliased to a donated input, and scratch."""
+    if "program_temp_bytes" not in m:
+        return None
+    return (m["program_argument_bytes"] + m["program_output_bytes"] - m["program_alias_bytes"]
+            + m["program_temp_bytes"])
+
+
+def _fit(a: dict, b: dict) -> dict:
+    """Bytes per extra agent between two memory entries, and how many agents the
+    allocator's limit holds, by the program's own account and by the measured peak."""
+    out, ds = {}, b["seeds"] - a["seeds"]
+    for name, get in (("program", _program_bytes), ("peak", lambda m: m["peak_bytes_in_use"])):
+        ya, yb = get(a), get(b)
+        if ya is None or yb is None or not ds:
+            continue
+        per = (yb - ya) / ds
+        fixed = ya - per * a["seeds"]
+        out[f"{name}_bytes_per_agent"] = per
+        if a.get("bytes_limit") and per > 0:
+            out[f"agents_that_fit_by_{name}"] = int((a["bytes_limit"] - fixed) // per)
+    return out
+
+
 def run(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50,
         memory_seeds=(1, 8), cfg: RLPDConfig | None = None, log=print,
         on_entry=lambda e: None, on_memory=lambda m: None,
-        pixel_variants: tuple = ((),), split: bool = True) -> dict:
+        pixel_variants: tuple = ((),), split: bool = True, profile: bool = False) -> dict:
     """-> {"entries", "memory", "config"}; `on_entry(entry)` / `on_memory(list)` see each
     result as soon as it is measured (the benchmark file is rewritten after each).
     `pixel_variants`: conv-encoder `encoder_kwargs` to time the pixel agent with, each in
     turn (e.g. `(("conv", "gemm"), ("dtype", "bfloat16"))`; `()` is the config's own).
-    `split`: time the pieces at the largest seed count (five more compiles per kind)."""
+    `split`: time the pieces at the largest seed count (five more compiles per kind).
+    `profile`: add each entry's device time by code scope (one traced run, no compile)."""
     cfg = cfg or RLPDConfig()
     mem = []
     for n in memory_seeds:
         mem.append(memory(n, cfg, log=log))
         on_memory(list(mem))
-    if len(mem) >= 2 and all(m["peak_bytes_in_use"] for m in mem):
-        a, b = mem[0], mem[-1]
-        per_agent = (b["peak_bytes_in_use"] - a["peak_bytes_in_use"]) / (b["seeds"] - a["seeds"])
-        fixed = a["peak_bytes_in_use"] - per_agent * a["seeds"]
-        fits = int((a["bytes_limit"] - fixed) // per_agent) if a["bytes_limit"] else None
-        mem.append({"peak_bytes_per_agent": per_agent, "agents_that_fit": fits})
-        log(f"memory: {per_agent / 2**30:.2f} GiB per pixel agent -> {fits} fit on this card")
+    if len(mem) >= 2:
+        mem.append(_fit(mem[0], mem[-1]))
+        log(f"memory: {mem[-1]}")
         on_memory(list(mem))
     # the time split (five more compiles each) only at the largest seed count
     entries = []
@@ -250,7 +308,7 @@ def run(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50,
             c = dataclasses.replace(cfg, encoder_kwargs=tuple(cfg.encoder_kwargs) + variant)
             for n in seeds:
                 entries.append(throughput(k, n, c, iters=iters, split=split and n == max(seeds),
-                                          log=log))
+                                          profile=profile, log=log))
                 on_entry(entries[-1])
     return {"entries": entries, "memory": mem,
             "config": {k: v for k, v in cfg.__dict__.items() if not k.startswith("_")}}

@@ -116,6 +116,8 @@ def _parser() -> argparse.ArgumentParser:
                         "2,2,1,1 (default: the config's own)")
     b.add_argument("--no-split", action="store_true",
                    help="update: skip the time split (five compiles per kind and variant)")
+    b.add_argument("--profile", action="store_true",
+                   help="update: trace each full program once; device ms by code scope")
     b.add_argument("--eval-every", type=int, default=3000, help="sac: env steps per eval")
     b.add_argument("--target-return", type=float, default=None,
                    help="sac: return to reach (default: half-way from lowest to highest)")
@@ -272,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
                 path = bench.update(args.seeds, args.kinds, args.steps or 50,
                                     args.memory_seeds, out_dir=kw["out_dir"],
                                     convs=tuple(args.conv), dtypes=tuple(args.encoder_dtype),
-                                    split=not args.no_split,
+                                    split=not args.no_split, profile=args.profile,
                                     strides=tuple(args.encoder_strides))
             elif args.what == "sac":
                 path = bench.sac(args.task, args.steps or 30_000, args.eval_every,

@@ -24,7 +24,7 @@ _TRIP = re.compile(r'"known_trip_count":\{"n":"(\d+)"\}')
 _OPNAME = re.compile(r'op_name="([^"]*)"')
 # path components that name a transformation or loop plumbing, not the code that ran
 _PLUMBING = re.compile(r"^(jit\(run\)|jit\(main\)|vmap\(\)|while|body|cond|closed_call|"
-                       r"checkpoint|remat|pjit)$")
+                       r"checkpoint|remat|pjit|eval_jaxpr)$")
 _WRAP = re.compile(r"^(jit|vmap|jvp|transpose|pjit|remat|checkpoint)\((.*)\)$")
 
 

@@ -13,8 +13,8 @@ import subprocess
 from harness import cli
 
 SUITE = pathlib.Path(__file__).resolve().parent.parent / "analysis" / "benchmarks" / "gpu_suite.sh"
-STAGES = ("render-ab render128 memory encoder-ab strides state-split gt-curves sac "
-          "vice").split()
+STAGES = ("render64 render-ab render128 memory encoder-ab strides profile state-split "
+          "gt-curves sac vice").split()
 
 
 def test_every_stage_runs_a_command_the_cli_accepts(tmp_path):
@@ -30,7 +30,7 @@ def test_every_stage_runs_a_command_the_cli_accepts(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "rc=127" not in out.stdout and "rc=126" not in out.stdout, out.stdout
     calls = [json.loads(line) for line in log.read_text().splitlines()]
-    assert [c[0] for c in calls].count("bench") == 8 and [c[0] for c in calls].count(
+    assert [c[0] for c in calls].count("bench") == 11 and [c[0] for c in calls].count(
         "train") == 4, calls
     parser = cli._parser()
     for argv in calls:
@@ -40,8 +40,8 @@ def test_every_stage_runs_a_command_the_cli_accepts(tmp_path):
 
 
 def test_an_unknown_stage_is_refused_before_anything_runs(tmp_path):
-    out = subprocess.run(["bash", str(SUITE), str(tmp_path), "60", "render-ab", "nope"],
+    out = subprocess.run(["bash", str(SUITE), str(tmp_path), "60", "render64", "nope"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
-    assert out.stderr.strip().startswith("gpu_suite.sh: stage=nope; allowed: render-ab,")
+    assert out.stderr.strip().startswith("gpu_suite.sh: stage=nope; allowed: render64,")
     assert not (tmp_path / "bench").exists()

@@ -99,10 +99,12 @@ def test_update_benchmark_entry_records_kernels_per_update():
 
     cfg = RLPDConfig(batch_size=8, utd=2, num_critics=2, hidden=(16, 16))
     e = bench_update.throughput("state", 2, cfg, iters=3, capacity=64, split=False,
-                                log=lambda *_: None)
+                                profile=True, log=lambda *_: None)
     assert e["critic_updates_per_s"] > 0 and e["seeds"] == 2
     # an update is dozens of kernels at least (2 critic steps, actor, temperature, Adam)
     assert e["kernels_per_update"] > 20
     assert sum(e["kernels_per_update_by_op"].values()) <= e["kernels_per_update"]
     assert sum(e["kernels_per_update_by_scope"].values()) <= e["kernels_per_update"]
     assert any(k.startswith("bwd:Critic") for k in e["kernels_per_update_by_scope"])
+    prof = e["profile_per_update"]  # the same program traced once: time by the same scopes
+    assert prof["events"] > 0 and any(k.startswith("bwd:Critic") for k in prof["ms_by_scope"])

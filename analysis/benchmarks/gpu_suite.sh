@@ -7,12 +7,14 @@
 #   bash analysis/benchmarks/gpu_suite.sh OUT BUDGET_S STAGE [STAGE ...]
 #
 # Stages:
+#   render64     physics + both 64x64 cameras at 4,096 envs, default search (the H100 target)
 #   render-ab    physics + both 64x64 cameras at 4,096 envs, nearest-hit search reduce vs loop
 #   render128    the same at 128x128, 4,096 and 1,024 envs, with the faster search of render-ab
 #   memory       pixel agent with 200K + 60K buffers at 1 and 8 seeds (bytes, peak, how many fit)
 #   encoder-ab   pixel update at 8 seeds: conv lax | gemm x float32 | bfloat16
 #   strides      pixel update at 8 seeds, conv strides 2,2,1,1 | 2,2,2,2 (2,1,1,1 and
 #                1 seed: session 13, H200)
+#   profile      device time by code scope: pixel update at 1 and 8 seeds, state at 32
 #   state-split  state update at 32 seeds with the time split
 #   gt-curves    ground-truth state RLPD (UTD 4, 4 seeds) on valve_pose_a and reposition_valve
 #   sac          Brax SAC vs our RLPD at UTD 1 and 4, same env and budget
@@ -20,7 +22,7 @@
 #                buffers as prior data plus from-scratch lanes in the same program
 set -u
 OUT=${1:?OUT dir}; BUDGET=${2:?budget in seconds}; shift 2
-STAGES="render-ab render128 memory encoder-ab strides state-split gt-curves sac vice"
+STAGES="render64 render-ab render128 memory encoder-ab strides profile state-split gt-curves sac vice"
 for stage in "$@"; do  # every name is checked before anything runs
   case " $STAGES " in *" $stage "*) ;; *)
     echo "gpu_suite.sh: stage=$stage; allowed: ${STAGES// /, }" >&2; exit 2 ;; esac
@@ -64,6 +66,8 @@ VICE="run.image_size=32 run.total_env_steps=12000 run.eval_every=3000 run.eval_e
 
 for stage in "$@"; do
   case $stage in
+    render64)
+      step 110 rb bench render --sizes 4096 --image-sizes 64 --steps 25 --out "$B" ;;
     render-ab)
       step 110 rb bench render --sizes 4096 --image-sizes 64 --steps 25 --out "$B" \
         --set render_method=reduce
@@ -81,6 +85,11 @@ for stage in "$@"; do
     strides)
       step 160 rb bench update --kinds pixels --seeds 8 --memory-seeds \
         --encoder-strides 2,2,1,1 2,2,2,2 --no-split --steps 20 --out "$B" ;;
+    profile)
+      step 200 rb bench update --kinds pixels --seeds 1 8 --memory-seeds --no-split \
+        --profile --steps 20 --out "$B"
+      step 90 rb bench update --kinds state --seeds 32 --memory-seeds --no-split \
+        --profile --out "$B" ;;
     state-split)
       step 100 rb bench update --kinds state --seeds 32 --memory-seeds --out "$B" ;;
     gt-curves)
