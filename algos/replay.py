@@ -102,10 +102,20 @@ def make_buffer(capacity: int, example_transition: dict, num_envs: int = 1,
             assert x.shape == buf.shape[:1] + buf.shape[2:], (x.shape, buf.shape)
             return buf.at[rows, idx].set(x.astype(buf.dtype))
 
+        # obs at p and the next frame at q (frame-only, overwritten by the next add unless
+        # `last`) as one scatter of two distinct slots per row: two sequential updates of a
+        # single row compile to dynamic-update-slices that XLA copied whole (measured: a
+        # 200K-frame image buffer copied inside the training loop at one seed)
+        rows2 = jnp.stack([rows, rows], axis=1)
+        slots = jnp.stack([p, q], axis=1)
+
+        def put_pair(buf, x, nx):
+            pair = jnp.stack([x, nx], axis=1).astype(buf.dtype)  # [E, 2, ...]
+            assert pair.shape == buf.shape[:1] + (2,) + buf.shape[2:], (pair.shape, buf.shape)
+            return buf.at[rows2, slots].set(pair, unique_indices=True)
+
         data = dict(state.data)
-        data["obs"] = jax.tree.map(lambda b, x: put(b, x, p), data["obs"], transition["obs"])
-        # the next frame, frame-only at q (overwritten by the next add unless `last`)
-        data["obs"] = jax.tree.map(lambda b, x: put(b, x, q), data["obs"],
+        data["obs"] = jax.tree.map(put_pair, data["obs"], transition["obs"],
                                    transition["next_obs"])
         for k in keys[1:]:
             data[k] = put(data[k], jnp.asarray(transition[k]), p)

@@ -238,7 +238,8 @@ def resets(objects=scene.OBJECTS, starts: int = 100, pixels: bool = False,
 
 def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_seeds=(1, 8),
            out_dir=DEFAULT_OUT, log=print, convs=("lax",), dtypes=("float32",),
-           split: bool = True, strides=(), profile: bool = False) -> pathlib.Path:
+           split: bool = True, strides=(), profile: bool = False,
+           memory_execute: bool = True) -> pathlib.Path:
     """`convs` x `dtypes` x `strides`: the pixel agent's conv-encoder variants
     (networks.Conv; `strides` are per-layer tuples, `()` keeps the config's own)."""
     from algos.networks import COMPUTE_DTYPES, CONV_IMPLS
@@ -260,7 +261,8 @@ def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_
     rec = _Record(out_dir, "update", benchmark="update", memory=[])
     result = bench_update.run(tuple(seeds), tuple(kinds), iters, tuple(memory_seeds), log=log,
                               on_entry=rec.add, on_memory=lambda m: rec.save(memory=m),
-                              pixel_variants=variants, split=split, profile=profile)
+                              pixel_variants=variants, split=split, profile=profile,
+                              memory_execute=memory_execute)
     return rec.save(complete=True, config=result["config"])
 
 

@@ -71,7 +71,9 @@ class _Setup:
     """Agent + buffers + sampler for `n` seeds, shared by the timed programs."""
 
     def __init__(self, kind, n, cfg, action_size, online_capacity, prior_capacity,
-                 image_size):
+                 image_size, abstract: bool = False):
+        """`abstract`: shapes only (`jax.eval_shape`), nothing allocated: enough to compile
+        a program and read XLA's memory account."""
         self.n, self.cfg, self.A = n, cfg, action_size
         spec = obs_spec(kind, image_size=image_size)
         self.cams = pixel_keys(spec)
@@ -82,12 +84,12 @@ class _Setup:
         self.sampler = replay.make_mixed_sampler(online, prior, cfg.batch_size,
                                                  num_batches=cfg.utd)
         keys = jax.random.split(jax.random.PRNGKey(0), 3 * n).reshape(3, n, -1)
-        self.agent_state = jax.jit(jax.vmap(self.agent.init))(keys[0])
-        self.online = jax.jit(jax.vmap(lambda k: _filled(online, k)))(keys[1])
-        self.prior = jax.jit(jax.vmap(lambda k: _filled(prior, k)))(keys[2])
-        self.online_bytes_per_transition = _nbytes(jax.tree.map(lambda x: x[0],
-                                                               self.online)) / online_capacity
-        self.batch = jax.jit(jax.vmap(self.sampler))(self.online, self.prior, keys[0])
+        make = jax.eval_shape if abstract else (lambda f, *a: jax.jit(f)(*a))
+        self.agent_state = make(jax.vmap(self.agent.init), keys[0])
+        self.online = make(jax.vmap(lambda k: _filled(online, k)), keys[1])
+        self.prior = make(jax.vmap(lambda k: _filled(prior, k)), keys[2])
+        self.online_bytes_per_transition = _nbytes(self.online) / n / online_capacity
+        self.batch = make(jax.vmap(self.sampler), self.online, self.prior, keys[0])
 
     def program(self, which: str, iters: int):
         ag, sampler, cfg, cams, A = self.agent, self.sampler, self.cfg, self.cams, self.A
@@ -203,7 +205,7 @@ def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters:
     return entry
 
 
-def _train_like(s: "_Setup", iters: int):
+def _train_like(s: "_Setup", iters: int, execute: bool = True):
     """The training loop's memory pattern: agent state and online buffer in a donated carry,
     one transition added and one full update per step. (Closing the buffers over a scan
     without donating them, as the timed programs do, lets XLA copy them into the loop.)"""
@@ -225,19 +227,22 @@ def _train_like(s: "_Setup", iters: int):
     keys = jax.random.split(jax.random.PRNGKey(2), s.n)
     compiled = jax.jit(jax.vmap(run), donate_argnums=(0, 1)).lower(
         s.agent_state, s.online, s.prior, keys).compile()
-    s.agent_state, s.online, _ = compiled(s.agent_state, s.online, s.prior, keys)
-    jax.block_until_ready(s.online)
+    if execute:
+        s.agent_state, s.online, _ = compiled(s.agent_state, s.online, s.prior, keys)
+        jax.block_until_ready(s.online)
     return compiled
 
 
 def memory(n: int, cfg: RLPDConfig, online_capacity: int = 200_000,
            prior_capacity: int = 60_000, image_size: int = 64, action_size: int = 16,
-           log=print) -> dict:
+           execute: bool = True, log=print) -> dict:
     """Pixel agents with the issue's buffers: bytes per transition, XLA's own account of
     the training-like program (arguments, outputs, scratch, what donation aliases) and the
-    allocator's peak after running it."""
-    s = _Setup("pixels", n, cfg, action_size, online_capacity, prior_capacity, image_size)
-    ma = _train_like(s, 2).memory_analysis()
+    allocator's peak after running it. `execute=False` compiles from shapes only (nothing
+    allocated, no peak): how much a card would need, asked on any machine."""
+    s = _Setup("pixels", n, cfg, action_size, online_capacity, prior_capacity, image_size,
+               abstract=not execute)
+    ma = _train_like(s, 2, execute).memory_analysis()
     image_bytes = 2 * image_size * image_size * 3
     entry = {"kind": "pixels", "seeds": n, "online_capacity": online_capacity,
              "prior_capacity": prior_capacity, "image_size": image_size,
@@ -245,13 +250,13 @@ def memory(n: int, cfg: RLPDConfig, online_capacity: int = 200_000,
              "image_bytes_per_frame": image_bytes,
              "buffer_bytes_per_agent": s.online_bytes_per_transition
              * (online_capacity + prior_capacity),
-             "agent_param_bytes": _nbytes(jax.tree.map(lambda x: x[0], s.agent_state)),
+             "agent_param_bytes": _nbytes(s.agent_state) // n,
              **({f"program_{k}_bytes": int(getattr(ma, f"{k}_size_in_bytes"))
                  for k in ("argument", "output", "alias", "temp")} if ma else {}),
-             **_peak_bytes()}
+             "executed": execute, **(_peak_bytes() if execute else {})}
     log(f"memory pixels seeds={n}: {entry['bytes_per_transition']:,.0f} B/transition "
         f"(frame {image_bytes:,} B), update scratch {entry.get('program_temp_bytes')} B, "
-        f"peak {entry['peak_bytes_in_use']} B")
+        f"peak {entry.get('peak_bytes_in_use')} B")
     del s
     gc.collect()
     return entry
@@ -270,7 +275,8 @@ def _fit(a: dict, b: dict) -> dict:
     """Bytes per extra agent between two memory entries, and how many agents the
     allocator's limit holds, by the program's own account and by the measured peak."""
     out, ds = {}, b["seeds"] - a["seeds"]
-    for name, get in (("program", _program_bytes), ("peak", lambda m: m["peak_bytes_in_use"])):
+    for name, get in (("program", _program_bytes),
+                      ("peak", lambda m: m.get("peak_bytes_in_use"))):
         ya, yb = get(a), get(b)
         if ya is None or yb is None or not ds:
             continue
@@ -285,17 +291,19 @@ def _fit(a: dict, b: dict) -> dict:
 def run(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50,
         memory_seeds=(1, 8), cfg: RLPDConfig | None = None, log=print,
         on_entry=lambda e: None, on_memory=lambda m: None,
-        pixel_variants: tuple = ((),), split: bool = True, profile: bool = False) -> dict:
+        pixel_variants: tuple = ((),), split: bool = True, profile: bool = False,
+        memory_execute: bool = True) -> dict:
     """-> {"entries", "memory", "config"}; `on_entry(entry)` / `on_memory(list)` see each
     result as soon as it is measured (the benchmark file is rewritten after each).
     `pixel_variants`: conv-encoder `encoder_kwargs` to time the pixel agent with, each in
     turn (e.g. `(("conv", "gemm"), ("dtype", "bfloat16"))`; `()` is the config's own).
     `split`: time the pieces at the largest seed count (five more compiles per kind).
-    `profile`: add each entry's device time by code scope (one traced run, no compile)."""
+    `profile`: add each entry's device time by code scope (one traced run, no compile).
+    `memory_execute=False`: memory entries from shapes only (`memory(execute=False)`)."""
     cfg = cfg or RLPDConfig()
     mem = []
     for n in memory_seeds:
-        mem.append(memory(n, cfg, log=log))
+        mem.append(memory(n, cfg, execute=memory_execute, log=log))
         on_memory(list(mem))
     if len(mem) >= 2:
         mem.append(_fit(mem[0], mem[-1]))

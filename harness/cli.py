@@ -102,8 +102,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--bc-steps", type=int, default=10_000, help="resets: BC gradient steps")
     b.add_argument("--seeds", type=int, nargs="+", default=[1, 8, 32],
                    help="update: vmapped seeds per program")
-    b.add_argument("--kinds", nargs="+", choices=["state", "pixels"],
-                   default=["state", "pixels"], help="update: agent kinds")
+    b.add_argument("--kinds", nargs="*", choices=["state", "pixels"],
+                   default=["state", "pixels"], help="update: agent kinds (none: memory only)")
     b.add_argument("--memory-seeds", type=int, nargs="*", default=[1, 8],
                    help="update: pixel agents with 200K+60K buffers for the memory entry")
     b.add_argument("--conv", nargs="+", default=["lax"], metavar="IMPL",
@@ -116,6 +116,9 @@ def _parser() -> argparse.ArgumentParser:
                         "2,2,1,1 (default: the config's own)")
     b.add_argument("--no-split", action="store_true",
                    help="update: skip the time split (five compiles per kind and variant)")
+    b.add_argument("--memory-plan", action="store_true",
+                   help="update: memory entries compiled from shapes only (no buffers "
+                        "allocated): what a card would need, on any machine")
     b.add_argument("--profile", action="store_true",
                    help="update: trace each full program once; device ms by code scope")
     b.add_argument("--eval-every", type=int, default=3000, help="sac: env steps per eval")
@@ -275,6 +278,7 @@ def main(argv: list[str] | None = None) -> int:
                                     args.memory_seeds, out_dir=kw["out_dir"],
                                     convs=tuple(args.conv), dtypes=tuple(args.encoder_dtype),
                                     split=not args.no_split, profile=args.profile,
+                                    memory_execute=not args.memory_plan,
                                     strides=tuple(args.encoder_strides))
             elif args.what == "sac":
                 path = bench.sac(args.task, args.steps or 30_000, args.eval_every,

@@ -63,14 +63,16 @@ def test_pixel_memory_program_donates_the_online_buffer():
     from algos.rlpd import RLPDConfig
     from harness import bench_update
 
-    cfg = RLPDConfig(batch_size=4, utd=1, num_critics=2, hidden=(8, 8),
+    # one seed and UTD 4: the case where XLA once copied the whole image buffer inside the
+    # loop (two dynamic-update-slices per add); shapes only, nothing allocated
+    cfg = RLPDConfig(batch_size=4, utd=4, num_critics=2, hidden=(8, 8),
                      encoder_kwargs=(("features", (4, 4, 4, 4)),))
-    m = {c: bench_update.memory(2, cfg, online_capacity=c, prior_capacity=16, image_size=16,
-                                log=lambda *_: None) for c in (64, 1024)}
+    m = {c: bench_update.memory(1, cfg, online_capacity=c, prior_capacity=16, image_size=16,
+                                execute=False, log=lambda *_: None) for c in (64, 4096)}
     per_slot = m[64]["bytes_per_transition"]
     assert per_slot == pytest.approx(2 * 16 * 16 * 3 + (50 + 16 + 2) * 4, rel=0.02)
     for c, e in m.items():
-        assert e["program_alias_bytes"] >= 2 * c * per_slot  # updated in place
+        assert e["program_alias_bytes"] >= c * per_slot  # updated in place
     # scratch may grow with capacity by the sampler's per-slot weights, never by a copy
-    growth = (m[1024]["program_temp_bytes"] - m[64]["program_temp_bytes"]) / (2 * (1024 - 64))
+    growth = (m[4096]["program_temp_bytes"] - m[64]["program_temp_bytes"]) / (4096 - 64)
     assert growth < 0.1 * per_slot, growth
