@@ -103,9 +103,10 @@ def make_buffer(capacity: int, example_transition: dict, num_envs: int = 1,
             return buf.at[rows, idx].set(x.astype(buf.dtype))
 
         # obs at p and the next frame at q (frame-only, overwritten by the next add unless
-        # `last`) as one scatter of two distinct slots per row: two sequential updates of a
-        # single row compile to dynamic-update-slices that XLA copied whole (measured: a
-        # 200K-frame image buffer copied inside the training loop at one seed)
+        # `last`) as one scatter of two distinct slots per row. Two sequential single-row
+        # updates become dynamic-update-slices, which XLA copied whole inside a scan that
+        # adds, then samples UTD 4 batches (the memory benchmark's loop at one seed: 4.99 GB
+        # of scratch for a 200K buffer, 0.65 GB with one scatter; CPU compile)
         rows2 = jnp.stack([rows, rows], axis=1)
         slots = jnp.stack([p, q], axis=1)
 
