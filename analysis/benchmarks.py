@@ -82,11 +82,23 @@ def _rows(record: dict) -> list[list[str]]:
                          f"return {record['target_return']:.1f} after {reached}; final "
                          f"{e['final_return']:.1f}", settings, where, record["_file"]])
     if kind == "update":
-        for m in record.get("memory", []):
-            if "agents_that_fit" in m:
+        mem = record.get("memory", [])
+        planned = any(m.get("executed") is False for m in mem)
+        for m in mem:
+            parts = []
+            for name, what in (("program", "XLA's account" + (", from shapes" if planned
+                                                                else "")),
+                               ("peak", "allocator peak")):
+                if f"{name}_bytes_per_agent" in m and "agents_that_fit" not in m:
+                    fit = m.get(f"agents_that_fit_by_{name}")
+                    parts.append(f"{m[f'{name}_bytes_per_agent'] / 2**30:.2f} GiB/agent "
+                                 f"({what}{f'; {fit} fit' if fit is not None else ''})")
+            if "agents_that_fit" in m:  # files before session 14: the peak difference only
+                parts.append(f"{m['peak_bytes_per_agent'] / 2**30:.2f} GiB/agent, "
+                             f"{m['agents_that_fit']} fit")
+            if parts:
                 rows.append(["pixel agent memory (200K + 60K buffers, 2x64x64)", "-",
-                             f"{m['peak_bytes_per_agent'] / 2**30:.2f} GiB/agent, "
-                             f"{m['agents_that_fit']} fit", "-", where, record["_file"]])
+                             "; ".join(parts), "-", where, record["_file"]])
     return rows
 
 

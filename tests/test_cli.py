@@ -138,3 +138,25 @@ def test_update_rows_name_the_encoder_variant(tmp_path):
         ["| RLPD update, pixels (lax conv, float32, strides 2,2,1,1)",
          "8 seeds, UTD 4, batch 256", "1,234 critic updates/s"],
         ["| RLPD update, state", "1 seed, UTD 4, batch 256", "1,234 critic updates/s"]]
+
+
+def test_memory_rows_say_whose_account(tmp_path):
+    import json
+    env = {"card": "X", "date": "d", "jax": "j", "mujoco": "m"}
+    gib = 2 ** 30
+    for name, mem in (
+            ("update-a.json", [{"seeds": 1, "executed": False},
+                               {"program_bytes_per_agent": 6.5 * gib}]),
+            ("update-b.json", [{"seeds": 1, "executed": True},
+                               {"program_bytes_per_agent": 7 * gib,
+                                "agents_that_fit_by_program": 8,
+                                "peak_bytes_per_agent": 7.5 * gib,
+                                "agents_that_fit_by_peak": 7}]),
+            ("update-c.json", [{"peak_bytes_per_agent": 11 * gib, "agents_that_fit": 5}])):
+        (tmp_path / name).write_text(json.dumps({"benchmark": "update", "env": env,
+                                                 "entries": [], "memory": mem}))
+    rows = [r.split(" | ")[2] for r in benchmarks.table(tmp_path).splitlines()
+            if "agent memory" in r]
+    assert rows == ["6.50 GiB/agent (XLA's account, from shapes)",
+                    "7.00 GiB/agent (XLA's account; 8 fit); 7.50 GiB/agent (allocator peak; "
+                    "7 fit)", "11.00 GiB/agent, 5 fit"]
