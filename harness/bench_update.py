@@ -185,7 +185,10 @@ def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters:
              "critic_updates_per_s": n * iters * cfg.utd / secs,
              "updates_per_s": n * iters / secs, **kernels}
     if profile:
-        entry["profile_per_update"] = kernel_profile.profile(full, full.hlo(), per=iters)
+        try:
+            entry["profile_per_update"] = kernel_profile.profile(full, full.hlo(), per=iters)
+        except Exception as e:  # noqa: BLE001 - keep the rate; say why the trace is missing
+            entry["profile_error"] = f"{type(e).__name__}: {e}"
     if split:
         parts = ["sample", "update", "critic", "actor"] + (["augment"] if s.cams else [])
         # ms per agent-update (one env step's worth of learning), each piece alone
@@ -199,7 +202,8 @@ def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters:
         f" ({entry['kernels_per_update'] or 0:,.0f} kernels per update)"
         + (f"  split ms {', '.join(f'{k} {v:.2f}' for k, v in entry['split_ms_per_update'].items())}"
            if split else "")
-        + (f"  busy {entry['profile_per_update']['busy_fraction']:.2f}" if profile else ""))
+        + (f"  busy {entry['profile_per_update']['busy_fraction']:.2f}"
+           if "profile_per_update" in entry else ""))
     del s
     gc.collect()
     return entry
