@@ -131,6 +131,10 @@ def make_buffer(capacity: int, example_transition: dict, num_envs: int = 1,
         """Uniform over valid slots -> {"obs", "next_obs", "action", "reward", "terminal",
         "discount_mask", extras...}, each `[batch_size, ...]`. An empty buffer returns
         arbitrary (zero) rows; callers mask with `size`."""
+        with jax.named_scope("replay_sample"):  # a label for profiles, nothing more
+            return _sample(state, key, batch_size)
+
+    def _sample(state: BufferState, key: jax.Array, batch_size: int) -> dict:
         v = state.valid.reshape(-1).astype(jnp.float32)
         empty = jnp.sum(v) == 0
         p = jnp.where(empty, jnp.ones_like(v), v)

@@ -184,8 +184,10 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
         return loss, {"temperature_loss": loss, "alpha": jnp.exp(log_alpha)}
 
     # ------------------------------------------------------------------ update
+    # named scopes only label the compiled program's instructions (profiles group by them)
     def augment(key, batch):
-        return drq.augment_batch(key, batch, cams) if (cfg.augment and cams) else batch
+        with jax.named_scope("drq_shift"):
+            return drq.augment_batch(key, batch, cams) if (cfg.augment and cams) else batch
 
     def critic_step(state: RLPDState, inp):
         mb, key = inp
@@ -196,9 +198,11 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
         grads, info = jax.grad(critic_loss, has_aux=True)(
             state.critic_params, state.target_critic_params, state.actor_params,
             state.log_alpha, mb, eps, subset)
-        upd, opt = critic_tx.update(grads, state.critic_opt, state.critic_params)
-        cp = optax.apply_updates(state.critic_params, upd)
-        tp = optax.incremental_update(cp, state.target_critic_params, cfg.tau)
+        with jax.named_scope("critic_adam"):
+            upd, opt = critic_tx.update(grads, state.critic_opt, state.critic_params)
+            cp = optax.apply_updates(state.critic_params, upd)
+        with jax.named_scope("target_update"):
+            tp = optax.incremental_update(cp, state.target_critic_params, cfg.tau)
         return state.replace(critic_params=cp, target_critic_params=tp, critic_opt=opt), info
 
     def update(state: RLPDState, batch: dict, key: jax.Array):
@@ -212,8 +216,9 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
         eps = jax.random.normal(keys[-1], (B, A))
         agrads, ainfo = jax.grad(actor_loss, has_aux=True)(
             state.actor_params, state.critic_params, state.log_alpha, mb["obs"], eps)
-        upd, aopt = actor_tx.update(agrads, state.actor_opt, state.actor_params)
-        ap = optax.apply_updates(state.actor_params, upd)
+        with jax.named_scope("actor_adam"):
+            upd, aopt = actor_tx.update(agrads, state.actor_opt, state.actor_params)
+            ap = optax.apply_updates(state.actor_params, upd)
         tgrad, tinfo = jax.grad(temperature_loss, has_aux=True)(state.log_alpha,
                                                                 ainfo["entropy"])
         upd, topt = temp_tx.update(tgrad, state.temp_opt, state.log_alpha)

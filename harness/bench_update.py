@@ -170,6 +170,12 @@ def _kernels(hlo: str, iters: int) -> dict:
                                             list(c["by_scope"].items())[:15]}}
 
 
+def _profile_line(p: dict) -> str:
+    areas = ", ".join(f"{k} {v:.2f}" for k, v in list(p["ms_by_area"].items())[:8])
+    return (f"\n  profile: {p['wall_ms']:.2f} ms/update wall, busy {p['busy_fraction']:.2f}; "
+            f"ms by area: {areas}")
+
+
 def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters: int = 50,
                capacity: int = 10_000, image_size: int = 64, split: bool = True,
                profile: bool = False, log=print) -> dict:
@@ -202,8 +208,8 @@ def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters:
         f" ({entry['kernels_per_update'] or 0:,.0f} kernels per update)"
         + (f"  split ms {', '.join(f'{k} {v:.2f}' for k, v in entry['split_ms_per_update'].items())}"
            if split else "")
-        + (f"  busy {entry['profile_per_update']['busy_fraction']:.2f}"
-           if "profile_per_update" in entry else ""))
+        + (_profile_line(entry["profile_per_update"]) if "profile_per_update" in entry
+           else ""))
     del s
     gc.collect()
     return entry

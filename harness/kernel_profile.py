@@ -64,18 +64,21 @@ def _union_ns(evs) -> int:
     return total
 
 
-def summarise(evs, hlo_text: str, wall_ns: int, per: int = 1, depth: int = 2,
-              top: int = 15) -> dict:
-    """Milliseconds per `per` (e.g. per update) by code scope, by opcode and by instruction
-    (the largest `top` of each), with the busy fraction and how much no instruction claimed."""
+def summarise(evs, hlo_text: str, wall_ns: int, per: int = 1, depth: int = 4,
+              top: int = 20) -> dict:
+    """Milliseconds per `per` (e.g. per update) by top-level code scope (all of them), by
+    scope `depth` components deep, by opcode and by instruction (the largest `top` of
+    each), with the busy fraction and how much no instruction claimed."""
     names = op_names(hlo_text)
     by_scope, by_op, by_kernel = defaultdict(int), defaultdict(int), defaultdict(int)
+    by_area = defaultdict(int)
     unknown = 0
     for op, _, dur in evs:
         opcode, op_name = names.get(op, (None, ""))
         if opcode is None:
             unknown += dur
             opcode = "?"
+        by_area[hlo_census.scope(op_name, 1)] += dur
         by_scope[hlo_census.scope(op_name, depth)] += dur
         by_op[opcode] += dur
         by_kernel[op] += dur
@@ -83,21 +86,22 @@ def summarise(evs, hlo_text: str, wall_ns: int, per: int = 1, depth: int = 2,
     def largest(d):
         return sorted(d.items(), key=lambda kv: -kv[1])[:top]
 
-    def ms(d):
-        return {k: v / 1e6 / per for k, v in largest(d)}
+    def ms(d, n=top):
+        return {k: v / 1e6 / per for k, v in sorted(d.items(), key=lambda kv: -kv[1])[:n]}
 
     busy = _union_ns(evs)
     return {"wall_ms": wall_ns / 1e6 / per, "kernel_ms": sum(d for *_, d in evs) / 1e6 / per,
             "busy_fraction": busy / wall_ns if wall_ns else None,
             "events": len(evs) / per, "unattributed_ms": unknown / 1e6 / per,
-            "ms_by_scope": ms(by_scope), "ms_by_op": ms(by_op),
+            "ms_by_area": ms(by_area, len(by_area)), "ms_by_scope": ms(by_scope),
+            "ms_by_op": ms(by_op),
             # [instruction, opcode, scope, ms], largest first (a list keeps the order)
             "top_kernels": [[k, names.get(k, ("?", ""))[0],
                              hlo_census.scope(names.get(k, ("", ""))[1], depth), v / 1e6 / per]
                             for k, v in largest(by_kernel)]}
 
 
-def profile(thunk, hlo_text: str, per: int = 1, depth: int = 2) -> dict:
+def profile(thunk, hlo_text: str, per: int = 1, depth: int = 4) -> dict:
     """Run `thunk` (already compiled and warm) once under the profiler and summarise it."""
     import jax
 

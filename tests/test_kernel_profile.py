@@ -25,7 +25,7 @@ def test_summary_charges_each_event_to_its_instructions_scope():
     # one the program text does not name
     evs = [("fusion.1", 0, 200), ("custom-call.2", 100, 200), ("fusion.3", 500, 100),
            ("other.9", 700, 50)]
-    s = kernel_profile.summarise(evs, HLO, wall_ns=1000, per=2)
+    s = kernel_profile.summarise(evs, HLO, wall_ns=1000, per=2, depth=2)
     assert s["wall_ms"] == pytest.approx(1000 / 1e6 / 2)
     assert s["kernel_ms"] == pytest.approx(550 / 1e6 / 2)
     assert s["busy_fraction"] == pytest.approx((300 + 100 + 50) / 1000)
@@ -33,6 +33,9 @@ def test_summary_charges_each_event_to_its_instructions_scope():
     assert s["ms_by_scope"]["Critic.encode/Conv_0"] == pytest.approx(200 / 2e6)
     assert s["ms_by_scope"]["bwd:Critic.encode/Conv_0"] == pytest.approx(200 / 2e6)
     assert s["ms_by_scope"]["Actor/Dense_0"] == pytest.approx(100 / 2e6)
+    assert s["ms_by_area"] == pytest.approx({"Critic.encode": 200 / 2e6, "bwd:Critic.encode":
+                                             200 / 2e6, "Actor": 100 / 2e6,
+                                             "(unnamed)": 50 / 2e6})
     assert s["ms_by_op"] == pytest.approx({"fusion": 300 / 2e6, "custom-call": 200 / 2e6,
                                            "?": 50 / 2e6})
     assert [k[0] for k in s["top_kernels"]][:2] == ["fusion.1", "custom-call.2"]
