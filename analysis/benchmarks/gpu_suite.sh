@@ -10,7 +10,8 @@
 #   render64     physics + both 64x64 cameras at 4,096 envs, default search (the H100 target)
 #   render-ab    physics + both 64x64 cameras at 4,096 envs, nearest-hit search reduce vs loop
 #   render128    the same at 128x128, 4,096 and 1,024 envs, with the faster search of render-ab
-#   memory       pixel agent with 200K + 60K buffers at 1 and 8 seeds (bytes, peak, how many fit)
+#   memory       pixel agent with 200K + 60K buffers at 1 and 8 seeds: a training-like donated
+#                program's XLA account and the allocator peak (bytes, how many fit)
 #   encoder-ab   pixel update at 8 seeds: conv lax | gemm x float32 | bfloat16
 #   strides      pixel update at 8 seeds, conv strides 2,2,1,1 | 2,2,2,2 (2,1,1,1 and
 #                1 seed: session 13, H200)
@@ -77,8 +78,7 @@ for stage in "$@"; do
       step 150 rb bench render --sizes 4096 1024 --image-sizes 128 --steps 25 --out "$B" \
         --set render_method="$(faster_search)" ;;
     memory)
-      step 120 rb bench update --kinds pixels --seeds 1 --memory-seeds 1 8 --no-split \
-        --out "$B" ;;
+      step 120 rb bench update --kinds --memory-seeds 1 8 --out "$B" ;;
     encoder-ab)
       step 200 rb bench update --kinds pixels --seeds 8 --memory-seeds --conv lax gemm \
         --encoder-dtype float32 bfloat16 --no-split --out "$B" ;;
