@@ -34,23 +34,31 @@ def op_names(hlo_text: str) -> dict[str, tuple[str, str]]:
     return out
 
 
-def events(xspace_path: str, module_prefix: str = "jit_") -> list[tuple[str, int, int]]:
-    """(hlo_op, start_ns, duration_ns) of every event of modules named `module_prefix...`,
-    from the device planes when the trace has any, else from the host (CPU backend)."""
+def events(xspace_path: str, module_prefix: str = "jit_") -> tuple[list, dict]:
+    """-> ((hlo_op, start_ns, duration_ns) of every event of modules named
+    `module_prefix...`, {line name: event count} of the planes read). Device planes when the
+    trace has any, else the host (CPU backend). When no device event names its HLO
+    instruction (kernels replayed from a CUDA graph may not), the device lines' events are
+    kept under "kernel:NAME", so the time is still counted, by kernel name."""
     import jax
 
     data = jax.profiler.ProfileData.from_file(xspace_path)
     planes = [p for p in data.planes if p.name.startswith("/device:")]
+    device = bool(planes)
     planes = planes or [p for p in data.planes if p.name.startswith("/host:CPU")]
-    out = []
+    out, unnamed, lines = [], [], {}
     for plane in planes:
         for line in plane.lines:
-            for e in line.events:
+            evs = list(line.events)
+            lines[f"{plane.name}/{line.name}"] = len(evs)
+            for e in evs:
                 stats = dict(e.stats)
                 op, module = stats.get("hlo_op"), str(stats.get("hlo_module", ""))
                 if op and module.startswith(module_prefix):
                     out.append((str(op), int(e.start_ns), int(e.duration_ns)))
-    return out
+                elif device and not line.name.startswith("XLA"):  # "XLA Ops" etc. repeat
+                    unnamed.append((f"kernel:{e.name}", int(e.start_ns), int(e.duration_ns)))
+    return (out or unnamed), lines
 
 
 def _union_ns(evs) -> int:
@@ -113,5 +121,5 @@ def profile(thunk, hlo_text: str, per: int = 1, depth: int = 4) -> dict:
         paths = glob.glob(f"{d}/**/*.xplane.pb", recursive=True)
         if not paths:
             raise RuntimeError(f"jax.profiler wrote no .xplane.pb under {d}")
-        evs = events(paths[0])
-    return summarise(evs, hlo_text, wall, per=per, depth=depth)
+        evs, lines = events(paths[0])
+    return {**summarise(evs, hlo_text, wall, per=per, depth=depth), "trace_lines": lines}
