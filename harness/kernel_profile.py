@@ -91,11 +91,11 @@ def summarise(evs, hlo_text: str, wall_ns: int, per: int = 1, depth: int = 4,
         by_op[opcode] += dur
         by_kernel[op] += dur
 
-    def largest(d):
-        return sorted(d.items(), key=lambda kv: -kv[1])[:top]
+    def largest(d, n=top):
+        return sorted(d.items(), key=lambda kv: -kv[1])[:n]
 
     def ms(d, n=top):
-        return {k: v / 1e6 / per for k, v in sorted(d.items(), key=lambda kv: -kv[1])[:n]}
+        return {k: v / 1e6 / per for k, v in largest(d, n)}
 
     busy = _union_ns(evs)
     return {"wall_ms": wall_ns / 1e6 / per, "kernel_ms": sum(d for *_, d in evs) / 1e6 / per,
