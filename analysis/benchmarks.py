@@ -84,18 +84,17 @@ def _rows(record: dict) -> list[list[str]]:
     if kind == "update":
         mem = record.get("memory", [])
         planned = any(m.get("executed") is False for m in mem)
+        accounts = (("program", "XLA's account" + (", from shapes" if planned else "")),
+                    ("peak", "allocator peak"))
         for m in mem:
-            parts = []
-            for name, what in (("program", "XLA's account" + (", from shapes" if planned
-                                                                else "")),
-                               ("peak", "allocator peak")):
-                if f"{name}_bytes_per_agent" in m and "agents_that_fit" not in m:
-                    fit = m.get(f"agents_that_fit_by_{name}")
-                    parts.append(f"{m[f'{name}_bytes_per_agent'] / 2**30:.2f} GiB/agent "
-                                 f"({what}{f'; {fit} fit' if fit is not None else ''})")
             if "agents_that_fit" in m:  # files before session 14: the peak difference only
-                parts.append(f"{m['peak_bytes_per_agent'] / 2**30:.2f} GiB/agent, "
-                             f"{m['agents_that_fit']} fit")
+                parts = [f"{m['peak_bytes_per_agent'] / 2**30:.2f} GiB/agent, "
+                         f"{m['agents_that_fit']} fit"]
+            else:
+                parts = [f"{m[f'{name}_bytes_per_agent'] / 2**30:.2f} GiB/agent ({what}"
+                         + (f"; {fit} fit)" if (fit := m.get(f"agents_that_fit_by_{name}"))
+                            is not None else ")")
+                         for name, what in accounts if f"{name}_bytes_per_agent" in m]
             if parts:
                 rows.append(["pixel agent memory (200K + 60K buffers, 2x64x64)", "-",
                              "; ".join(parts), "-", where, record["_file"]])
