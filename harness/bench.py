@@ -239,9 +239,11 @@ def resets(objects=scene.OBJECTS, starts: int = 100, pixels: bool = False,
 def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_seeds=(1, 8),
            out_dir=DEFAULT_OUT, log=print, convs=("lax",), dtypes=("float32",),
            split: bool = True, strides=(), profile: bool = False,
-           memory_execute: bool = True) -> pathlib.Path:
+           memory_execute: bool = True, seed_batches=()) -> pathlib.Path:
     """`convs` x `dtypes` x `strides`: the pixel agent's conv-encoder variants
-    (networks.Conv; `strides` are per-layer tuples, `()` keeps the config's own)."""
+    (networks.Conv; `strides` are per-layer tuples, `()` keeps the config's own).
+    `seed_batches`: also time each seed count as groups of that many vmapped seeds run
+    in turn (all seeds vmapped is always timed)."""
     from algos.networks import COMPUTE_DTYPES, CONV_IMPLS
     from algos.rlpd import RLPDConfig
     from harness import bench_update
@@ -258,11 +260,14 @@ def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_
             RLPDConfig(encoder_kwargs=v)
         except ValueError as e:
             raise ValueError(f"--encoder-strides: {e}") from None
+    if any(g < 1 for g in seed_batches):
+        raise ValueError(f"--seed-batch {' '.join(map(str, seed_batches))}: each must be >= 1")
     rec = _Record(out_dir, "update", benchmark="update", memory=[])
     result = bench_update.run(tuple(seeds), tuple(kinds), iters, tuple(memory_seeds), log=log,
                               on_entry=rec.add, on_memory=lambda m: rec.save(memory=m),
                               pixel_variants=variants, split=split, profile=profile,
-                              memory_execute=memory_execute)
+                              memory_execute=memory_execute,
+                              seed_batches=(None,) + tuple(seed_batches))
     return rec.save(complete=True, config=result["config"])
 
 

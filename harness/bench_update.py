@@ -91,7 +91,9 @@ class _Setup:
         self.online_bytes_per_transition = _nbytes(self.online) / n / online_capacity
         self.batch = make(jax.vmap(self.sampler), self.online, self.prior, keys[0])
 
-    def program(self, which: str, iters: int):
+    def program(self, which: str, iters: int, seed_batch: int | None = None):
+        """`seed_batch`: vmap that many seeds at a time and run the groups one after
+        another (`lax.map(batch_size=...)`); None vmaps all of them."""
         ag, sampler, cfg, cams, A = self.agent, self.sampler, self.cfg, self.cams, self.A
         B, N, M = cfg.batch_size, cfg.num_critics, cfg.num_min
 
@@ -137,7 +139,12 @@ class _Setup:
 
         keys = jax.random.split(jax.random.PRNGKey(1), self.n)
         args = (self.agent_state, self.online, self.prior, self.batch, keys)
-        compiled = jax.jit(jax.vmap(run)).lower(*args).compile()
+        if seed_batch is None or seed_batch >= self.n:
+            prog = jax.vmap(run)
+        else:
+            def prog(*a):
+                return jax.lax.map(lambda t: run(*t), a, batch_size=seed_batch)
+        compiled = jax.jit(prog).lower(*args).compile()
 
         def thunk():
             return compiled(*args)
@@ -178,15 +185,17 @@ def _profile_line(p: dict) -> str:
 
 def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters: int = 50,
                capacity: int = 10_000, image_size: int = 64, split: bool = True,
-               profile: bool = False, log=print) -> dict:
+               profile: bool = False, seed_batch: int | None = None, log=print) -> dict:
     """One entry: the full program's rate and kernel count; with `split`, each piece timed
-    alone; with `profile`, the full program's device time by code scope (`kernel_profile`)."""
+    alone; with `profile`, the full program's device time by code scope (`kernel_profile`).
+    `seed_batch`: seeds vmapped together, the groups run in turn (None: all at once)."""
     s = _Setup(kind, n, cfg, action_size, capacity, capacity, image_size)
-    full = s.program("full", iters)
+    seed_batch = None if seed_batch is None or seed_batch >= n else seed_batch
+    full = s.program("full", iters, seed_batch)
     secs = _time(full)
     kernels = _kernels(full.hlo(), iters)
     entry = {"kind": kind, "seeds": n, "iters": iters, "utd": cfg.utd,
-             "batch_size": cfg.batch_size, "seconds": secs,
+             "batch_size": cfg.batch_size, "seed_batch": seed_batch or n, "seconds": secs,
              **({"encoder_kwargs": dict(cfg.encoder_kwargs)} if kind == "pixels" else {}),
              "critic_updates_per_s": n * iters * cfg.utd / secs,
              "updates_per_s": n * iters / secs, **kernels}
@@ -199,12 +208,13 @@ def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters:
         parts = ["sample", "update", "critic", "actor"] + (["augment"] if s.cams else [])
         # ms per agent-update (one env step's worth of learning), each piece alone
         entry["split_ms_per_update"] = {
-            p: 1e3 * _time(s.program(p, iters)) / iters for p in parts}
+            p: 1e3 * _time(s.program(p, iters, seed_batch)) / iters for p in parts}
         entry["split_ms_per_update"]["full"] = 1e3 * secs / iters
         entry["split_note"] = ("critic/actor/augment: one gradient on one minibatch "
                                "(update runs utd critic steps + 1 actor step)")
     enc = "".join(f" {k}={v}" for k, v in entry.get("encoder_kwargs", {}).items())
-    log(f"update {kind}{enc} seeds={n}: {entry['critic_updates_per_s']:,.0f} critic updates/s"
+    grp = f" seed_batch={seed_batch}" if seed_batch else ""
+    log(f"update {kind}{enc} seeds={n}{grp}: {entry['critic_updates_per_s']:,.0f} critic updates/s"
         f" ({entry['kernels_per_update'] or 0:,.0f} kernels per update)"
         + (f"  split ms {', '.join(f'{k} {v:.2f}' for k, v in entry['split_ms_per_update'].items())}"
            if split else "")
@@ -302,14 +312,16 @@ def run(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50,
         memory_seeds=(1, 8), cfg: RLPDConfig | None = None, log=print,
         on_entry=lambda e: None, on_memory=lambda m: None,
         pixel_variants: tuple = ((),), split: bool = True, profile: bool = False,
-        memory_execute: bool = True) -> dict:
+        memory_execute: bool = True, seed_batches: tuple = (None,)) -> dict:
     """-> {"entries", "memory", "config"}; `on_entry(entry)` / `on_memory(list)` see each
     result as soon as it is measured (the benchmark file is rewritten after each).
     `pixel_variants`: conv-encoder `encoder_kwargs` to time the pixel agent with, each in
     turn (e.g. `(("conv", "gemm"), ("dtype", "bfloat16"))`; `()` is the config's own).
     `split`: time the pieces at the largest seed count (five more compiles per kind).
     `profile`: add each entry's device time by code scope (one traced run, no compile).
-    `memory_execute=False`: memory entries from shapes only (`memory(execute=False)`)."""
+    `memory_execute=False`: memory entries from shapes only (`memory(execute=False)`).
+    `seed_batches`: for each seed count, the group sizes to time (None: all vmapped; a
+    group as large as the seed count is the same program, timed once)."""
     cfg = cfg or RLPDConfig()
     mem = []
     for n in memory_seeds:
@@ -325,8 +337,12 @@ def run(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50,
         for variant in (pixel_variants if k == "pixels" else ((),)):
             c = dataclasses.replace(cfg, encoder_kwargs=tuple(cfg.encoder_kwargs) + variant)
             for n in seeds:
-                entries.append(throughput(k, n, c, iters=iters, split=split and n == max(seeds),
-                                          profile=profile, log=log))
-                on_entry(entries[-1])
+                groups = dict.fromkeys(None if g is None or g >= n else g
+                                       for g in seed_batches)
+                for g in groups:
+                    entries.append(throughput(k, n, c, iters=iters,
+                                              split=split and n == max(seeds), profile=profile,
+                                              seed_batch=g, log=log))
+                    on_entry(entries[-1])
     return {"entries": entries, "memory": mem,
             "config": {k: v for k, v in cfg.__dict__.items() if not k.startswith("_")}}

@@ -119,6 +119,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--memory-plan", action="store_true",
                    help="update: memory entries compiled from shapes only (no buffers "
                         "allocated): what a card would need, on any machine")
+    b.add_argument("--seed-batch", type=int, nargs="+", default=[], metavar="K",
+                   help="update: also time each seed count as groups of K vmapped seeds "
+                        "run one after another (lax.map); default: all seeds vmapped")
     b.add_argument("--profile", action="store_true",
                    help="update: trace each full program once; device ms by code scope")
     b.add_argument("--eval-every", type=int, default=3000, help="sac: env steps per eval")
@@ -279,7 +282,8 @@ def main(argv: list[str] | None = None) -> int:
                                     convs=tuple(args.conv), dtypes=tuple(args.encoder_dtype),
                                     split=not args.no_split, profile=args.profile,
                                     memory_execute=not args.memory_plan,
-                                    strides=tuple(args.encoder_strides))
+                                    strides=tuple(args.encoder_strides),
+                                    seed_batches=tuple(args.seed_batch))
             elif args.what == "sac":
                 path = bench.sac(args.task, args.steps or 30_000, args.eval_every,
                                  args.seeds[0] if len(args.seeds) == 1 else 2,

@@ -16,6 +16,7 @@
 #   strides      pixel update at 8 seeds, conv strides 2,2,1,1 | 2,2,2,2 (2,1,1,1 and
 #                1 seed: session 13, H200)
 #   profile      device time by code scope: pixel update at 1 and 8 seeds, state at 32
+#   seed-groups  pixel update at 8 seeds: all vmapped | groups of 1 | 4 run in turn
 #   state-split  state update at 32 seeds with the time split
 #   gt-curves    ground-truth state RLPD (UTD 4, 4 seeds) on valve_pose_a and reposition_valve
 #   sac          Brax SAC vs our RLPD at UTD 1 and 4, same env and budget
@@ -23,7 +24,7 @@
 #                buffers as prior data plus from-scratch lanes in the same program
 set -u
 OUT=${1:?OUT dir}; BUDGET=${2:?budget in seconds}; shift 2
-STAGES="render64 render-ab render128 memory encoder-ab strides profile state-split gt-curves sac vice"
+STAGES="render64 render-ab render128 memory encoder-ab strides profile seed-groups state-split gt-curves sac vice"
 for stage in "$@"; do  # every name is checked before anything runs
   case " $STAGES " in *" $stage "*) ;; *)
     echo "gpu_suite.sh: stage=$stage; allowed: ${STAGES// /, }" >&2; exit 2 ;; esac
@@ -90,6 +91,9 @@ for stage in "$@"; do
         --profile --steps 20 --out "$B"
       step 90 rb bench update --kinds state --seeds 32 --memory-seeds --no-split \
         --profile --out "$B" ;;
+    seed-groups)
+      step 200 rb bench update --kinds pixels --seeds 8 --memory-seeds --no-split \
+        --seed-batch 1 4 --steps 20 --out "$B" ;;
     state-split)
       step 100 rb bench update --kinds state --seeds 32 --memory-seeds --out "$B" ;;
     gt-curves)
