@@ -22,7 +22,7 @@ import numpy as np
 from algos import drq, replay
 from algos.networks import pixel_keys
 from algos.rlpd import RLPDConfig, make_rlpd, redq_subset
-from harness import hlo_census, kernel_profile
+from harness import flops, hlo_census, kernel_profile
 from harness.loop import example_transition
 
 
@@ -90,6 +90,19 @@ class _Setup:
         self.prior = make(jax.vmap(lambda k: _filled(prior, k)), keys[2])
         self.online_bytes_per_transition = _nbytes(self.online) / n / online_capacity
         self.batch = make(jax.vmap(self.sampler), self.online, self.prior, keys[0])
+
+    def update_flops(self) -> dict:
+        """Matmul + conv FLOPs of one seed's full update (sample, UTD critic steps, actor,
+        temperature), counted from the jaxpr (`harness.flops`)."""
+        def one(tree):
+            return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), tree)
+
+        def full(state, online, prior, key):
+            k1, k2 = jax.random.split(key)
+            return self.agent.update(state, self.sampler(online, prior, k1), k2)
+
+        return flops.count(full, one(self.agent_state), one(self.online), one(self.prior),
+                           jax.eval_shape(lambda: jax.random.PRNGKey(0)))
 
     def program(self, which: str, iters: int, seed_batch: int | None = None):
         """`seed_batch`: vmap that many seeds at a time and run the groups one after
@@ -199,6 +212,9 @@ def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters:
              **({"encoder_kwargs": dict(cfg.encoder_kwargs)} if kind == "pixels" else {}),
              "critic_updates_per_s": n * iters * cfg.utd / secs,
              "updates_per_s": n * iters / secs, **kernels}
+    work = s.update_flops()
+    entry["flops_per_update"] = work["flops"]  # one seed's update; matmuls + convs only
+    entry["achieved_tflops"] = work["flops"] * entry["updates_per_s"] / 1e12
     if profile:
         try:
             entry["profile_per_update"] = kernel_profile.profile(full, full.hlo(), per=iters)
@@ -215,7 +231,9 @@ def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters:
     enc = "".join(f" {k}={v}" for k, v in entry.get("encoder_kwargs", {}).items())
     grp = f" seed_batch={seed_batch}" if seed_batch else ""
     log(f"update {kind}{enc} seeds={n}{grp}: {entry['critic_updates_per_s']:,.0f} critic updates/s"
-        f" ({entry['kernels_per_update'] or 0:,.0f} kernels per update)"
+        f" ({entry['kernels_per_update'] or 0:,.0f} kernels per update, "
+        f"{entry['flops_per_update'] / 1e9:.2f} GFLOP per seed-update, "
+        f"{entry['achieved_tflops']:.2f} TFLOP/s)"
         + (f"  split ms {', '.join(f'{k} {v:.2f}' for k, v in entry['split_ms_per_update'].items())}"
            if split else "")
         + (_profile_line(entry["profile_per_update"]) if "profile_per_update" in entry

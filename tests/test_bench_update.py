@@ -25,3 +25,18 @@ def test_seed_batch_entry_records_its_group_size():
     e = bench_update.throughput("state", 2, cfg, iters=2, capacity=64, split=False,
                                 seed_batch=1, log=lambda *_: None)
     assert e["seed_batch"] == 1 and e["seeds"] == 2 and e["critic_updates_per_s"] > 0
+
+
+def test_update_flops_match_a_hand_count():
+    """State agent, obs 50, actions 16, 2 critics of FC(16, 16), batch 8, UTD 2. Multiply-
+    adds per sample: critic member 66*16 + 16*16 + 16 = 1328; actor 50*16 + 16*16 + 2*16*16
+    = 1568. A critic step: forward and weight gradients of both members (2 x 2 x 1328), the
+    input gradients of their second and last layers (2 x 272), the actor on the next
+    observation (1568) and the two drawn target members (2 x 1328). The actor step: actor
+    forward and weight gradients (2 x 1568), its layers' input gradients past the first
+    (768), both critics forward and their gradient w.r.t. the whole input (2 x 2 x 1328)."""
+    cfg = RLPDConfig(batch_size=8, utd=2, num_critics=2, hidden=(16, 16))
+    s = bench_update._Setup("state", 1, cfg, 16, 64, 64, 64, abstract=True)
+    critic_step = 8 * (2 * 2 * 1328 + 2 * 272 + 1568 + 2 * 1328)
+    actor_step = 8 * (2 * 1568 + 768 + 2 * 2 * 1328)
+    assert s.update_flops() == {"flops": 2 * (2 * critic_step + actor_step), "while_loops": 0}
