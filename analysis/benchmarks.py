@@ -70,10 +70,14 @@ def _rows(record: dict) -> list[list[str]]:
             enc = (f" ({enc.get('conv', 'lax')} conv, {enc.get('dtype', 'float32')}{strides})"
                    if enc else "")
             seeds = f"{e['seeds']} seed{'s' if e['seeds'] != 1 else ''}"
+            if e.get("seed_batch", e["seeds"]) != e["seeds"]:
+                seeds += f" (vmapped {e['seed_batch']} at a time)"
+            work = (f" ({e['achieved_tflops']:.1f} TFLOP/s)" if "achieved_tflops" in e
+                    else "")
             rows.append([f"RLPD update, {e['kind']}{enc}",
                          f"{seeds}, UTD {e['utd']}, batch {e['batch_size']}",
-                         f"{e['critic_updates_per_s']:,.0f} critic updates/s", "-", where,
-                         record["_file"]])
+                         f"{e['critic_updates_per_s']:,.0f} critic updates/s{work}", "-",
+                         where, record["_file"]])
         elif kind == "sac":
             reached = (f"{e['steps_to_target']:,} env steps / {e['wall_to_target_s']:.0f} s"
                        if e["steps_to_target"] is not None else "not reached")

@@ -127,7 +127,8 @@ def test_update_rows_name_the_encoder_variant(tmp_path):
     entries = [{**base, "encoder_kwargs": {"conv": "gemm", "dtype": "bfloat16"}},
                {**base, "encoder_kwargs": {"conv": "lax", "dtype": "float32",
                                            "strides": [2, 2, 1, 1]}},
-               {**base, "kind": "state", "seeds": 1}]
+               {**base, "kind": "state", "seeds": 1},
+               {**base, "kind": "state", "seed_batch": 2, "achieved_tflops": 19.54}]
     (tmp_path / "update-a.json").write_text(json.dumps({"benchmark": "update", "env": env,
                                                         "entries": entries}))
     rows = [r.split(" | ")[:3] for r in benchmarks.table(tmp_path).splitlines()
@@ -137,7 +138,9 @@ def test_update_rows_name_the_encoder_variant(tmp_path):
          "1,234 critic updates/s"],
         ["| RLPD update, pixels (lax conv, float32, strides 2,2,1,1)",
          "8 seeds, UTD 4, batch 256", "1,234 critic updates/s"],
-        ["| RLPD update, state", "1 seed, UTD 4, batch 256", "1,234 critic updates/s"]]
+        ["| RLPD update, state", "1 seed, UTD 4, batch 256", "1,234 critic updates/s"],
+        ["| RLPD update, state", "8 seeds (vmapped 2 at a time), UTD 4, batch 256",
+         "1,234 critic updates/s (19.5 TFLOP/s)"]]
 
 
 def test_memory_rows_say_whose_account(tmp_path):
