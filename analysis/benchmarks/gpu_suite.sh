@@ -92,7 +92,7 @@ for stage in "$@"; do
       step 90 rb bench update --kinds state --seeds 32 --memory-seeds --no-split \
         --profile --out "$B" ;;
     seed-groups)
-      step 200 rb bench update --kinds pixels --seeds 8 --memory-seeds --no-split \
+      step 260 rb bench update --kinds pixels --seeds 8 --memory-seeds --no-split \
         --seed-batch 1 4 --steps 20 --out "$B" ;;
     state-split)
       step 100 rb bench update --kinds state --seeds 32 --memory-seeds --out "$B" ;;
