@@ -152,7 +152,7 @@ class _Setup:
 
         keys = jax.random.split(jax.random.PRNGKey(1), self.n)
         args = (self.agent_state, self.online, self.prior, self.batch, keys)
-        if seed_batch is None or seed_batch >= self.n:
+        if _group(seed_batch, self.n) is None:
             prog = jax.vmap(run)
         else:
             def prog(*a):
@@ -196,14 +196,22 @@ def _profile_line(p: dict) -> str:
             f"ms by area: {areas}")
 
 
-def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters: int = 50,
-               capacity: int = 10_000, image_size: int = 64, split: bool = True,
-               profile: bool = False, seed_batch: int | None = None, log=print) -> dict:
+# the timed programs' sizes (the memory entry has its own: the issue's 200K + 60K buffers)
+ACTION_SIZE, TIMED_CAPACITY, IMAGE_SIZE = 16, 10_000, 64
+
+
+def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = ACTION_SIZE,
+               iters: int = 50, capacity: int = TIMED_CAPACITY, image_size: int = IMAGE_SIZE,
+               split: bool = True,
+               profile: bool = False, seed_batch: int | None = None, log=print,
+               setup: "_Setup | None" = None) -> dict:
     """One entry: the full program's rate and kernel count; with `split`, each piece timed
     alone; with `profile`, the full program's device time by code scope (`kernel_profile`).
-    `seed_batch`: seeds vmapped together, the groups run in turn (None: all at once)."""
-    s = _Setup(kind, n, cfg, action_size, capacity, capacity, image_size)
-    seed_batch = None if seed_batch is None or seed_batch >= n else seed_batch
+    `seed_batch`: seeds vmapped together, the groups run in turn (None: all at once).
+    `setup`: the agent and buffers of an earlier entry with the same kind, seeds and config
+    (built here when None)."""
+    s = setup or _Setup(kind, n, cfg, action_size, capacity, capacity, image_size)
+    seed_batch = _group(seed_batch, n)
     full = s.program("full", iters, seed_batch)
     secs = _time(full)
     kernels = _kernels(full.hlo(), iters)
@@ -238,9 +246,15 @@ def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = 16, iters:
            if split else "")
         + (_profile_line(entry["profile_per_update"]) if "profile_per_update" in entry
            else ""))
-    del s
-    gc.collect()
+    if setup is None:
+        del s
+        gc.collect()
     return entry
+
+
+def _group(seed_batch: int | None, n: int) -> int | None:
+    """A group size as the programs take it: None when all `n` seeds are vmapped at once."""
+    return None if seed_batch is None or seed_batch >= n else seed_batch
 
 
 def _train_like(s: "_Setup", iters: int, execute: bool = True):
@@ -355,12 +369,14 @@ def run(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50,
         for variant in (pixel_variants if k == "pixels" else ((),)):
             c = dataclasses.replace(cfg, encoder_kwargs=tuple(cfg.encoder_kwargs) + variant)
             for n in seeds:
-                groups = dict.fromkeys(None if g is None or g >= n else g
-                                       for g in seed_batches)
-                for g in groups:
+                # one agent and buffers for every group size
+                s = _Setup(k, n, c, ACTION_SIZE, TIMED_CAPACITY, TIMED_CAPACITY, IMAGE_SIZE)
+                for g in dict.fromkeys(_group(g, n) for g in seed_batches):
                     entries.append(throughput(k, n, c, iters=iters,
                                               split=split and n == max(seeds), profile=profile,
-                                              seed_batch=g, log=log))
+                                              seed_batch=g, log=log, setup=s))
                     on_entry(entries[-1])
+                del s
+                gc.collect()
     return {"entries": entries, "memory": mem,
             "config": {k: v for k, v in cfg.__dict__.items() if not k.startswith("_")}}
