@@ -30,7 +30,8 @@ def _settings(record: dict) -> str:
 
 def _rows(record: dict) -> list[list[str]]:
     env, kind = record["env"], record["benchmark"]
-    where = f"{env['card']} ({env['date']}, jax {env['jax']}, mujoco {env['mujoco']})"
+    where = f"{env['card']} ({env['date']}, jax {env['jax']}, mujoco {env['mujoco']}"
+    where += f", XLA_FLAGS {env['xla_flags']})" if env.get("xla_flags") else ")"
     settings = _settings(record)
     rows = []
     for e in record["entries"]:
@@ -87,7 +88,7 @@ def _rows(record: dict) -> list[list[str]]:
                          f"{e['final_return']:.1f}", settings, where, record["_file"]])
     if kind == "update":
         mem = record.get("memory", [])
-        planned = any(m.get("executed") is False for m in mem)
+        planned = any(m.get("executed") is False and "out_of_memory" not in m for m in mem)
         accounts = (("program", "XLA's account" + (", from shapes" if planned else "")),
                     ("peak", "allocator peak"))
         for m in mem:
@@ -99,8 +100,14 @@ def _rows(record: dict) -> list[list[str]]:
                          + (f"; {fit} fit)" if (fit := m.get(f"agents_that_fit_by_{name}"))
                             is not None else ")")
                          for name, what in accounts if f"{name}_bytes_per_agent" in m]
+            if "out_of_memory" in m:  # the account was compiled; running it failed
+                need = (m["program_argument_bytes"] + m["program_output_bytes"]
+                        - m["program_alias_bytes"] + m["program_temp_bytes"])
+                parts = [f"out of memory when run (XLA's account {need / 2**30:.1f} GiB, "
+                         f"limit {m['bytes_limit'] / 2**30:.1f} GiB)"]
             if parts:
-                rows.append(["pixel agent memory (200K + 60K buffers, 2x64x64)", "-",
+                size = f"{m['seeds']} seeds" if "out_of_memory" in m else "-"
+                rows.append(["pixel agent memory (200K + 60K buffers, 2x64x64)", size,
                              "; ".join(parts), "-", where, record["_file"]])
     return rows
 

@@ -257,10 +257,11 @@ def _group(seed_batch: int | None, n: int) -> int | None:
     return None if seed_batch is None or seed_batch >= n else seed_batch
 
 
-def _train_like(s: "_Setup", iters: int, execute: bool = True):
-    """The training loop's memory pattern: agent state and online buffer in a donated carry,
-    one transition added and one full update per step. (Closing the buffers over a scan
-    without donating them, as the timed programs do, lets XLA copy them into the loop.)"""
+def _train_like(s: "_Setup", iters: int):
+    """The training loop's memory pattern, compiled: agent state and online buffer in a
+    donated carry, one transition added and one full update per step. (Closing the buffers
+    over a scan without donating them, as the timed programs do, lets XLA copy them into
+    the loop.) -> (compiled, its keys)."""
     ag, sampler, online = s.agent, s.sampler, s.online_buffer
     step_tr = jax.tree.map(lambda x: x[None], {**s.example, "next_obs": s.example["obs"],
                                                "last": jnp.zeros((), bool)})
@@ -279,10 +280,20 @@ def _train_like(s: "_Setup", iters: int, execute: bool = True):
     keys = jax.random.split(jax.random.PRNGKey(2), s.n)
     compiled = jax.jit(jax.vmap(run), donate_argnums=(0, 1)).lower(
         s.agent_state, s.online, s.prior, keys).compile()
-    if execute:
+    return compiled, keys
+
+
+def _execute(compiled, keys, s: "_Setup") -> str | None:
+    """Runs the training-like program once -> None, or the allocator's message when the card
+    ran out (so the account and the smaller seed counts already measured still get saved)."""
+    try:
         s.agent_state, s.online, _ = compiled(s.agent_state, s.online, s.prior, keys)
         jax.block_until_ready(s.online)
-    return compiled
+    except jax.errors.JaxRuntimeError as e:
+        if "RESOURCE_EXHAUSTED" not in str(e):
+            raise
+        return str(e).splitlines()[0][:300]
+    return None
 
 
 def memory(n: int, cfg: RLPDConfig, online_capacity: int = 200_000,
@@ -294,7 +305,9 @@ def memory(n: int, cfg: RLPDConfig, online_capacity: int = 200_000,
     allocated, no peak): how much a card would need, asked on any machine."""
     s = _Setup("pixels", n, cfg, action_size, online_capacity, prior_capacity, image_size,
                abstract=not execute)
-    ma = _train_like(s, 2, execute).memory_analysis()
+    compiled, keys = _train_like(s, 2)
+    ma = compiled.memory_analysis()
+    oom = _execute(compiled, keys, s) if execute else None
     image_bytes = 2 * image_size * image_size * 3
     entry = {"kind": "pixels", "seeds": n, "online_capacity": online_capacity,
              "prior_capacity": prior_capacity, "image_size": image_size,
@@ -305,10 +318,13 @@ def memory(n: int, cfg: RLPDConfig, online_capacity: int = 200_000,
              "agent_param_bytes": _nbytes(s.agent_state) // n,
              **({f"program_{k}_bytes": int(getattr(ma, f"{k}_size_in_bytes"))
                  for k in ("argument", "output", "alias", "temp")} if ma else {}),
-             "executed": execute, **(_peak_bytes() if execute else {})}
+             "executed": execute and oom is None,
+             **(_peak_bytes() if execute and oom is None else {}),
+             **({"out_of_memory": oom, "bytes_limit": _peak_bytes()["bytes_limit"]}
+                if oom else {})}
     log(f"memory pixels seeds={n}: {entry['bytes_per_transition']:,.0f} B/transition "
         f"(frame {image_bytes:,} B), update scratch {entry.get('program_temp_bytes')} B, "
-        f"peak {entry.get('peak_bytes_in_use')} B")
+        + (f"out of memory: {oom}" if oom else f"peak {entry.get('peak_bytes_in_use')} B"))
     del s
     gc.collect()
     return entry

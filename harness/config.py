@@ -81,6 +81,10 @@ class RunConfig:
     # extra seeds in the same vmapped program that never sample the prior data: the
     # from-scratch control arm of a buffer-initialisation run (rows say `arm`)
     scratch_seeds: int = 0
+    # seeds whose agent updates run vmapped together, one group after another; 0 = all at
+    # once. Pixel runs on a GPU want 1: conv gradients vmapped over seeds are slow there
+    # (harness/seed_groups.py). Same algorithm either way, up to float rounding.
+    seed_batch: int = 0
 
     def __post_init__(self):
         w = "run"
@@ -109,6 +113,8 @@ class RunConfig:
         _need(isinstance(self.seeds, int) and self.seeds >= 1, w, "seeds", self.seeds, ">= 1")
         _need(isinstance(self.scratch_seeds, int) and self.scratch_seeds >= 0, w,
               "scratch_seeds", self.scratch_seeds, "an int >= 0")
+        _need(isinstance(self.seed_batch, int) and self.seed_batch >= 0, w, "seed_batch",
+              self.seed_batch, "an int >= 0 (0: all seeds at once)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,8 +151,17 @@ class TrainConfig:
 
     @property
     def run_id(self) -> str:
-        text = json.dumps(self.to_dict(), sort_keys=True)
+        d = self.to_dict()
+        for (section, key), default in _ID_DEFAULTS.items():
+            if d[section][key] == default:
+                del d[section][key]
+        text = json.dumps(d, sort_keys=True)
         return f"{self.task}-{hashlib.sha256(text.encode()).hexdigest()[:10]}"
+
+
+# fields added after runs were already on disk: left out of the run id at their default, so
+# those runs keep their ids and resume (any other value is another program: another id)
+_ID_DEFAULTS = {("run", "seed_batch"): 0}
 
 
 def trainable_tasks() -> list[str]:

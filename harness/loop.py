@@ -43,6 +43,7 @@ from algos.vice import make_vice, sample_goals
 from envs import batching
 from harness.config import TrainConfig
 from harness.evaluate import make_evaluate
+from harness.seed_groups import in_groups
 
 TASK_IDS = {name: i for i, name in enumerate(envs.TASKS)}
 OBJECT_OF = np.array([envs.TASK_SPECS[t].object for t in envs.TASKS])
@@ -138,6 +139,13 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         is_live = ~batch["is_prior"] | jnp.isin(batch["task_id"], live_ids)
         return {**batch, "reward": jnp.where(is_live, live, batch["reward"])}
 
+    def learn_from(agent_state, vice_state, batch, key):
+        batch = relabel(vice_state, batch)
+        new_agent, m = agent.update(agent_state, batch, key)
+        return new_agent, (m["critic_loss"], m["q"], jnp.mean(batch["reward"]))
+
+    grouped_learn = in_groups(learn_from, r.seed_batch)
+
     def episode(carry: Carry, prior_state, learn, resets, use_prior, active):
         """One episode; `learn` (an unbatched traced bool) picks policy actions + updates
         over uniform random actions without updates (warm-up). Unbatched, so under the seed
@@ -150,9 +158,10 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         prior_state = prior_state.replace(valid=prior_state.valid & use_prior)
 
         def learn_step(agent_state, buf, k_samp, k_upd):
-            batch = relabel(carry.vice, sampler(buf, prior_state, k_samp))
-            new_agent, m = agent.update(agent_state, batch, k_upd)
-            return new_agent, (m["critic_loss"], m["q"], jnp.mean(batch["reward"]))
+            # sampled under the seed vmap (a gather from each seed's ring); relabelled and
+            # learned from in groups of run.seed_batch seeds
+            return grouped_learn(agent_state, carry.vice, sampler(buf, prior_state, k_samp),
+                                 k_upd)
 
         def no_step(agent_state, buf, k_samp, k_upd):
             return agent_state, (jnp.zeros(()), jnp.zeros(()), jnp.zeros(()))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime
 import importlib.metadata as md
+import os
 import platform
 
 import jax
@@ -26,4 +27,7 @@ def environment() -> dict:
         "mujoco": ver("mujoco"),
         "mujoco_mjx": ver("mujoco-mjx"),
         "brax": ver("brax"),
+        # compiler flags change what is measured (e.g. command buffers off for a profile)
+        **({"xla_flags": os.environ["XLA_FLAGS"].strip()}
+           if os.environ.get("XLA_FLAGS", "").strip() else {}),
     }

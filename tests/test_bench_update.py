@@ -3,6 +3,7 @@ another must compute what the all-vmapped program computes (only the schedule di
 
 import jax
 import numpy as np
+import pytest
 
 from algos.rlpd import RLPDConfig
 from harness import bench_update
@@ -40,3 +41,38 @@ def test_update_flops_match_a_hand_count():
     critic_step = 8 * (2 * 2 * 1328 + 2 * 272 + 1568 + 2 * 1328)
     actor_step = 8 * (2 * 1568 + 768 + 2 * 2 * 1328)
     assert s.update_flops() == {"flops": 2 * (2 * critic_step + actor_step), "while_loops": 0}
+
+
+def test_memory_entry_survives_the_card_running_out(monkeypatch):
+    """An agent count that does not fit keeps XLA's account and says so; any other runtime
+    error still raises."""
+    cfg = RLPDConfig(batch_size=4, utd=1, num_critics=2, hidden=(8, 8),
+                     encoder_kwargs=(("features", (4, 4)), ("strides", (2, 2))))
+    real = bench_update._train_like
+
+    class Failing:  # the real compiled program's account; running it fails with `message`
+        def __init__(self, compiled, message):
+            self.compiled, self.message = compiled, message
+
+        def memory_analysis(self):
+            return self.compiled.memory_analysis()
+
+        def __call__(self, *args):
+            raise jax.errors.JaxRuntimeError(self.message)
+
+    def failing(message):
+        def train_like(s, iters):
+            compiled, keys = real(s, iters)
+            return Failing(compiled, message), keys
+        return train_like
+
+    kw = dict(online_capacity=64, prior_capacity=16, image_size=16, log=lambda *_: None)
+    monkeypatch.setattr(bench_update, "_train_like", failing(
+        "RESOURCE_EXHAUSTED: Out of memory while trying to allocate 5.29GiB\nsummary"))
+    e = bench_update.memory(1, cfg, **kw)
+    assert e["executed"] is False and e["out_of_memory"].startswith("RESOURCE_EXHAUSTED")
+    assert "summary" not in e["out_of_memory"] and e["program_argument_bytes"] > 0
+    assert "peak_bytes_in_use" not in e
+    monkeypatch.setattr(bench_update, "_train_like", failing("INTERNAL: something else"))
+    with pytest.raises(jax.errors.JaxRuntimeError, match="INTERNAL"):
+        bench_update.memory(1, cfg, **kw)

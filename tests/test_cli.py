@@ -155,11 +155,17 @@ def test_memory_rows_say_whose_account(tmp_path):
                                 "agents_that_fit_by_program": 8,
                                 "peak_bytes_per_agent": 7.5 * gib,
                                 "agents_that_fit_by_peak": 7}]),
-            ("update-c.json", [{"peak_bytes_per_agent": 11 * gib, "agents_that_fit": 5}])):
+            ("update-c.json", [{"peak_bytes_per_agent": 11 * gib, "agents_that_fit": 5}]),
+            ("update-d.json", [{"seeds": 8, "executed": False, "out_of_memory": "OOM",
+                                "bytes_limit": 60 * gib, "program_argument_bytes": 50 * gib,
+                                "program_output_bytes": 40 * gib,
+                                "program_alias_bytes": 40 * gib,
+                                "program_temp_bytes": 5 * gib}])):
         (tmp_path / name).write_text(json.dumps({"benchmark": "update", "env": env,
                                                  "entries": [], "memory": mem}))
     rows = [r.split(" | ")[2] for r in benchmarks.table(tmp_path).splitlines()
             if "agent memory" in r]
     assert rows == ["6.50 GiB/agent (XLA's account, from shapes)",
                     "7.00 GiB/agent (XLA's account; 8 fit); 7.50 GiB/agent (allocator peak; "
-                    "7 fit)", "11.00 GiB/agent, 5 fit"]
+                    "7 fit)", "11.00 GiB/agent, 5 fit",
+                    "out of memory when run (XLA's account 55.0 GiB, limit 60.0 GiB)"]

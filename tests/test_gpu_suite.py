@@ -10,7 +10,7 @@ import pathlib
 import subprocess
 
 
-from harness import cli
+from harness import cli, config
 
 SUITE = pathlib.Path(__file__).resolve().parent.parent / "analysis" / "benchmarks" / "gpu_suite.sh"
 STAGES = ("render64 render-ab render128 memory encoder-ab strides profile seed-groups "
@@ -34,7 +34,13 @@ def test_every_stage_runs_a_command_the_cli_accepts(tmp_path):
         "train") == 4, calls
     parser = cli._parser()
     for argv in calls:
-        parser.parse_args(argv)  # exits (fails the test) on an unknown option
+        args = parser.parse_args(argv)  # exits (fails the test) on an unknown option
+        if args.cmd == "train":  # and every run's config builds (overrides validated)
+            sets = cli._overrides(args.set)
+            sets["run.seeds"] = args.seeds or 1
+            config.build(args.preset, args.task, sets)
+    vice = [c for c in calls if c[0] == "train" and "run.image_size=32" in c]
+    assert vice and all("run.seed_batch=1" in c for c in vice)
     strides = next(c for c in calls if "--encoder-strides" in c)
     assert strides[strides.index("--encoder-strides") + 1:][:2] == ["2,2,1,1", "2,2,2,2"]
 

@@ -11,17 +11,23 @@
 #   render-ab    physics + both 64x64 cameras at 4,096 envs, nearest-hit search reduce vs loop
 #   render128    the same at 128x128, 4,096 and 1,024 envs, with the faster search of render-ab
 #   memory       pixel agent with 200K + 60K buffers at 1 and 8 seeds: a training-like donated
-#                program's XLA account and the allocator peak (bytes, how many fit)
+#                program's XLA account and the allocator peak (bytes, how many fit); run
+#                with the allocator's pool preallocated (on-demand growth left a 4.9 GiB-
+#                buffer heap too fragmented for the 8-seed scratch on an H100, 2026-12-15)
 #   encoder-ab   pixel update at 8 seeds: conv lax | gemm x float32 | bfloat16
 #   strides      pixel update at 8 seeds, conv strides 2,2,1,1 | 2,2,2,2 (2,1,1,1 and
 #                1 seed: session 13, H200)
-#   profile      device time by code scope: pixel update at 1 and 8 seeds, state at 32
+#   profile      device time by code scope: pixel update at 1 and 8 seeds, state at 32; XLA
+#                command buffers off, or their kernels are one unattributed event each
 #   seed-groups  pixel update at 8 seeds: all vmapped | groups of 1 | 4 run in turn
 #   state-split  state update at 32 seeds with the time split
-#   gt-curves    ground-truth state RLPD (UTD 4, 4 seeds) on valve_pose_a and reposition_valve
+#   gt-curves    ground-truth state RLPD (UTD 4, 8 seeds) on valve_pose_a and reposition_valve;
+#                ~50 env steps/s a seed on an H100 (physics latency at a few envs), so 12K
+#                steps each
 #   sac          Brax SAC vs our RLPD at UTD 1 and 4, same env and budget
 #   vice         pixel VICE at 32x32: valve_pose_a from scratch, then valve_pose_b with its
-#                buffers as prior data plus from-scratch lanes in the same program
+#                buffers as prior data plus from-scratch lanes in the same program; agent
+#                updates one seed at a time (run.seed_batch=1)
 set -u
 OUT=${1:?OUT dir}; BUDGET=${2:?budget in seconds}; shift 2
 STAGES="render64 render-ab render128 memory encoder-ab strides profile seed-groups state-split gt-curves sac vice"
@@ -64,7 +70,8 @@ train_run() {  # NAME CAP ARGS... : a `reboot train` whose rows and config come 
   cp "$d/results.jsonl" "$d/config.yaml" "$OUT/runs/$name/" 2>/dev/null
 }
 GT="run.pixels=false run.reward=ground_truth env.privileged=true"
-VICE="run.image_size=32 run.total_env_steps=12000 run.eval_every=3000 run.eval_episodes=16"
+VICE="run.image_size=32 run.total_env_steps=12000 run.eval_every=3000 run.eval_episodes=16
+      run.seed_batch=1"
 
 for stage in "$@"; do
   case $stage in
@@ -79,7 +86,8 @@ for stage in "$@"; do
       step 150 rb bench render --sizes 4096 1024 --image-sizes 128 --steps 25 --out "$B" \
         --set render_method="$(faster_search)" ;;
     memory)
-      step 120 rb bench update --kinds --memory-seeds 1 8 --out "$B" ;;
+      XLA_PYTHON_CLIENT_PREALLOCATE=true \
+        step 120 rb bench update --kinds --memory-seeds 1 8 --out "$B" ;;
     encoder-ab)
       step 200 rb bench update --kinds pixels --seeds 8 --memory-seeds --conv lax gemm \
         --encoder-dtype float32 bfloat16 --no-split --out "$B" ;;
@@ -87,9 +95,11 @@ for stage in "$@"; do
       step 160 rb bench update --kinds pixels --seeds 8 --memory-seeds \
         --encoder-strides 2,2,1,1 2,2,2,2 --no-split --steps 20 --out "$B" ;;
     profile)
-      step 200 rb bench update --kinds pixels --seeds 1 8 --memory-seeds --no-split \
+      XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=" \
+        step 200 rb bench update --kinds pixels --seeds 1 8 --memory-seeds --no-split \
         --profile --steps 20 --out "$B"
-      step 90 rb bench update --kinds state --seeds 32 --memory-seeds --no-split \
+      XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=" \
+        step 90 rb bench update --kinds state --seeds 32 --memory-seeds --no-split \
         --profile --out "$B" ;;
     seed-groups)
       step 260 rb bench update --kinds pixels --seeds 8 --memory-seeds --no-split \
@@ -98,8 +108,8 @@ for stage in "$@"; do
       step 100 rb bench update --kinds state --seeds 32 --memory-seeds --out "$B" ;;
     gt-curves)
       for t in valve_pose_a reposition_valve; do
-        train_run "gt_$t" 300 --task "$t" --preset small --seeds 4 \
-          --set $GT run.total_env_steps=48000 run.eval_every=6000
+        train_run "gt_$t" 300 --task "$t" --preset small --seeds 8 \
+          --set $GT run.total_env_steps=12000 run.eval_every=3000
       done ;;
     sac)
       step 450 rb bench sac --steps 20000 --eval-every 2000 --seeds 2 --out "$B" ;;

@@ -1,0 +1,81 @@
+"""run.seed_batch: agent updates of vmapped seeds run in groups one after another
+(harness/seed_groups.py). The grouped schedule must compute what the plain vmap computes,
+in the wrapper alone and in the training loop; and run ids of runs made before the field
+existed must not change."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from harness import config, train
+from harness.seed_groups import in_groups
+
+STATE_GT = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged": True}
+
+
+def _f(w, x, shared):
+    return {"y": jnp.tanh(x @ w["k"] + shared), "n": jnp.sum(w["k"] ** 2)}
+
+
+@pytest.mark.parametrize("group", [1, 2, 3, 5])
+def test_grouped_vmap_equals_vmap(group):
+    """5 lanes in groups of 1, 2 (a remainder group), 3 and all; `shared` is not batched."""
+    k1, k2, k3 = jax.random.split(jax.random.PRNGKey(0), 3)
+    w = {"k": jax.random.normal(k1, (5, 4, 3))}
+    x = jax.random.normal(k2, (5, 7, 4))
+    shared = jax.random.normal(k3, (3,))
+    want = jax.vmap(_f, in_axes=(0, 0, None))(w, x, shared)
+    got = jax.jit(jax.vmap(in_groups(_f, group), in_axes=(0, 0, None)))(w, x, shared)
+    for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(got)):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+    # called directly (no vmap) it is the function itself
+    one = in_groups(_f, group)({"k": w["k"][0]}, x[0], shared)
+    np.testing.assert_allclose(one["y"], want["y"][0], rtol=1e-6, atol=1e-6)
+
+
+def test_negative_group_is_refused():
+    with pytest.raises(ValueError, match="group=-1"):
+        in_groups(_f, -1)
+
+
+def test_seed_batch_validated_and_kept_out_of_old_run_ids():
+    with pytest.raises(ValueError, match=r"run.seed_batch=-2: allowed"):
+        config.build("smoke", "valve_pose_a", {"run.seed_batch": -2})
+    # the ids these configs had before run.seed_batch existed (so their RUN_DIRs resume)
+    assert config.preset("smoke").run_id == "valve_pose_a-44f6d6b86b"
+    assert config.build("small", "reposition_valve", STATE_GT).run_id == \
+        "reposition_valve-89039cfb04"
+    one = config.build("smoke", "valve_pose_a", {"run.seed_batch": 1})
+    assert one.run_id != config.preset("smoke").run_id
+    assert config.from_dict(one.to_dict()) == one
+
+
+def test_loop_with_seed_groups_learns_what_the_vmap_learns():
+    """Two seeds, a warm-up and two learning episodes: the same parameters, counters and
+    ring whether the updates run vmapped together or one seed after the other."""
+    never = jnp.full((2,), 2**30, jnp.int32)
+
+    def run(seed_batch):
+        cfg = config.build("smoke", "valve_pose_a", {**STATE_GT, "run.seeds": 2,
+                                                     "run.seed_batch": seed_batch})
+        c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
+        prior = c.programs.prior.init()
+        carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(2)))
+        start = [np.asarray(x) for x in jax.tree.leaves(carry.agent.critic_params)]
+        for i in range(3):  # the iteration donates its carry
+            carry, _ = c.iteration(carry, prior, {}, jnp.asarray(i > 0), {},
+                                   jnp.ones((2,), bool), never)
+        return start, carry
+
+    _, vmapped = run(0)
+    start, grouped = run(1)
+    assert np.asarray(grouped.episodes).tolist() == [3, 3]
+    for a, b in zip(jax.tree.leaves(vmapped), jax.tree.leaves(grouped)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
+    # and the updates did move the parameters
+    assert max(np.abs(a - np.asarray(b)).max() for a, b in zip(
+        start, jax.tree.leaves(grouped.agent.critic_params))) > 1e-3
