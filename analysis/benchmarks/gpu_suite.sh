@@ -27,7 +27,8 @@
 #   sac          Brax SAC vs our RLPD at UTD 1 and 4, same env and budget
 #   vice         pixel VICE at 32x32: valve_pose_a from scratch, then valve_pose_b with its
 #                buffers as prior data plus from-scratch lanes in the same program; agent
-#                updates one seed at a time (run.seed_batch=1)
+#                updates one seed at a time (run.seed_batch=1); 6K env steps a seed each, so
+#                both fit one call (pose B needs pose A finished)
 set -u
 OUT=${1:?OUT dir}; BUDGET=${2:?budget in seconds}; shift 2
 STAGES="render64 render-ab render128 memory encoder-ab strides profile seed-groups state-split gt-curves sac vice"
@@ -70,7 +71,7 @@ train_run() {  # NAME CAP ARGS... : a `reboot train` whose rows and config come 
   cp "$d/results.jsonl" "$d/config.yaml" "$OUT/runs/$name/" 2>/dev/null
 }
 GT="run.pixels=false run.reward=ground_truth env.privileged=true"
-VICE="run.image_size=32 run.total_env_steps=12000 run.eval_every=3000 run.eval_episodes=16
+VICE="run.image_size=32 run.total_env_steps=6000 run.eval_every=1500 run.eval_episodes=16
       run.seed_batch=1"
 
 for stage in "$@"; do
@@ -114,9 +115,9 @@ for stage in "$@"; do
     sac)
       step 450 rb bench sac --steps 20000 --eval-every 2000 --seeds 2 --out "$B" ;;
     vice)
-      train_run vice_pose_a 300 --task valve_pose_a --preset small --seeds 4 --set $VICE
-      train_run vice_pose_b 300 --task valve_pose_b --preset small --seeds 4 \
-        --prior /tmp/gpu_suite_runs/vice_pose_a --init-transitions 36000 \
+      train_run vice_pose_a 290 --task valve_pose_a --preset small --seeds 4 --set $VICE
+      train_run vice_pose_b 290 --task valve_pose_b --preset small --seeds 4 \
+        --prior /tmp/gpu_suite_runs/vice_pose_a --init-transitions 20000 \
         --set $VICE run.scratch_seeds=4 ;;
   esac
 done
