@@ -145,6 +145,8 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         return new_agent, (m["critic_loss"], m["q"], jnp.mean(batch["reward"]))
 
     grouped_learn = in_groups(learn_from, r.seed_batch)
+    # the classifier's conv gradients (and its gradient penalty's) likewise
+    vice_update = in_groups(vice.update, r.seed_batch) if use_vice else None
 
     def episode(carry: Carry, prior_state, learn, resets, use_prior, active):
         """One episode; `learn` (an unbatched traced bool) picks policy actions + updates
@@ -233,7 +235,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         def do(vstate):
             goal = sample_goals(goals, k_g, cfg.vice.batch_size)
             neg = online.sample(carry.online, k_n, cfg.vice.batch_size)["obs"]
-            vstate, m = vice.update(vstate, goal, {c: neg[c] for c in goal}, k_u)
+            vstate, m = vice_update(vstate, goal, {c: neg[c] for c in goal}, k_u)
             return vstate, (m["accuracy"], m["loss"])
 
         def skip(vstate):

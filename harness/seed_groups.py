@@ -41,6 +41,8 @@ def in_groups(fn: Callable, group: int) -> Callable:
             full = [next(it) if b else x for x, b in zip(flat, flags)]
             return fn(*jax.tree.unflatten(tree, full))
 
+        one.__name__ = f"{getattr(fn, '__name__', 'fn')}_in_groups"  # names the map's body
+
         if group >= axis_size:
             out = jax.vmap(one)(mapped)
         else:

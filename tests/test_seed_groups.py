@@ -79,3 +79,30 @@ def test_loop_with_seed_groups_learns_what_the_vmap_learns():
     # and the updates did move the parameters
     assert max(np.abs(a - np.asarray(b)).max() for a, b in zip(
         start, jax.tree.leaves(grouped.agent.critic_params))) > 1e-3
+
+
+def test_pixel_vice_iteration_groups_both_learners(monkeypatch):
+    """With VICE rewards both the agent update (with its relabelling) and the classifier
+    update leave the seed vmap; traced only (shapes), the compiles are the GPU's business."""
+    cfg = config.build("smoke", "valve_pose_a", {"run.seeds": 2, "run.seed_batch": 1})
+    groups = []
+    real_map = jax.lax.map
+
+    def spy(f, xs, **kw):
+        groups.append((f.__name__, kw.get("batch_size")))
+        return real_map(f, xs, **kw)
+
+    monkeypatch.setattr(jax.lax, "map", spy)
+    p = train.make_programs(cfg, max(cfg.run.prior_capacity, 4), seed_axis=train.SEED_AXIS)
+    s = cfg.run.image_size
+    goals = {c: jax.ShapeDtypeStruct((cfg.run.goal_images, s, s, 3), jnp.uint8)
+             for c in ("overhead", "palm")}
+    carry = jax.eval_shape(jax.vmap(p.init), jax.ShapeDtypeStruct((2, 2), jnp.uint32))
+    out, m = jax.eval_shape(
+        jax.vmap(p.iteration, in_axes=(0, None, None, None, None, 0, 0),
+                 axis_name=train.SEED_AXIS),
+        carry, jax.eval_shape(p.prior.init), goals, True, {}, jnp.ones((2,), bool),
+        jnp.full((2,), 2**30, jnp.int32))
+    assert jax.tree.map(lambda a: a.shape, out) == jax.tree.map(lambda a: a.shape, carry)
+    assert m["vice_accuracy"].shape == (2,)
+    assert set(groups) == {("learn_from_in_groups", 1), ("update_in_groups", 1)}, groups
