@@ -70,6 +70,8 @@ def _rows(record: dict) -> list[list[str]]:
                        ", strides " + ",".join(str(x) for x in enc["strides"]))
             enc = (f" ({enc.get('conv', 'lax')} conv, {enc.get('dtype', 'float32')}{strides})"
                    if enc else "")
+            if e.get("encoder", "conv") != "conv":  # files before session 16: conv only
+                enc = f" ({e['encoder']})"
             seeds = f"{e['seeds']} seed{'s' if e['seeds'] != 1 else ''}"
             if e.get("seed_batch", e["seeds"]) != e["seeds"]:
                 seeds += f" (vmapped {e['seed_batch']} at a time)"

@@ -239,25 +239,30 @@ def resets(objects=scene.OBJECTS, starts: int = 100, pixels: bool = False,
 def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_seeds=(1, 8),
            out_dir=DEFAULT_OUT, log=print, convs=("lax",), dtypes=("float32",),
            split: bool = True, strides=(), profile: bool = False,
-           memory_execute: bool = True, seed_batches=()) -> pathlib.Path:
+           memory_execute: bool = True, seed_batches=(), encoders=("conv",)) -> pathlib.Path:
     """`convs` x `dtypes` x `strides`: the pixel agent's conv-encoder variants
-    (networks.Conv; `strides` are per-layer tuples, `()` keeps the config's own).
+    (networks.Conv; `strides` are per-layer tuples, `()` keeps the config's own), timed
+    when `encoders` holds "conv"; "mobilenet" adds MobileNetV3-Small (the paper's).
     `seed_batches`: also time each seed count as groups of that many vmapped seeds run
     in turn (all seeds vmapped is always timed)."""
-    from algos.networks import COMPUTE_DTYPES, CONV_IMPLS
+    from algos.networks import COMPUTE_DTYPES, CONV_IMPLS, ENCODERS
     from algos.rlpd import RLPDConfig
     from harness import bench_update
 
     for name, vals, allowed in (("conv", convs, CONV_IMPLS),
-                                ("encoder-dtype", dtypes, tuple(COMPUTE_DTYPES))):
+                                ("encoder-dtype", dtypes, tuple(COMPUTE_DTYPES)),
+                                ("encoder", encoders, tuple(sorted(ENCODERS)))):
         bad = [v for v in vals if v not in allowed]
         if bad or not vals:
             raise ValueError(f"--{name} {' '.join(bad)}: allowed {', '.join(allowed)}")
     variants = tuple((("conv", c), ("dtype", d)) + ((("strides", tuple(st)),) if st else ())
-                     for c in convs for d in dtypes for st in (tuple(strides) or ((),)))
+                     for c in convs for d in dtypes for st in (tuple(strides) or ((),))
+                     if "conv" in encoders)
+    variants += tuple((("encoder", e),) for e in encoders if e != "conv")
     for v in variants:  # every variant is checked before anything is measured
         try:
-            RLPDConfig(encoder_kwargs=v)
+            kw = dict(v)
+            RLPDConfig(encoder=kw.pop("encoder", "conv"), encoder_kwargs=tuple(kw.items()))
         except ValueError as e:
             raise ValueError(f"--encoder-strides: {e}") from None
     if any(g < 1 for g in seed_batches):

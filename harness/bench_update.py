@@ -217,7 +217,8 @@ def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = ACTION_SIZ
     kernels = _kernels(full.hlo(), iters)
     entry = {"kind": kind, "seeds": n, "iters": iters, "utd": cfg.utd,
              "batch_size": cfg.batch_size, "seed_batch": seed_batch or n, "seconds": secs,
-             **({"encoder_kwargs": dict(cfg.encoder_kwargs)} if kind == "pixels" else {}),
+             **({"encoder": cfg.encoder, "encoder_kwargs": dict(cfg.encoder_kwargs)}
+                if kind == "pixels" else {}),
              "critic_updates_per_s": n * iters * cfg.utd / secs,
              "updates_per_s": n * iters / secs, **kernels}
     work = s.update_flops()
@@ -236,7 +237,8 @@ def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = ACTION_SIZ
         entry["split_ms_per_update"]["full"] = 1e3 * secs / iters
         entry["split_note"] = ("critic/actor/augment: one gradient on one minibatch "
                                "(update runs utd critic steps + 1 actor step)")
-    enc = "".join(f" {k}={v}" for k, v in entry.get("encoder_kwargs", {}).items())
+    enc = (f" {cfg.encoder}" if kind == "pixels" and cfg.encoder != "conv" else "") + "".join(
+        f" {k}={v}" for k, v in entry.get("encoder_kwargs", {}).items())
     grp = f" seed_batch={seed_batch}" if seed_batch else ""
     log(f"update {kind}{enc} seeds={n}{grp}: {entry['critic_updates_per_s']:,.0f} critic updates/s"
         f" ({entry['kernels_per_update'] or 0:,.0f} kernels per update, "
@@ -363,8 +365,9 @@ def run(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50,
         memory_execute: bool = True, seed_batches: tuple = (None,)) -> dict:
     """-> {"entries", "memory", "config"}; `on_entry(entry)` / `on_memory(list)` see each
     result as soon as it is measured (the benchmark file is rewritten after each).
-    `pixel_variants`: conv-encoder `encoder_kwargs` to time the pixel agent with, each in
-    turn (e.g. `(("conv", "gemm"), ("dtype", "bfloat16"))`; `()` is the config's own).
+    `pixel_variants`: encoder `encoder_kwargs` to time the pixel agent with, each in turn
+    (e.g. `(("conv", "gemm"), ("dtype", "bfloat16"))`; `()` is the config's own); a pair
+    `("encoder", name)` picks another encoder (e.g. `(("encoder", "mobilenet"),)`).
     `split`: time the pieces at the largest seed count (five more compiles per kind).
     `profile`: add each entry's device time by code scope (one traced run, no compile).
     `memory_execute=False`: memory entries from shapes only (`memory(execute=False)`).
@@ -383,7 +386,9 @@ def run(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50,
     entries = []
     for k in kinds:
         for variant in (pixel_variants if k == "pixels" else ((),)):
-            c = dataclasses.replace(cfg, encoder_kwargs=tuple(cfg.encoder_kwargs) + variant)
+            kw = dict(variant)
+            c = dataclasses.replace(cfg, encoder=kw.pop("encoder", cfg.encoder),
+                                    encoder_kwargs=tuple(cfg.encoder_kwargs) + tuple(kw.items()))
             for n in seeds:
                 # one agent and buffers for every group size
                 s = _Setup(k, n, c, ACTION_SIZE, TIMED_CAPACITY, TIMED_CAPACITY, IMAGE_SIZE)

@@ -106,6 +106,9 @@ def _parser() -> argparse.ArgumentParser:
                    default=["state", "pixels"], help="update: agent kinds (none: memory only)")
     b.add_argument("--memory-seeds", type=int, nargs="*", default=[1, 8],
                    help="update: pixel agents with 200K+60K buffers for the memory entry")
+    b.add_argument("--encoder", nargs="+", default=["conv"], metavar="NAME",
+                   help="update: pixel encoders to time (conv, mobilenet); the --conv, "
+                        "--encoder-dtype and --encoder-strides variants apply to conv")
     b.add_argument("--conv", nargs="+", default=["lax"], metavar="IMPL",
                    help="update: pixel encoder conv lowerings to time (lax, gemm)")
     b.add_argument("--encoder-dtype", nargs="+", default=["float32"], metavar="DTYPE",
@@ -283,7 +286,8 @@ def main(argv: list[str] | None = None) -> int:
                                     split=not args.no_split, profile=args.profile,
                                     memory_execute=not args.memory_plan,
                                     strides=tuple(args.encoder_strides),
-                                    seed_batches=tuple(args.seed_batch))
+                                    seed_batches=tuple(args.seed_batch),
+                                    encoders=tuple(args.encoder))
             elif args.what == "sac":
                 path = bench.sac(args.task, args.steps or 30_000, args.eval_every,
                                  args.seeds[0] if len(args.seeds) == 1 else 2,

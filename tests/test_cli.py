@@ -92,6 +92,9 @@ def test_set_values_parse_lists_and_refuse_bad_encoder_options(tmp_path, capsys)
     assert cli.main(["bench", "update", "--conv", "fft", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert err == "reboot bench: --conv fft: allowed lax, gemm"
+    assert cli.main(["bench", "update", "--encoder", "resnet", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "reboot bench: --encoder resnet: allowed conv, mobilenet"
     assert cli.main(["bench", "update", "--encoder-strides", "2,2", "--out",
                      str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()

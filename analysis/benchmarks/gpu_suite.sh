@@ -17,6 +17,8 @@
 #   encoder-ab   pixel update at 8 seeds: conv lax | gemm x float32 | bfloat16
 #   strides      pixel update at 8 seeds, conv strides 2,2,1,1 | 2,2,2,2 (2,1,1,1 and
 #                1 seed: session 13, H200)
+#   mobilenet    pixel update with MobileNetV3-Small (the paper's encoder; 119 GFLOP a
+#                seed-update against the conv's 474) at 1 and 8 seeds, and 8 one at a time
 #   profile      device time by code scope: pixel update at 1 and 8 seeds, state at 32; XLA
 #                command buffers off, or their kernels are one unattributed event each
 #   seed-groups  pixel update at 8 seeds: all vmapped | groups of 1 | 4 run in turn
@@ -31,7 +33,7 @@
 #                both fit one call (pose B needs pose A finished)
 set -u
 OUT=${1:?OUT dir}; BUDGET=${2:?budget in seconds}; shift 2
-STAGES="render64 render-ab render128 memory encoder-ab strides profile seed-groups state-split gt-curves sac vice"
+STAGES="render64 render-ab render128 memory encoder-ab strides mobilenet profile seed-groups state-split gt-curves sac vice"
 for stage in "$@"; do  # every name is checked before anything runs
   case " $STAGES " in *" $stage "*) ;; *)
     echo "gpu_suite.sh: stage=$stage; allowed: ${STAGES// /, }" >&2; exit 2 ;; esac
@@ -95,6 +97,9 @@ for stage in "$@"; do
     strides)
       step 160 rb bench update --kinds pixels --seeds 8 --memory-seeds \
         --encoder-strides 2,2,1,1 2,2,2,2 --no-split --steps 20 --out "$B" ;;
+    mobilenet)
+      step 240 rb bench update --kinds pixels --seeds 1 8 --memory-seeds --no-split \
+        --encoder mobilenet --seed-batch 1 --steps 20 --out "$B" ;;
     profile)
       XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=" \
         step 200 rb bench update --kinds pixels --seeds 1 8 --memory-seeds --no-split \
