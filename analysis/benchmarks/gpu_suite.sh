@@ -23,6 +23,8 @@
 #                command buffers off, or their kernels are one unattributed event each
 #   seed-groups  pixel update at 8 seeds: all vmapped | groups of 1 | 4 run in turn
 #   state-split  state update at 32 seeds with the time split
+#   resets-pixels BC pick-up resets from both cameras at 32x32 (demos, both policies,
+#                100 starts an object); 4 x 10K BC steps of 12.5 GFLOP: hours on a 2-core CPU
 #   gt-curves    ground-truth state RLPD (UTD 4, 8 seeds) on valve_pose_a and reposition_valve;
 #                ~50 env steps/s a seed on an H100 (physics latency at a few envs), so 12K
 #                steps each
@@ -33,7 +35,7 @@
 #                both fit one call (pose B needs pose A finished)
 set -u
 OUT=${1:?OUT dir}; BUDGET=${2:?budget in seconds}; shift 2
-STAGES="render64 render-ab render128 memory encoder-ab strides mobilenet profile seed-groups state-split gt-curves sac vice"
+STAGES="render64 render-ab render128 memory encoder-ab strides mobilenet profile seed-groups state-split resets-pixels gt-curves sac vice"
 for stage in "$@"; do  # every name is checked before anything runs
   case " $STAGES " in *" $stage "*) ;; *)
     echo "gpu_suite.sh: stage=$stage; allowed: ${STAGES// /, }" >&2; exit 2 ;; esac
@@ -112,6 +114,8 @@ for stage in "$@"; do
         --seed-batch 1 4 --steps 20 --out "$B" ;;
     state-split)
       step 100 rb bench update --kinds state --seeds 32 --memory-seeds --out "$B" ;;
+    resets-pixels)
+      step 300 rb bench resets --pixels --image-sizes 32 --starts 100 --out "$B" ;;
     gt-curves)
       for t in valve_pose_a reposition_valve; do
         train_run "gt_$t" 300 --task "$t" --preset small --seeds 8 \
