@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import pathlib
+import re
 
 BENCH_DIR = pathlib.Path(__file__).resolve().parent / "benchmarks"
 BEGIN, END = "<!-- perf-table:begin -->", "<!-- perf-table:end -->"
@@ -144,3 +145,36 @@ def update_readme(readme: pathlib.Path, bench_dir=BENCH_DIR) -> bool:
     if changed:
         readme.write_text(new)
     return changed
+
+
+def import_files(src, bench_dir=BENCH_DIR) -> list[tuple[str, str]]:
+    """Benchmark JSON from a device call's output folder -> `bench_dir`, each under its own
+    name or, when that is taken, the next free `-N` suffix of the same stem (a file on record
+    is never overwritten); a file whose content is already on record is skipped.
+    -> [(source name, name written or "already on record")]."""
+    bench_dir = pathlib.Path(bench_dir)
+    files = []
+    for path in sorted(pathlib.Path(src).glob("*.json")):  # all checked before any is copied
+        data = path.read_bytes()
+        try:
+            record = json.loads(data)
+        except ValueError as e:
+            raise ValueError(f"{path}: not JSON ({e})") from None
+        if not isinstance(record, dict) or "benchmark" not in record or "env" not in record:
+            raise ValueError(f"{path}: not a benchmark file (needs 'benchmark' and 'env')")
+        files.append((path, data))
+    have = {p.read_bytes() for p in bench_dir.glob("*.json")}
+    done = []
+    for path, data in files:
+        if data in have:
+            done.append((path.name, "already on record"))
+            continue
+        stem = re.sub(r"-\d+$", "", path.stem)
+        name, n = f"{stem}.json", 1
+        while (bench_dir / name).exists():
+            n += 1
+            name = f"{stem}-{n}.json"
+        (bench_dir / name).write_bytes(data)
+        have.add(data)
+        done.append((path.name, name))
+    return done

@@ -198,6 +198,9 @@ def _parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("perf-table", help="print or write the README performance table")
     t.add_argument("--write", type=pathlib.Path, default=None)
+    t.add_argument("--import", dest="import_dir", type=pathlib.Path, default=None,
+                   metavar="DIR", help="first copy DIR's benchmark JSON (a device call's "
+                   "OUT/bench) into analysis/benchmarks under free names")
     return p
 
 
@@ -258,6 +261,13 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.cmd == "perf-table":
         from analysis import benchmarks
+        if args.import_dir:
+            try:
+                for src, dst in benchmarks.import_files(args.import_dir):
+                    print(f"{src} -> {dst}")
+            except ValueError as e:
+                print(f"reboot perf-table: {e}", file=sys.stderr)
+                return 2
         if args.write:
             changed = benchmarks.update_readme(args.write)
             print(f"{args.write}: {'updated' if changed else 'already current'}")

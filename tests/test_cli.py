@@ -172,3 +172,28 @@ def test_memory_rows_say_whose_account(tmp_path):
                     "7.00 GiB/agent (XLA's account; 8 fit); 7.50 GiB/agent (allocator peak; "
                     "7 fit)", "11.00 GiB/agent, 5 fit",
                     "out of memory when run (XLA's account 55.0 GiB, limit 60.0 GiB)"]
+
+
+def test_perf_table_import_copies_under_free_names(tmp_path, capsys):
+    import json
+    src, dst = tmp_path / "out", tmp_path / "bench"
+    src.mkdir()
+    dst.mkdir()
+    env = {"card": "X", "date": "d", "jax": "j", "mujoco": "m"}
+    rec = lambda n: json.dumps({"benchmark": "update", "env": env, "entries": [], "n": n})
+    (dst / "update-x-d.json").write_text(rec(0))
+    (dst / "update-x-d-2.json").write_text(rec(1))
+    (src / "update-x-d.json").write_text(rec(2))  # a new measurement, name taken
+    (src / "update-x-d-2.json").write_text(rec(1))  # already on record
+    done = benchmarks.import_files(src, dst)
+    assert done == [("update-x-d-2.json", "already on record"),
+                    ("update-x-d.json", "update-x-d-3.json")]
+    assert json.loads((dst / "update-x-d.json").read_text())["n"] == 0  # not overwritten
+    assert json.loads((dst / "update-x-d-3.json").read_text())["n"] == 2
+    (src / "update-y-d.json").write_text(rec(3))  # new, but a later file is bad
+    (src / "zz.json").write_text("{not json")
+    with pytest.raises(ValueError, match="zz.json: not JSON"):
+        benchmarks.import_files(src, dst)
+    assert not (dst / "update-y-d.json").exists()  # nothing copied when one file is bad
+    assert cli.main(["perf-table", "--import", str(src)]) == 2
+    assert capsys.readouterr().err.startswith("reboot perf-table: ")

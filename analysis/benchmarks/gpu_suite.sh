@@ -2,7 +2,8 @@
 # The GPU measurements the README table and the open issues still need, as named stages
 # run one after another inside one time budget (each stage gets what is left, so a call
 # cut short still returns every file written so far). Benchmark JSON goes to OUT/bench
-# (copy it into analysis/benchmarks/ afterwards), training runs' rows to OUT/runs/NAME.
+# (`reboot perf-table --import OUT/bench --write README.md` files it under
+# analysis/benchmarks/ afterwards), training runs' rows to OUT/runs/NAME.
 #
 #   bash analysis/benchmarks/gpu_suite.sh OUT BUDGET_S STAGE [STAGE ...]
 #
