@@ -82,6 +82,17 @@ def _rows(record: dict) -> list[list[str]]:
                          f"{seeds}, UTD {e['utd']}, batch {e['batch_size']}",
                          f"{e['critic_updates_per_s']:,.0f} critic updates/s{work}", "-",
                          where, record["_file"]])
+        elif kind == "loop":
+            what = (f"pixels {e['image_size']}x{e['image_size']}, {e['reward']} reward"
+                    if e["pixels"] else "state, ground-truth reward")
+            seeds = f"{e['seeds']} seed{'s' if e['seeds'] != 1 else ''}"
+            if e["seed_batch"] != e["seeds"]:
+                seeds += f" (updates {e['seed_batch']} at a time)"
+            rows.append([f"training loop `{record['task']}` ({what}, `{e['preset']}`)",
+                         f"{seeds}, UTD {e['utd']}, batch {e['batch_size']}",
+                         f"{e['env_steps_per_s']:,.0f} env steps/s "
+                         f"({e['env_steps_per_s_per_seed']:,.1f} a seed)", "-", where,
+                         record["_file"]])
         elif kind == "sac":
             reached = (f"{e['steps_to_target']:,} env steps / {e['wall_to_target_s']:.0f} s"
                        if e["steps_to_target"] is not None else "not reached")

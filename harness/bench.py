@@ -7,6 +7,7 @@ expert     scripted pick-up success over many random starts per object
 update     RLPD critic updates/s over vmapped seeds, its time split, pixel-agent memory
 sac        our RLPD (UTD 1, 4) against Brax's SAC: env steps and seconds to a target return
 resets     appendix F's reset success per object: BC pick-up (+ scripted roll) vs the expert
+loop       env steps/s of the whole training iteration (Algorithm 1) over vmapped seeds
 """
 
 from __future__ import annotations
@@ -285,4 +286,15 @@ def sac(task: str = "valve_pose_a", total: int = 30_000, eval_every: int = 3_000
     rec = _Record(out_dir, f"sac-{task}", benchmark="sac", task=task,
                   target_return=result["target_return"], eval_every=eval_every)
     rec.record["entries"] = result["entries"]
+    return rec.save(complete=True)
+
+
+def loop(task: str = "valve_pose_a", seeds=(4,), seed_batches=(0,), pixels: bool = True,
+         image_size: int = 64, iterations: int = 3, preset: str = "small",
+         out_dir=DEFAULT_OUT, log=print) -> pathlib.Path:
+    from harness import bench_loop
+
+    rec = _Record(out_dir, f"loop-{task}", benchmark="loop", task=task, preset=preset)
+    bench_loop.run(task, tuple(seeds), tuple(seed_batches), pixels, image_size, iterations,
+                   preset, log=log, on_entry=rec.add)
     return rec.save(complete=True)

@@ -82,7 +82,7 @@ def _parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="benchmarks; each writes JSON under analysis/benchmarks")
     b.add_argument("what", choices=["physics", "render", "stability", "expert", "update", "sac",
-                                     "resets"])
+                                     "resets", "loop"])
     b.add_argument("--task", default="valve_pose_a", choices=envs.TASKS)
     b.add_argument("--tasks", nargs="+", choices=envs.TASKS, default=None)
     b.add_argument("--sizes", type=int, nargs="+", default=None,
@@ -97,6 +97,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--envs", type=int, default=256,
                    help="stability: envs (on the CPU, run in groups of 32 one after another)")
     b.add_argument("--starts", type=int, default=100, help="expert, resets: starts per object")
+    b.add_argument("--preset", default="small", choices=["smoke", "small", "paper"],
+                   help="loop: the training preset whose iteration is timed")
     b.add_argument("--pixels", action="store_true",
                    help="resets: BC from both cameras (first --image-sizes value) + proprio")
     b.add_argument("--bc-steps", type=int, default=10_000, help="resets: BC gradient steps")
@@ -302,6 +304,10 @@ def main(argv: list[str] | None = None) -> int:
                 path = bench.sac(args.task, args.steps or 30_000, args.eval_every,
                                  args.seeds[0] if len(args.seeds) == 1 else 2,
                                  args.target_return, out_dir=kw["out_dir"])
+            elif args.what == "loop":
+                path = bench.loop(args.task, args.seeds, (0,) + tuple(args.seed_batch),
+                                  args.pixels, args.image_sizes[0], args.steps or 3,
+                                  args.preset, out_dir=kw["out_dir"])
             elif args.what == "resets":
                 path = bench.resets(starts=args.starts, pixels=args.pixels,
                                     image_size=args.image_sizes[0], bc_steps=args.bc_steps, **kw)

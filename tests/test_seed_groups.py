@@ -106,3 +106,25 @@ def test_pixel_vice_iteration_groups_both_learners(monkeypatch):
     assert jax.tree.map(lambda a: a.shape, out) == jax.tree.map(lambda a: a.shape, carry)
     assert m["vice_accuracy"].shape == (2,)
     assert set(groups) == {("learn_from_in_groups", 1), ("update_in_groups", 1)}, groups
+
+
+def test_loop_benchmark_times_the_training_iteration(tmp_path):
+    """`reboot bench loop` on the config of the loop test above (its compiled program is
+    reused: same file, same worker): steps counted as the seeds took them, and the row."""
+    from analysis import benchmarks
+    from harness import bench, bench_loop
+
+    with pytest.raises(ValueError, match="iterations=0"):
+        bench_loop.run(seeds=(2,), iterations=0)
+    path = bench.loop("valve_pose_a", (2,), (1,), False, 32, 2, "smoke", out_dir=tmp_path,
+                      log=lambda *_: None)
+    rec = __import__("json").loads(path.read_text())
+    (e,) = rec["entries"]
+    L = config.preset("smoke").run.episode_length
+    assert e["seeds"] == 2 and e["seed_batch"] == 1 and not e["pixels"] and rec["complete"]
+    assert 0 < e["env_steps"] <= 2 * 2 * L and e["env_steps"] / 2 <= e["loop_steps"] <= 2 * L
+    assert e["env_steps_per_s"] == pytest.approx(e["env_steps"] / e["seconds"])
+    assert e["critic_updates_per_s"] == pytest.approx(e["env_steps_per_s"] * e["utd"])
+    (row,) = [r for r in benchmarks.table(tmp_path).splitlines() if "training loop" in r]
+    assert "(state, ground-truth reward, `smoke`)" in row
+    assert "2 seeds (updates 1 at a time), UTD 2, batch 8" in row

@@ -26,6 +26,8 @@
 #   state-split  state update at 32 seeds with the time split
 #   resets-pixels BC pick-up resets from both cameras at 32x32 (demos, both policies,
 #                100 starts an object); 4 x 10K BC steps of 12.5 GFLOP: hours on a 2-core CPU
+#   loop         the training iteration's env steps/s, pixels 64x64 + VICE, 8 seeds: updates
+#                all vmapped | one seed at a time; state + ground truth at 8 and 32 seeds
 #   gt-curves    ground-truth state RLPD (UTD 4, 8 seeds) on valve_pose_a and reposition_valve;
 #                ~50 env steps/s a seed on an H100 (physics latency at a few envs), so 12K
 #                steps each
@@ -36,7 +38,7 @@
 #                both fit one call (pose B needs pose A finished)
 set -u
 OUT=${1:?OUT dir}; BUDGET=${2:?budget in seconds}; shift 2
-STAGES="render64 render-ab render128 memory encoder-ab strides mobilenet profile seed-groups state-split resets-pixels gt-curves sac vice"
+STAGES="render64 render-ab render128 memory encoder-ab strides mobilenet profile seed-groups state-split resets-pixels loop gt-curves sac vice"
 for stage in "$@"; do  # every name is checked before anything runs
   case " $STAGES " in *" $stage "*) ;; *)
     echo "gpu_suite.sh: stage=$stage; allowed: ${STAGES// /, }" >&2; exit 2 ;; esac
@@ -117,6 +119,10 @@ for stage in "$@"; do
       step 100 rb bench update --kinds state --seeds 32 --memory-seeds --out "$B" ;;
     resets-pixels)
       step 300 rb bench resets --pixels --image-sizes 32 --starts 100 --out "$B" ;;
+    loop)
+      step 300 rb bench loop --pixels --image-sizes 64 --seeds 8 --seed-batch 1 --steps 3 \
+        --out "$B"
+      step 150 rb bench loop --seeds 8 32 --steps 3 --out "$B" ;;
     gt-curves)
       for t in valve_pose_a reposition_valve; do
         train_run "gt_$t" 300 --task "$t" --preset small --seeds 8 \
