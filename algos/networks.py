@@ -56,17 +56,30 @@ class QHead(nn.Module):
         return nn.Dense(1)(MLP(self.hidden, self.layer_norm)(x))[..., 0]
 
 
+ENSEMBLE_INPUTS = ("shared", "broadcast")
+
+
 class Ensemble(nn.Module):
-    """`num` independent QHeads, vmapped over params: -> `[num, ...batch]`."""
+    """`num` independent QHeads, vmapped over params: -> `[num, ...batch]`.
+
+    `input`: "shared" hands every member the same features (`in_axes=None`); "broadcast"
+    copies them to each member first, so each layer is one matmul batched over members
+    (same values and parameters; on the CPU it leaves XLA a third of the layout copies;
+    `reboot bench update --ensemble-input` times both)."""
 
     hidden: Sequence[int]
     num: int = 10
     layer_norm: bool = True
+    input: str = "shared"
 
     @nn.compact
     def __call__(self, features, action):
+        shared = self.input == "shared"
         vm = nn.vmap(QHead, variable_axes={"params": 0}, split_rngs={"params": True},
-                     in_axes=None, out_axes=0, axis_size=self.num)
+                     in_axes=None if shared else 0, out_axes=0, axis_size=self.num)
+        if not shared:
+            features, action = (jnp.broadcast_to(x, (self.num,) + x.shape)
+                                for x in (features, action))
         return vm(self.hidden, self.layer_norm)(features, action)
 
 
@@ -261,10 +274,11 @@ class Critic(nn.Module):
     layer_norm: bool = True
     encoder: str = "conv"
     encoder_kwargs: tuple = ()
+    ensemble_input: str = "shared"
 
     def setup(self):
         self.obs_encoder = ObsEncoder(self.cameras, self.encoder, self.encoder_kwargs)
-        self.ensemble = Ensemble(self.hidden, self.num, self.layer_norm)
+        self.ensemble = Ensemble(self.hidden, self.num, self.layer_norm, self.ensemble_input)
 
     def encode(self, obs):
         return self.obs_encoder(obs)

@@ -26,8 +26,8 @@ import jax.numpy as jnp
 import optax
 
 from algos import drq
-from algos.networks import (ENCODERS, Critic, Ensemble, TanhGaussianActor, check_encoder_kwargs,
-                            pixel_keys, tanh_gaussian_sample)
+from algos.networks import (ENCODERS, ENSEMBLE_INPUTS, Critic, Ensemble, TanhGaussianActor,
+                            check_encoder_kwargs, pixel_keys, tanh_gaussian_sample)
 from algos.validate import checker
 
 
@@ -53,6 +53,8 @@ class RLPDConfig:
     encoder: str = "conv"
     encoder_kwargs: tuple = ()  # ((name, value), ...) for the encoder factory
     augment: bool = True  # DrQ shifts when there are cameras
+    # how the critic ensemble gets its input (networks.Ensemble): the same values either way
+    ensemble_input: str = "shared"
 
     def __post_init__(self):
         need = checker(self)
@@ -71,6 +73,8 @@ class RLPDConfig:
              "hidden", "a non-empty tuple of ints >= 1")
         need(self.init_temperature > 0.0, "init_temperature", "> 0")
         need(self.encoder in ENCODERS, "encoder", f"one of {sorted(ENCODERS)}")
+        need(self.ensemble_input in ENSEMBLE_INPUTS, "ensemble_input",
+             f"one of {ENSEMBLE_INPUTS}")
         check_encoder_kwargs(self)
 
 
@@ -113,7 +117,7 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
         raise ValueError(f"action_size must be >= 1; got {action_size}")
     cams = pixel_keys(obs_spec)
     critic = Critic(cams, tuple(cfg.hidden), cfg.num_critics, cfg.critic_layer_norm,
-                    cfg.encoder, tuple(cfg.encoder_kwargs))
+                    cfg.encoder, tuple(cfg.encoder_kwargs), cfg.ensemble_input)
     actor = TanhGaussianActor(tuple(cfg.hidden), action_size, cfg.actor_layer_norm)
     target_entropy = (-action_size / 2.0 if cfg.target_entropy is None
                       else float(cfg.target_entropy))
@@ -130,7 +134,7 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
     # the target needs only the M drawn critics: gather their parameters and run an
     # ensemble of M (a fifth of the target forward at N=10, M=2), same values as all N
     # followed by a selection
-    subset_ensemble = Ensemble(tuple(cfg.hidden), M, cfg.critic_layer_norm)
+    subset_ensemble = Ensemble(tuple(cfg.hidden), M, cfg.critic_layer_norm, cfg.ensemble_input)
 
     def q_subset(params, feats, action, subset):
         members = jax.tree.map(lambda x: x[subset], params["ensemble"])

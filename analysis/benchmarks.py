@@ -73,6 +73,8 @@ def _rows(record: dict) -> list[list[str]]:
                    if enc else "")
             if e.get("encoder", "conv") != "conv":  # files before session 16: conv only
                 enc = f" ({e['encoder']})"
+            if e.get("ensemble_input", "shared") != "shared":
+                enc += f" ({e['ensemble_input']} ensemble input)"
             seeds = f"{e['seeds']} seed{'s' if e['seeds'] != 1 else ''}"
             if e.get("seed_batch", e["seeds"]) != e["seeds"]:
                 seeds += f" (vmapped {e['seed_batch']} at a time)"

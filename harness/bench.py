@@ -240,19 +240,21 @@ def resets(objects=scene.OBJECTS, starts: int = 100, pixels: bool = False,
 def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_seeds=(1, 8),
            out_dir=DEFAULT_OUT, log=print, convs=("lax",), dtypes=("float32",),
            split: bool = True, strides=(), profile: bool = False,
-           memory_execute: bool = True, seed_batches=(), encoders=("conv",)) -> pathlib.Path:
+           memory_execute: bool = True, seed_batches=(), encoders=("conv",),
+           ensemble_inputs=("shared",)) -> pathlib.Path:
     """`convs` x `dtypes` x `strides`: the pixel agent's conv-encoder variants
     (networks.Conv; `strides` are per-layer tuples, `()` keeps the config's own), timed
     when `encoders` holds "conv"; "mobilenet" adds MobileNetV3-Small (the paper's).
     `seed_batches`: also time each seed count as groups of that many vmapped seeds run
     in turn (all seeds vmapped is always timed)."""
-    from algos.networks import COMPUTE_DTYPES, CONV_IMPLS, ENCODERS
+    from algos.networks import COMPUTE_DTYPES, CONV_IMPLS, ENCODERS, ENSEMBLE_INPUTS
     from algos.rlpd import RLPDConfig
     from harness import bench_update
 
     for name, vals, allowed in (("conv", convs, CONV_IMPLS),
                                 ("encoder-dtype", dtypes, tuple(COMPUTE_DTYPES)),
-                                ("encoder", encoders, tuple(sorted(ENCODERS)))):
+                                ("encoder", encoders, tuple(sorted(ENCODERS))),
+                                ("ensemble-input", ensemble_inputs, ENSEMBLE_INPUTS)):
         bad = [v for v in vals if v not in allowed]
         if bad or not vals:
             raise ValueError(f"--{name} {' '.join(bad)}: allowed {', '.join(allowed)}")
@@ -273,7 +275,8 @@ def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_
                               on_entry=rec.add, on_memory=lambda m: rec.save(memory=m),
                               pixel_variants=variants, split=split, profile=profile,
                               memory_execute=memory_execute,
-                              seed_batches=(None,) + tuple(seed_batches))
+                              seed_batches=(None,) + tuple(seed_batches),
+                              ensemble_inputs=tuple(ensemble_inputs))
     return rec.save(complete=True, config=result["config"])
 
 

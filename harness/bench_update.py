@@ -217,6 +217,7 @@ def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = ACTION_SIZ
     kernels = _kernels(full.hlo(), iters)
     entry = {"kind": kind, "seeds": n, "iters": iters, "utd": cfg.utd,
              "batch_size": cfg.batch_size, "seed_batch": seed_batch or n, "seconds": secs,
+             "ensemble_input": cfg.ensemble_input,
              **({"encoder": cfg.encoder, "encoder_kwargs": dict(cfg.encoder_kwargs)}
                 if kind == "pixels" else {}),
              "critic_updates_per_s": n * iters * cfg.utd / secs,
@@ -240,6 +241,7 @@ def throughput(kind: str, n: int, cfg: RLPDConfig, action_size: int = ACTION_SIZ
     enc = (f" {cfg.encoder}" if kind == "pixels" and cfg.encoder != "conv" else "") + "".join(
         f" {k}={v}" for k, v in entry.get("encoder_kwargs", {}).items())
     grp = f" seed_batch={seed_batch}" if seed_batch else ""
+    grp += f" ensemble_input={cfg.ensemble_input}" if cfg.ensemble_input != "shared" else ""
     log(f"update {kind}{enc} seeds={n}{grp}: {entry['critic_updates_per_s']:,.0f} critic updates/s"
         f" ({entry['kernels_per_update'] or 0:,.0f} kernels per update, "
         f"{entry['flops_per_update'] / 1e9:.2f} GFLOP per seed-update, "
@@ -362,7 +364,8 @@ def run(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50,
         memory_seeds=(1, 8), cfg: RLPDConfig | None = None, log=print,
         on_entry=lambda e: None, on_memory=lambda m: None,
         pixel_variants: tuple = ((),), split: bool = True, profile: bool = False,
-        memory_execute: bool = True, seed_batches: tuple = (None,)) -> dict:
+        memory_execute: bool = True, seed_batches: tuple = (None,),
+        ensemble_inputs: tuple = ("shared",)) -> dict:
     """-> {"entries", "memory", "config"}; `on_entry(entry)` / `on_memory(list)` see each
     result as soon as it is measured (the benchmark file is rewritten after each).
     `pixel_variants`: encoder `encoder_kwargs` to time the pixel agent with, each in turn
@@ -372,7 +375,8 @@ def run(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50,
     `profile`: add each entry's device time by code scope (one traced run, no compile).
     `memory_execute=False`: memory entries from shapes only (`memory(execute=False)`).
     `seed_batches`: for each seed count, the group sizes to time (None: all vmapped; a
-    group as large as the seed count is the same program, timed once)."""
+    group as large as the seed count is the same program, timed once).
+    `ensemble_inputs`: the critic ensemble's input modes to time each entry with."""
     cfg = cfg or RLPDConfig()
     mem = []
     for n in memory_seeds:
@@ -384,20 +388,21 @@ def run(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50,
         on_memory(list(mem))
     # the time split (five more compiles each) only at the largest seed count
     entries = []
-    for k in kinds:
-        for variant in (pixel_variants if k == "pixels" else ((),)):
-            kw = dict(variant)
-            c = dataclasses.replace(cfg, encoder=kw.pop("encoder", cfg.encoder),
-                                    encoder_kwargs=tuple(cfg.encoder_kwargs) + tuple(kw.items()))
-            for n in seeds:
-                # one agent and buffers for every group size
-                s = _Setup(k, n, c, ACTION_SIZE, TIMED_CAPACITY, TIMED_CAPACITY, IMAGE_SIZE)
-                for g in dict.fromkeys(_group(g, n) for g in seed_batches):
-                    entries.append(throughput(k, n, c, iters=iters,
-                                              split=split and n == max(seeds), profile=profile,
-                                              seed_batch=g, log=log, setup=s))
-                    on_entry(entries[-1])
-                del s
-                gc.collect()
+    for k, ens, variant in ((k, ens, v) for k in kinds for ens in ensemble_inputs
+                            for v in (pixel_variants if k == "pixels" else ((),))):
+        kw = dict(variant)
+        c = dataclasses.replace(cfg, encoder=kw.pop("encoder", cfg.encoder),
+                                encoder_kwargs=tuple(cfg.encoder_kwargs) + tuple(kw.items()),
+                                ensemble_input=ens)
+        for n in seeds:
+            # one agent and buffers for every group size
+            s = _Setup(k, n, c, ACTION_SIZE, TIMED_CAPACITY, TIMED_CAPACITY, IMAGE_SIZE)
+            for g in dict.fromkeys(_group(g, n) for g in seed_batches):
+                entries.append(throughput(k, n, c, iters=iters,
+                                          split=split and n == max(seeds), profile=profile,
+                                          seed_batch=g, log=log, setup=s))
+                on_entry(entries[-1])
+            del s
+            gc.collect()
     return {"entries": entries, "memory": mem,
             "config": {k: v for k, v in cfg.__dict__.items() if not k.startswith("_")}}

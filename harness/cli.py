@@ -111,6 +111,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--encoder", nargs="+", default=["conv"], metavar="NAME",
                    help="update: pixel encoders to time (conv, mobilenet); the --conv, "
                         "--encoder-dtype and --encoder-strides variants apply to conv")
+    b.add_argument("--ensemble-input", nargs="+", default=["shared"], metavar="MODE",
+                   help="update: critic ensemble input modes to time (shared, broadcast)")
     b.add_argument("--conv", nargs="+", default=["lax"], metavar="IMPL",
                    help="update: pixel encoder conv lowerings to time (lax, gemm)")
     b.add_argument("--encoder-dtype", nargs="+", default=["float32"], metavar="DTYPE",
@@ -299,7 +301,8 @@ def main(argv: list[str] | None = None) -> int:
                                     memory_execute=not args.memory_plan,
                                     strides=tuple(args.encoder_strides),
                                     seed_batches=tuple(args.seed_batch),
-                                    encoders=tuple(args.encoder))
+                                    encoders=tuple(args.encoder),
+                                    ensemble_inputs=tuple(args.ensemble_input))
             elif args.what == "sac":
                 path = bench.sac(args.task, args.steps or 30_000, args.eval_every,
                                  args.seeds[0] if len(args.seeds) == 1 else 2,

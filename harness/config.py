@@ -161,7 +161,7 @@ class TrainConfig:
 
 # fields added after runs were already on disk: left out of the run id at their default, so
 # those runs keep their ids and resume (any other value is another program: another id)
-_ID_DEFAULTS = {("run", "seed_batch"): 0}
+_ID_DEFAULTS = {("run", "seed_batch"): 0, ("agent", "ensemble_input"): "shared"}
 
 
 def trainable_tasks() -> list[str]:

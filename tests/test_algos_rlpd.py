@@ -146,9 +146,29 @@ def test_vmap_over_seeds():
     assert float(m["critic_loss"][0]) != float(m["critic_loss"][1])
 
 
+def test_broadcast_ensemble_input_is_the_same_agent(agent, states):
+    """`ensemble_input="broadcast"` only changes how the members get their input: the same
+    parameter tree (checkpoints interchange) and the same update, to float rounding."""
+    import dataclasses
+    other = rlpd.make_rlpd(dataclasses.replace(CFG, ensemble_input="broadcast"), SPEC, A)
+    fresh = jax.jit(other.init)(jax.random.key(0))
+    assert jax.tree.structure(fresh) == jax.tree.structure(states)
+    for a, b in zip(jax.tree.leaves(fresh.critic_params),
+                    jax.tree.leaves(jax.jit(agent.init)(jax.random.key(0)).critic_params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    batch, key = make_batch(jax.random.key(6), (UTD,)), jax.random.key(7)
+    (s1, m1), (s2, m2) = (jax.jit(ag.update)(states, batch, key) for ag in (agent, other))
+    for a, b in zip(jax.tree.leaves((s1, m1)), jax.tree.leaves((s2, m2))):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    assert not np.allclose(np.asarray(s1.critic_params["ensemble"]["VmapQHead_0"]["Dense_0"]
+                                      ["kernel"]),
+                           np.asarray(states.critic_params["ensemble"]["VmapQHead_0"]["Dense_0"]
+                                      ["kernel"]))
+
+
 @pytest.mark.parametrize("field,value", [("discount", 1.0), ("tau", 0.0), ("num_min", 11),
                                          ("utd", 0), ("actor_lr", -1.0), ("encoder", "vit"),
-                                         ("hidden", ())])
+                                         ("hidden", ()), ("ensemble_input", "copied")])
 def test_config_validation(field, value):
     with pytest.raises(ValueError, match=field):
         rlpd.RLPDConfig(**{field: value})

@@ -23,6 +23,8 @@
 #   profile      device time by code scope: pixel update at 1 and 8 seeds, state at 32; XLA
 #                command buffers off, or their kernels are one unattributed event each
 #   seed-groups  pixel update at 8 seeds: all vmapped | groups of 1 | 4 run in turn
+#   ensemble-ab  state update at 32 seeds: critic ensemble input shared | broadcast (the CPU
+#                program of the shared one holds 2.7 GB of layout copies an update, 0.7)
 #   state-split  state update at 32 seeds with the time split
 #   resets-pixels BC pick-up resets from both cameras at 32x32 (demos, both policies,
 #                100 starts an object); 4 x 10K BC steps of 12.5 GFLOP: hours on a 2-core CPU
@@ -38,7 +40,7 @@
 #                both fit one call (pose B needs pose A finished)
 set -u
 OUT=${1:?OUT dir}; BUDGET=${2:?budget in seconds}; shift 2
-STAGES="render64 render-ab render128 memory encoder-ab strides mobilenet profile seed-groups state-split resets-pixels loop gt-curves sac vice"
+STAGES="render64 render-ab render128 memory encoder-ab strides mobilenet profile seed-groups ensemble-ab state-split resets-pixels loop gt-curves sac vice"
 for stage in "$@"; do  # every name is checked before anything runs
   case " $STAGES " in *" $stage "*) ;; *)
     echo "gpu_suite.sh: stage=$stage; allowed: ${STAGES// /, }" >&2; exit 2 ;; esac
@@ -115,6 +117,9 @@ for stage in "$@"; do
     seed-groups)
       step 260 rb bench update --kinds pixels --seeds 8 --memory-seeds --no-split \
         --seed-batch 1 4 --steps 20 --out "$B" ;;
+    ensemble-ab)
+      step 120 rb bench update --kinds state --seeds 32 --memory-seeds --no-split \
+        --ensemble-input shared broadcast --out "$B" ;;
     state-split)
       step 100 rb bench update --kinds state --seeds 32 --memory-seeds --out "$B" ;;
     resets-pixels)
