@@ -57,11 +57,23 @@ def _check_run_dir(out: pathlib.Path, meta: dict) -> bool:
     if not cfg_path.exists():
         return False
     old = yaml.safe_load(cfg_path.read_text())
-    if old != meta:
+    if not _same_run(old, meta):
         state = "a finished" if (out / "DONE").exists() else "an unfinished"
         raise RunError(f"{out} holds {state} run with another config ({_differences(old, meta)})"
                        "; choose a new --out")
     return True
+
+
+def _same_run(old: dict, meta: dict) -> bool:
+    """The stored meta against this run's, the config with its defaults filled in: a
+    RUN_DIR written before a config field existed lacks its key, and ran its default."""
+    if not isinstance(old, dict) or set(old) != set(meta):
+        return False
+    try:
+        filled = from_dict(old["config"]).to_dict()
+    except (ValueError, TypeError, AttributeError):
+        return False
+    return filled == meta["config"] and all(old[k] == meta[k] for k in meta if k != "config")
 
 
 def _differences(old: dict, new: dict, limit: int = 3) -> str:

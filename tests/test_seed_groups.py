@@ -128,3 +128,20 @@ def test_loop_benchmark_times_the_training_iteration(tmp_path):
     (row,) = [r for r in benchmarks.table(tmp_path).splitlines() if "training loop" in r]
     assert "(state, ground-truth reward, `smoke`)" in row
     assert "2 seeds (updates 1 at a time), UTD 2, batch 8" in row
+
+
+def test_run_dir_written_before_the_new_fields_still_resumes(tmp_path):
+    """A config.yaml from before run.seed_batch / agent.ensemble_input lacks their keys; it
+    ran their defaults, so the same run resumes, and any real difference still refuses."""
+    import yaml
+
+    cfg = config.preset("smoke")
+    meta = train._meta(cfg, [], None, None)
+    old = yaml.safe_load(yaml.safe_dump(meta))
+    del old["config"]["run"]["seed_batch"], old["config"]["agent"]["ensemble_input"]
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(old))
+    assert train._check_run_dir(tmp_path, meta) is True
+    other = train._meta(config.build("smoke", "valve_pose_a", {"run.seed_batch": 1}), [],
+                        None, None)
+    with pytest.raises(train.RunError, match=r"config\.run\.seed_batch: None -> 1"):
+        train._check_run_dir(tmp_path, other)
