@@ -31,8 +31,8 @@
 #   loop         the training iteration's env steps/s, pixels 64x64 + VICE, 8 seeds: updates
 #                all vmapped | one seed at a time; state + ground truth at 8 and 32 seeds
 #   gt-curves    ground-truth state RLPD (UTD 4, 8 seeds) on valve_pose_a and reposition_valve;
-#                ~50 env steps/s a seed on an H100 (physics latency at a few envs), so 12K
-#                steps each
+#                ~78 env steps/s a seed on an H100 at 4 seeds once compiled (by elimination
+#                mostly the env step at a few envs), so 12K steps each
 #   sac          Brax SAC vs our RLPD at UTD 1 and 4, same env and budget
 #   vice         pixel VICE at 32x32: valve_pose_a from scratch, then valve_pose_b with its
 #                buffers as prior data plus from-scratch lanes in the same program; agent
