@@ -1,7 +1,8 @@
 """run.seed_batch: agent updates of vmapped seeds run in groups one after another
 (harness/seed_groups.py). The grouped schedule must compute what the plain vmap computes,
-in the wrapper alone and in the training loop; and run ids of runs made before the field
-existed must not change."""
+in the wrapper alone and in the training loop; run ids and RUN_DIRs of runs made before
+the field (and agent.ensemble_input) existed must keep working. Also `reboot bench loop`,
+which times the same compiled iteration (one file: one worker, one compile)."""
 
 from __future__ import annotations
 
@@ -51,6 +52,8 @@ def test_seed_batch_validated_and_kept_out_of_old_run_ids():
         "reposition_valve-89039cfb04"
     one = config.build("smoke", "valve_pose_a", {"run.seed_batch": 1})
     assert one.run_id != config.preset("smoke").run_id
+    assert config.build("smoke", "valve_pose_a", {"agent.ensemble_input": "broadcast"}
+                        ).run_id != config.preset("smoke").run_id
     assert config.from_dict(one.to_dict()) == one
 
 
