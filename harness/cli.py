@@ -102,8 +102,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--pixels", action="store_true",
                    help="resets: BC from both cameras (first --image-sizes value) + proprio")
     b.add_argument("--bc-steps", type=int, default=10_000, help="resets: BC gradient steps")
-    b.add_argument("--seeds", type=int, nargs="+", default=[1, 8, 32],
-                   help="update: vmapped seeds per program")
+    b.add_argument("--seeds", type=int, nargs="+", default=None,
+                   help="vmapped seeds per program (update: 1 8 32; loop: 4; sac: 2)")
     b.add_argument("--kinds", nargs="*", choices=["state", "pixels"],
                    default=["state", "pixels"], help="update: agent kinds (none: memory only)")
     b.add_argument("--memory-seeds", type=int, nargs="*", default=[1, 8],
@@ -294,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
                 path = bench.stability(tuple(args.tasks or [args.task]), args.envs,
                                        args.steps or 10_000, **kw)
             elif args.what == "update":
-                path = bench.update(args.seeds, args.kinds, args.steps or 50,
+                path = bench.update(args.seeds or [1, 8, 32], args.kinds, args.steps or 50,
                                     args.memory_seeds, out_dir=kw["out_dir"],
                                     convs=tuple(args.conv), dtypes=tuple(args.encoder_dtype),
                                     split=not args.no_split, profile=args.profile,
@@ -305,10 +305,10 @@ def main(argv: list[str] | None = None) -> int:
                                     ensemble_inputs=tuple(args.ensemble_input))
             elif args.what == "sac":
                 path = bench.sac(args.task, args.steps or 30_000, args.eval_every,
-                                 args.seeds[0] if len(args.seeds) == 1 else 2,
+                                 args.seeds[0] if args.seeds and len(args.seeds) == 1 else 2,
                                  args.target_return, out_dir=kw["out_dir"])
             elif args.what == "loop":
-                path = bench.loop(args.task, args.seeds, (0,) + tuple(args.seed_batch),
+                path = bench.loop(args.task, args.seeds or [4], (0,) + tuple(args.seed_batch),
                                   args.pixels, args.image_sizes[0], args.steps or 3,
                                   args.preset, out_dir=kw["out_dir"])
             elif args.what == "resets":
