@@ -64,8 +64,8 @@ class Ensemble(nn.Module):
 
     `input`: "shared" hands every member the same features (`in_axes=None`); "broadcast"
     copies them to each member first, so each layer is one matmul batched over members
-    (same values and parameters; on the CPU it leaves XLA a third of the layout copies;
-    `reboot bench update --ensemble-input` times both)."""
+    (same values and parameters; whether XLA lays it out better on a GPU is what
+    `reboot bench update --ensemble-input` measures; on the CPU both run alike)."""
 
     hidden: Sequence[int]
     num: int = 10

@@ -29,6 +29,14 @@ def _settings(record: dict) -> str:
     return text + (f", scene {cfg['scene_sha256'][:8]}" if "scene_sha256" in cfg else "")
 
 
+def _seeds(e: dict, grouped: str) -> str:
+    """'8 seeds', or '8 seeds (<grouped> 1 at a time)' for an entry run in seed groups."""
+    text = f"{e['seeds']} seed{'s' if e['seeds'] != 1 else ''}"
+    if e.get("seed_batch", e["seeds"]) != e["seeds"]:
+        text += f" ({grouped} {e['seed_batch']} at a time)"
+    return text
+
+
 def _rows(record: dict) -> list[list[str]]:
     env, kind = record["env"], record["benchmark"]
     where = f"{env['card']} ({env['date']}, jax {env['jax']}, mujoco {env['mujoco']}"
@@ -75,9 +83,7 @@ def _rows(record: dict) -> list[list[str]]:
                 enc = f" ({e['encoder']})"
             if e.get("ensemble_input", "shared") != "shared":
                 enc += f" ({e['ensemble_input']} ensemble input)"
-            seeds = f"{e['seeds']} seed{'s' if e['seeds'] != 1 else ''}"
-            if e.get("seed_batch", e["seeds"]) != e["seeds"]:
-                seeds += f" (vmapped {e['seed_batch']} at a time)"
+            seeds = _seeds(e, "vmapped")
             work = (f" ({e['achieved_tflops']:.1f} TFLOP/s)" if "achieved_tflops" in e
                     else "")
             rows.append([f"RLPD update, {e['kind']}{enc}",
@@ -87,9 +93,7 @@ def _rows(record: dict) -> list[list[str]]:
         elif kind == "loop":
             what = (f"pixels {e['image_size']}x{e['image_size']}, {e['reward']} reward"
                     if e["pixels"] else "state, ground-truth reward")
-            seeds = f"{e['seeds']} seed{'s' if e['seeds'] != 1 else ''}"
-            if e["seed_batch"] != e["seeds"]:
-                seeds += f" (updates {e['seed_batch']} at a time)"
+            seeds = _seeds(e, "updates")
             rows.append([f"training loop `{record['task']}` ({what}, `{e['preset']}`)",
                          f"{seeds}, UTD {e['utd']}, batch {e['batch_size']}",
                          f"{e['env_steps_per_s']:,.0f} env steps/s "

@@ -178,12 +178,14 @@ def _time(thunk, repeats: int = 2) -> float:
 
 def _kernels(hlo: str, iters: int) -> dict:
     """Kernel launches per agent-update of the full program (`harness.hlo_census`), with
-    the ten most frequent opcodes' and the fifteen busiest code scopes' shares."""
+    the ten most frequent opcodes' and the fifteen busiest code scopes' shares, and the
+    bytes its stand-alone copies and transposes write."""
     try:
         c = hlo_census.census(hlo)
     except ValueError as e:  # keep the rate; say why the count is missing
         return {"kernels_per_update": None, "kernel_census_error": str(e)}
     return {"kernels_per_update": c["kernels"] / iters,
+            "layout_copy_bytes_per_update": c["layout_bytes"] / iters,
             "kernels_per_update_by_op": {k: v / iters for k, v in
                                          list(c["by_op"].items())[:10]},
             "kernels_per_update_by_scope": {k: v / iters for k, v in

@@ -22,6 +22,11 @@ _REF = re.compile(r"\b(calls|to_apply|condition|body)=%?([\w.\-]+)"
                   r"|\b(branch_computations)=\{([^}]*)\}")
 _TRIP = re.compile(r'"known_trip_count":\{"n":"(\d+)"\}')
 _OPNAME = re.compile(r'op_name="([^"]*)"')
+_SHAPE = re.compile(r"=\s*([a-z]+[0-9]*)\[([\d,]*)\]")  # an instruction's (array) result
+_BYTES = {"pred": 1, "s8": 1, "u8": 1, "s16": 2, "u16": 2, "f16": 2, "bf16": 2, "s32": 4,
+          "u32": 4, "f32": 4, "s64": 8, "u64": 8, "f64": 8}
+# kernels that only move data into another layout: their bytes are what a layout costs
+_LAYOUT_OPS = frozenset({"copy", "transpose"})
 # path components that name a transformation or loop plumbing, not the code that ran
 _PLUMBING = re.compile(r"^(jit\(run\)|jit\(main\)|vmap\(\)|while|body|cond|closed_call|"
                        r"checkpoint|remat|pjit|eval_jaxpr)$")
@@ -63,10 +68,12 @@ def _computations(hlo: str) -> tuple[dict[str, list[str]], str]:
 
 def census(hlo: str) -> dict:
     """-> {"kernels": launches per run of the program, "by_op": {opcode: launches},
-    "by_scope": {where in the code (`scope`): launches}}."""
+    "by_scope": {where in the code (`scope`): launches}, "layout_bytes": bytes written
+    per run by stand-alone copy/transpose kernels (layout changes, not work)}."""
     comps, entry = _computations(hlo)
     counts: Counter = Counter()
     scopes: Counter = Counter()
+    layout = [0]
 
     def walk(name: str, mult: int, depth: int = 0):
         if depth > 64:
@@ -87,9 +94,14 @@ def census(hlo: str) -> dict:
                     walk(r, mult, depth + 1)
             else:
                 counts[op] += mult
+                if op in _LAYOUT_OPS and (shape := _SHAPE.search(line)):
+                    n = 1
+                    for d in filter(None, shape.group(2).split(",")):
+                        n *= int(d)
+                    layout[0] += mult * n * _BYTES.get(shape.group(1), 4)
                 name = _OPNAME.search(line)
                 scopes[scope(name.group(1)) if name else "(unnamed)"] += mult
 
     walk(entry, 1)
     return {"kernels": int(sum(counts.values())), "by_op": dict(counts.most_common()),
-            "by_scope": dict(scopes.most_common())}
+            "by_scope": dict(scopes.most_common()), "layout_bytes": layout[0]}

@@ -108,3 +108,44 @@ def test_update_benchmark_entry_records_kernels_per_update():
     assert any(k.startswith("bwd:Critic") for k in e["kernels_per_update_by_scope"])
     prof = e["profile_per_update"]  # the same program traced once: time by the same scopes
     assert prof["events"] > 0 and any(k.startswith("bwd:Critic") for k in prof["ms_by_scope"])
+
+
+def test_layout_bytes_count_stand_alone_copies_per_trip():
+    """Copies and transposes outside fusions write their result; inside a loop, once a
+    trip; a transpose inside a fusion is part of that kernel, not a layout kernel."""
+    hlo = """HloModule m
+
+%fused (p: f32[8,4]) -> f32[4,8] {
+  %p = f32[8,4]{1,0} parameter(0)
+  ROOT %t = f32[4,8]{1,0} transpose(%p), dimensions={1,0}
+}
+
+%cond (t: (s32[], f32[8,4])) -> pred[] {
+  %t = (s32[], f32[8,4]{1,0}) parameter(0)
+  %i = s32[] get-tuple-element(%t), index=0
+  %k = s32[] constant(5)
+  ROOT %lt = pred[] compare(%i, %k), direction=LT
+}
+
+%body (t.1: (s32[], f32[8,4])) -> (s32[], f32[8,4]) {
+  %t.1 = (s32[], f32[8,4]{1,0}) parameter(0)
+  %x = f32[8,4]{1,0} get-tuple-element(%t.1), index=1
+  %c = f32[8,4]{0,1} copy(%x)
+  %j = s32[] get-tuple-element(%t.1), index=0
+  ROOT %out = (s32[], f32[8,4]{1,0}) tuple(%j, %c)
+}
+
+ENTRY %main (x.1: bf16[2,3,4]) -> f32[4,8] {
+  %x.1 = bf16[2,3,4]{2,1,0} parameter(0)
+  %tr = bf16[4,3,2]{2,1,0} transpose(%x.1), dimensions={2,1,0}
+  %y = f32[8,4]{1,0} constant({...})
+  %z = s32[] constant(0)
+  %init = (s32[], f32[8,4]{1,0}) tuple(%z, %y)
+  %w = (s32[], f32[8,4]{1,0}) while(%init), condition=%cond, body=%body, backend_config={"known_trip_count":{"n":"5"}}
+  %v = f32[8,4]{1,0} get-tuple-element(%w), index=1
+  ROOT %f = f32[4,8]{1,0} fusion(%v), kind=kLoop, calls=%fused
+}
+"""
+    c = census(hlo)
+    assert c["layout_bytes"] == 5 * 32 * 4 + 24 * 2
+    assert c["by_op"]["copy"] == 5 and c["by_op"]["transpose"] == 1

@@ -6,6 +6,8 @@ which times the same compiled iteration (one file: one worker, one compile)."""
 
 from __future__ import annotations
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -121,7 +123,7 @@ def test_loop_benchmark_times_the_training_iteration(tmp_path):
         bench_loop.run(seeds=(2,), iterations=0)
     path = bench.loop("valve_pose_a", (2,), (1,), False, 32, 2, "smoke", out_dir=tmp_path,
                       log=lambda *_: None)
-    rec = __import__("json").loads(path.read_text())
+    rec = json.loads(path.read_text())
     (e,) = rec["entries"]
     L = config.preset("smoke").run.episode_length
     assert e["seeds"] == 2 and e["seed_batch"] == 1 and not e["pixels"] and rec["complete"]

@@ -23,8 +23,8 @@
 #   profile      device time by code scope: pixel update at 1 and 8 seeds, state at 32; XLA
 #                command buffers off, or their kernels are one unattributed event each
 #   seed-groups  pixel update at 8 seeds: all vmapped | groups of 1 | 4 run in turn
-#   ensemble-ab  state update at 32 seeds: critic ensemble input shared | broadcast (the CPU
-#                program of the shared one holds 2.7 GB of layout copies an update, 0.7)
+#   ensemble-ab  state update at 32 seeds: critic ensemble input shared | broadcast (alike
+#                on the CPU; entries record layout_copy_bytes_per_update)
 #   state-split  state update at 32 seeds with the time split
 #   resets-pixels BC pick-up resets from both cameras at 32x32 (demos, both policies,
 #                100 starts an object); 4 x 10K BC steps of 12.5 GFLOP: hours on a 2-core CPU
