@@ -87,20 +87,26 @@ def make_buffer(capacity: int, example_transition: dict, num_envs: int = 1,
         return BufferState(data=data, valid=jnp.zeros((E, C), bool),
                            ptr=jnp.zeros((E,), jnp.int32), added=jnp.zeros((), jnp.int32))
 
-    def add(state: BufferState, transition: dict) -> BufferState:
+    def add(state: BufferState, transition: dict, mask=None) -> BufferState:
         """Add one step per env row. `transition` leaves are `[E, ...]` and hold `obs`,
         `action`, `reward`, `terminal`, `last` (episode ended: terminal or truncated),
         `next_obs` (the true next frame, the final one at `last`) and `extra_fields`.
-        Contract: unless `last`, `next_obs` equals the next call's `obs` for that row."""
+        Contract: unless `last`, `next_obs` equals the next call's `obs` for that row.
+        `mask` ([E] bool, None = all): rows left False are not written at all (their
+        slots, pointer and count stay), by out-of-range scatter indices that XLA drops, so
+        a row whose episode has ended costs no select over its ring."""
         rows = jnp.arange(E)
-        p = state.ptr
-        q = (p + 1) % C
         last = jnp.asarray(transition["last"], bool)
         assert last.shape == (E,), f"last must be [{E}], got {last.shape}"
+        write = jnp.ones((E,), bool) if mask is None else jnp.asarray(mask, bool)
+        assert write.shape == (E,), f"mask must be [{E}], got {write.shape}"
+        # a masked row aims at slots C and C + 1: out of range, distinct, dropped
+        p = jnp.where(write, state.ptr, C)
+        q = jnp.where(write, (state.ptr + 1) % C, C + 1)
 
         def put(buf, x, idx):
             assert x.shape == buf.shape[:1] + buf.shape[2:], (x.shape, buf.shape)
-            return buf.at[rows, idx].set(x.astype(buf.dtype))
+            return buf.at[rows, idx].set(x.astype(buf.dtype), mode="drop")
 
         # obs at p and the next frame at q (frame-only, overwritten by the next add unless
         # `last`) as one scatter of two distinct slots per row. Two sequential single-row
@@ -113,16 +119,19 @@ def make_buffer(capacity: int, example_transition: dict, num_envs: int = 1,
         def put_pair(buf, x, nx):
             pair = jnp.stack([x, nx], axis=1).astype(buf.dtype)  # [E, 2, ...]
             assert pair.shape == buf.shape[:1] + (2,) + buf.shape[2:], (pair.shape, buf.shape)
-            return buf.at[rows2, slots].set(pair, unique_indices=True)
+            return buf.at[rows2, slots].set(pair, unique_indices=True, mode="drop")
 
         data = dict(state.data)
         data["obs"] = jax.tree.map(put_pair, data["obs"], transition["obs"],
                                    transition["next_obs"])
         for k in keys[1:]:
             data[k] = put(data[k], jnp.asarray(transition[k]), p)
-        valid = state.valid.at[rows, p].set(True).at[rows, q].set(False)
-        ptr = ((p + 1 + last.astype(jnp.int32)) % C).astype(jnp.int32)
-        return BufferState(data=data, valid=valid, ptr=ptr, added=state.added + E)
+        valid = state.valid.at[rows, p].set(True, mode="drop").at[rows, q].set(
+            False, mode="drop")
+        ptr = ((state.ptr + 1 + last.astype(jnp.int32)) % C).astype(jnp.int32)
+        ptr = jnp.where(write, ptr, state.ptr)
+        added = state.added + jnp.sum(write).astype(jnp.int32)
+        return BufferState(data=data, valid=valid, ptr=ptr, added=added)
 
     def size(state: BufferState) -> jax.Array:
         return jnp.sum(state.valid).astype(jnp.int32)

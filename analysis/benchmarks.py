@@ -94,6 +94,8 @@ def _rows(record: dict) -> list[list[str]]:
             what = (f"pixels {e['image_size']}x{e['image_size']}, {e['reward']} reward"
                     if e["pixels"] else "state, ground-truth reward")
             seeds = _seeds(e, "updates")
+            if e.get("envs_per_seed", 1) > 1:
+                seeds += f", {e['envs_per_seed']} envs a seed"
             rows.append([f"training loop `{record['task']}` ({what}, `{e['preset']}`)",
                          f"{seeds}, UTD {e['utd']}, batch {e['batch_size']}",
                          f"{e['env_steps_per_s']:,.0f} env steps/s "

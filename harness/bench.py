@@ -294,10 +294,10 @@ def sac(task: str = "valve_pose_a", total: int = 30_000, eval_every: int = 3_000
 
 def loop(task: str = "valve_pose_a", seeds=(4,), seed_batches=(0,), pixels: bool = True,
          image_size: int = 64, iterations: int = 3, preset: str = "small",
-         out_dir=DEFAULT_OUT, log=print) -> pathlib.Path:
+         out_dir=DEFAULT_OUT, log=print, envs_per_seed=(1,)) -> pathlib.Path:
     from harness import bench_loop
 
     rec = _Record(out_dir, f"loop-{task}", benchmark="loop", task=task, preset=preset)
     bench_loop.run(task, tuple(seeds), tuple(seed_batches), pixels, image_size, iterations,
-                   preset, log=log, on_entry=rec.add)
+                   preset, log=log, on_entry=rec.add, envs_per_seed=tuple(envs_per_seed))
     return rec.save(complete=True)

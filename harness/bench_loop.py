@@ -25,8 +25,9 @@ from harness import config as config_lib
 
 
 def _config(preset: str, task: str, seeds: int, seed_batch: int, pixels: bool,
-            image_size: int) -> config_lib.TrainConfig:
-    sets = {"run.seeds": seeds, "run.seed_batch": seed_batch, "run.pixels": pixels}
+            image_size: int, envs_per_seed: int = 1) -> config_lib.TrainConfig:
+    sets = {"run.seeds": seeds, "run.seed_batch": seed_batch, "run.pixels": pixels,
+            "run.envs_per_seed": envs_per_seed}
     if pixels:
         sets["run.image_size"] = image_size
     else:
@@ -61,9 +62,10 @@ def measure(cfg: config_lib.TrainConfig, iterations: int) -> dict:
     for _ in range(iterations):
         carry, m = step(carry, True)
         taken = np.asarray(m["episode_steps"])  # blocks: the iteration has finished
-        steps, trips = steps + int(taken.sum()), trips + int(taken.max())
+        steps, trips = steps + int(taken.sum()), trips + int(np.max(m["loop_steps"]))
     secs = time.perf_counter() - t0
-    return {"seeds": n, "seed_batch": r.seed_batch or n, "pixels": r.pixels,
+    return {"seeds": n, "seed_batch": r.seed_batch or n, "envs_per_seed": r.envs_per_seed,
+            "pixels": r.pixels,
             "image_size": r.image_size if r.pixels else None, "reward": r.reward,
             "utd": cfg.agent.utd, "batch_size": cfg.agent.batch_size,
             "iterations": iterations, "env_steps": steps, "loop_steps": trips,
@@ -75,19 +77,21 @@ def measure(cfg: config_lib.TrainConfig, iterations: int) -> dict:
 
 def run(task: str = "valve_pose_a", seeds=(4,), seed_batches=(0,), pixels: bool = True,
         image_size: int = 64, iterations: int = 3, preset: str = "small", log=print,
-        on_entry=lambda e: None) -> list[dict]:
-    """One entry per (seed count, group size); every config is built (validated) before
-    anything is compiled."""
+        on_entry=lambda e: None, envs_per_seed=(1,)) -> list[dict]:
+    """One entry per (seed count, group size, envs a seed); every config is built
+    (validated) before anything is compiled."""
     if not (isinstance(iterations, int) and iterations >= 1):
         raise ValueError(f"iterations={iterations!r}: allowed an int >= 1")
-    cfgs = [_config(preset, task, n, g, pixels, image_size)
-            for n in seeds for g in dict.fromkeys(0 if g >= n else g for g in seed_batches)]
+    cfgs = [_config(preset, task, n, g, pixels, image_size, k)
+            for n in seeds for g in dict.fromkeys(0 if g >= n else g for g in seed_batches)
+            for k in dict.fromkeys(envs_per_seed)]
     entries = []
     for cfg in cfgs:
         e = {"task": task, "preset": preset, **measure(cfg, iterations)}
         what = (f"pixels {e['image_size']}x{e['image_size']}, {e['reward']}" if e["pixels"]
                 else "state, ground truth")
-        log(f"loop {task} ({what}) seeds={e['seeds']} seed_batch={e['seed_batch']}: "
+        log(f"loop {task} ({what}) seeds={e['seeds']} seed_batch={e['seed_batch']} "
+            f"envs_per_seed={e['envs_per_seed']}: "
             f"{e['env_steps_per_s']:,.0f} env steps/s ({e['env_steps_per_s_per_seed']:,.1f} a "
             f"seed, {e['loop_steps_per_s']:,.1f} loop steps/s; first two iterations "
             f"{e['first_seconds']:.0f} s)")

@@ -52,7 +52,7 @@ class ResetConfig:
 
 @dataclasses.dataclass(frozen=True)
 class RunConfig:
-    """Schedule. Env steps count in-hand control steps of one agent (one env per seed).
+    """Schedule. Env steps count in-hand control steps of one agent, over all its envs.
 
     The schedule is in env steps actually taken: every seed is evaluated once it has taken
     eval_every more of them (total_env_steps in all). An episode that ends early (a drop)
@@ -85,6 +85,13 @@ class RunConfig:
     # once. Pixel runs on a GPU want 1: conv gradients vmapped over seeds are slow there
     # (harness/seed_groups.py). Same algorithm either way, up to float rounding.
     seed_batch: int = 0
+    # envs each seed's agent acts in side by side (beyond the paper, which has one robot).
+    # An iteration is then E episodes, one per env, and each env step's E transitions get
+    # E agent updates in turn (updates per transition stay agent.utd) and the iteration E
+    # classifier steps (one per episode). Pays where an env step at a few envs costs
+    # launch latency, not work: a GPU. The online ring is split into E rows of
+    # online_capacity / E slots.
+    envs_per_seed: int = 1
 
     def __post_init__(self):
         w = "run"
@@ -115,6 +122,11 @@ class RunConfig:
               "scratch_seeds", self.scratch_seeds, "an int >= 0")
         _need(isinstance(self.seed_batch, int) and self.seed_batch >= 0, w, "seed_batch",
               self.seed_batch, "an int >= 0 (0: all seeds at once)")
+        E = self.envs_per_seed
+        _need(isinstance(E, int) and E >= 1 and self.online_capacity % E == 0 and
+              self.online_capacity // E >= 4 * self.episode_length, w, "envs_per_seed", E,
+              f"an int >= 1 dividing online_capacity ({self.online_capacity}) into rows of "
+              f">= 4 episodes ({4 * self.episode_length} slots)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -161,7 +173,8 @@ class TrainConfig:
 
 # fields added after runs were already on disk: left out of the run id at their default, so
 # those runs keep their ids and resume (any other value is another program: another id)
-_ID_DEFAULTS = {("run", "seed_batch"): 0, ("agent", "ensemble_input"): "shared"}
+_ID_DEFAULTS = {("run", "seed_batch"): 0, ("run", "envs_per_seed"): 1,
+                ("agent", "ensemble_input"): "shared"}
 
 
 def trainable_tasks() -> list[str]:

@@ -15,6 +15,12 @@ is most of the compute. The loop's predicate is the max over the seed vmap (`see
 collective), so it is unbatched: a batched predicate would make JAX select the whole carry,
 replay ring included, at every step.
 
+Several envs a seed (`run.envs_per_seed` E, beyond the paper): the seed's agent acts in E
+envs side by side, an iteration is E episodes (one per env, each its own ring row), every
+live env's transition gets its own agent update (in turn: updates per transition stay
+`agent.utd`) and the iteration E classifier steps. A GPU steps E envs in about the time of
+one, since an MJX step at a few envs costs kernel launches, not work.
+
 Programs (each `jit(vmap(..., axis_name=seed_axis))` over seeds, compiled once per run):
   iteration(carry, prior, goals, learn, resets, use_prior, until)  one training iteration as
                                  above; learn=False is a warm-up episode of uniform random
@@ -99,12 +105,12 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
     env = envs.make(cfg.task, **env_overrides(cfg))
     spec = {k: jax.ShapeDtypeStruct(tuple(v), jnp.uint8 if k != "state" else jnp.float32)
             for k, v in env.observation_size.items()}
-    A, L = env.action_size, r.episode_length
+    A, L, E = env.action_size, r.episode_length, r.envs_per_seed
     agent = make_rlpd(cfg.agent, spec, A)
     use_vice = r.reward == "vice"
     vice = make_vice(cfg.vice, spec) if use_vice else None
     ex = example_transition(spec, A)
-    online = replay.make_buffer(r.online_capacity, ex)
+    online = replay.make_buffer(r.online_capacity, ex, num_envs=E)
     prior = replay.make_prior_buffer(max(prior_capacity, 4), ex)
     sampler = replay.make_mixed_sampler(online, prior, cfg.agent.batch_size,
                                         r.prior_fraction, num_batches=cfg.agent.utd,
@@ -122,6 +128,9 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         def reset_env(key, resets):
             """BC pick-up (multi-object policy with p_multi) + scripted roll."""
             return program(key, resets["multi"], resets["single"], resets["weights"])[0]
+
+    reset_envs = over_envs(reset_env, E, in_axes=(0, None))
+    step_envs = over_envs(env.step, E)
 
     def init(key) -> Carry:
         k_agent, k_vice, k_run = jax.random.split(key, 3)
@@ -154,7 +163,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         vmap `lax.cond` still runs one branch only, and both phases share one program.
         `active=False`: the seed takes no step and its carry comes back unchanged."""
         key, k_reset, k_ep = jax.random.split(carry.key, 3)
-        state = reset_env(k_reset, resets)
+        state = reset_envs(env_keys(k_reset, E), resets)
         # an arm without prior data sees an empty prior ring, so the sampler falls back to
         # online rows exactly as in a run without --prior
         prior_state = prior_state.replace(valid=prior_state.valid & use_prior)
@@ -165,65 +174,88 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
             return grouped_learn(agent_state, carry.vice, sampler(buf, prior_state, k_samp),
                                  k_upd)
 
-        def no_step(agent_state, buf, k_samp, k_upd):
+        def learn_steps(agent_state, buf, k_samp, k_upd, alive):
+            """One agent update (UTD critic steps + actor) per transition stored: with E
+            envs, a step's live envs' transitions get an update each, in turn, each on a
+            fresh minibatch, so updates per transition stay the paper's whatever E is."""
+            if E == 1:  # the caller keeps the old state when the env has ended
+                return learn_step(agent_state, buf, k_samp, k_upd)
+
+            def one(a, x):
+                ks, ku, on = x
+                new, m = learn_step(a, buf, ks, ku)
+                return jax.tree.map(lambda n, o: jnp.where(on, n, o), new, a), m
+
+            agent_state, ms = jax.lax.scan(one, agent_state, (
+                jax.random.split(k_samp, E), jax.random.split(k_upd, E), alive))
+            w = alive.astype(jnp.float32) / jnp.maximum(jnp.sum(alive), 1)
+            return agent_state, jax.tree.map(lambda m: jnp.sum(m * w), ms)
+
+        def no_step(agent_state, buf, k_samp, k_upd, alive):
             return agent_state, (jnp.zeros(()), jnp.zeros(()), jnp.zeros(()))
 
         keys = jax.random.split(k_ep, L)
 
         def step(c):
-            t, agent_state, buf, state, alive, taken, sums = c
+            # leaves of `state`, `alive` and the per-env sums lead with the seed's E envs
+            t, agent_state, buf, state, alive, taken, ticks, sums = c
             k_act, k_rand, k_samp, k_upd = jax.random.split(keys[t], 4)
             obs = state.obs
-            policy_a = agent.act(agent_state, jax.tree.map(lambda x: x[None], obs), k_act)[0]
-            random_a = jax.random.uniform(k_rand, (A,), minval=-1.0, maxval=1.0)
+            policy_a = agent.act(agent_state, obs, k_act)
+            random_a = jax.random.uniform(k_rand, (E, A), minval=-1.0, maxval=1.0)
             action = jnp.where(learn, policy_a, random_a)
-            nxt = env.step(state, action)
+            nxt = step_envs(state, action)
             terminal = nxt.done > 0
             last = terminal | (nxt.info["t"] >= L)
             tr = {"obs": obs, "next_obs": nxt.obs, "action": action,
                   "reward": nxt.reward, "terminal": terminal, "last": last}
-            new_buf = online.add(buf, jax.tree.map(lambda x: jnp.asarray(x)[None], tr))
-            # a seed whose episode has ended idles until every seed's has: `where` on the
-            # carry (XLA turns it on the ring's row update into a masked row write)
-            keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(alive, a, b), new, old)
-            buf = keep(new_buf, buf)
-            new_agent, (closs, q, brew) = jax.lax.cond(learn, learn_step, no_step,
-                                                       agent_state, buf, k_samp, k_upd)
-            agent_state = keep(new_agent, agent_state)
-            on = alive.astype(jnp.float32)
-            sums = {"critic_loss": sums["critic_loss"] + closs * on, "q": sums["q"] + q * on,
-                    "batch_reward": sums["batch_reward"] + brew * on,
+            # an env whose episode has ended idles until every env's (of every seed) has:
+            # its ring row is not written, its state kept
+            buf = online.add(buf, tr, mask=alive)
+            any_alive = jnp.any(alive)
+            new_agent, (closs, q, brew) = jax.lax.cond(learn, learn_steps, no_step,
+                                                       agent_state, buf, k_samp, k_upd, alive)
+            agent_state = jax.tree.map(lambda a, b: jnp.where(any_alive, a, b), new_agent,
+                                       agent_state)
+            on, tick = alive.astype(jnp.float32), any_alive.astype(jnp.float32)
+            sums = {"critic_loss": sums["critic_loss"] + closs * tick,
+                    "q": sums["q"] + q * tick, "batch_reward": sums["batch_reward"] + brew * tick,
                     "return_gt": sums["return_gt"] + nxt.reward * on,
                     "success_end": jnp.where(alive, nxt.metrics["success"], sums["success_end"])}
-            state = keep(nxt, state)
-            return t + 1, agent_state, buf, state, alive & ~last, taken + alive, sums
+            state = jax.tree.map(lambda a, b: jnp.where(rows_of(alive, a), a, b), nxt, state)
+            return (t + 1, agent_state, buf, state, alive & ~last,
+                    taken + jnp.sum(alive).astype(jnp.int32), ticks + any_alive, sums)
 
         def running(c):
             """Until every seed's episode has ended: with `seed_axis` the predicate is the
             max over the seed vmap, unbatched, so the loop carries no per-seed select of
             the whole replay ring (what a batched `while_loop` predicate would add)."""
-            alive = c[4]
+            alive = jnp.any(c[4])
             if seed_axis is not None:
                 alive = jax.lax.pmax(alive.astype(jnp.int32), seed_axis) > 0
             return (c[0] < L) & alive
 
-        zero = jnp.zeros((), jnp.float32)
-        sums0 = {k: zero for k in ("critic_loss", "q", "batch_reward", "return_gt",
-                                   "success_end")}
+        zero, zeros = jnp.zeros((), jnp.float32), jnp.zeros((E,), jnp.float32)
+        sums0 = {"critic_loss": zero, "q": zero, "batch_reward": zero, "return_gt": zeros,
+                 "success_end": zeros}
         # the step counter stays shared by the seeds; the rest is per seed from the start
         # (agent and ring already are), so the loop body is traced once under the seed vmap
-        alive0, taken0, state, sums0 = batching.per_lane(
-            (active, jnp.zeros((), jnp.int32), state, sums0), carry.episodes)
-        c0 = (jnp.zeros((), jnp.int32), carry.agent, carry.online, state, alive0, taken0, sums0)
-        _, agent_state, buf, state, _, taken, sums = jax.lax.while_loop(running, step, c0)
+        count0 = jnp.zeros((), jnp.int32)
+        alive0, taken0, ticks0, state, sums0 = batching.per_lane(
+            (jnp.full((E,), active), count0, count0, state, sums0), carry.episodes)
+        c0 = (count0, carry.agent, carry.online, state, alive0, taken0, ticks0, sums0)
+        _, agent_state, buf, state, _, taken, ticks, sums = jax.lax.while_loop(
+            running, step, c0)
         carry = carry.replace(agent=agent_state, online=buf,
                               key=jnp.where(active, key, carry.key),
                               env_steps=carry.env_steps + taken,
-                              robot_steps=carry.robot_steps + taken + reset_steps * active,
-                              episodes=carry.episodes + active)
-        n = jnp.maximum(taken, 1).astype(jnp.float32)
-        summary = {"episode_steps": taken, "episode_success_end": sums["success_end"],
-                   "episode_return_gt": sums["return_gt"],
+                              robot_steps=carry.robot_steps + taken + reset_steps * E * active,
+                              episodes=carry.episodes + E * active)
+        n = jnp.maximum(ticks, 1).astype(jnp.float32)
+        # env steps over the seed's envs, and the loop trips it was alive for
+        summary = {"episode_steps": taken, "loop_steps": ticks,
+                   "episode_success_end": jnp.mean(sums["success_end"]),
+                   "episode_return_gt": jnp.mean(sums["return_gt"]),
                    **{k: sums[k] / n for k in ("critic_loss", "q", "batch_reward")}}
         return carry, summary
 
@@ -232,11 +264,19 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
             return carry, {}
         key, k_g, k_n, k_u = jax.random.split(carry.key, 4)
 
-        def do(vstate):
-            goal = sample_goals(goals, k_g, cfg.vice.batch_size)
-            neg = online.sample(carry.online, k_n, cfg.vice.batch_size)["obs"]
-            vstate, m = vice_update(vstate, goal, {c: neg[c] for c in goal}, k_u)
+        def one(vstate, ks):
+            goal = sample_goals(goals, ks[0], cfg.vice.batch_size)
+            neg = online.sample(carry.online, ks[1], cfg.vice.batch_size)["obs"]
+            vstate, m = vice_update(vstate, goal, {c: neg[c] for c in goal}, ks[2])
             return vstate, (m["accuracy"], m["loss"])
+
+        def do(vstate):
+            """One classifier step per episode: E in turn with E envs a seed."""
+            if E == 1:
+                return one(vstate, (k_g, k_n, k_u))
+            vstate, ms = jax.lax.scan(one, vstate, tuple(
+                jax.random.split(k, E) for k in (k_g, k_n, k_u)))
+            return vstate, jax.tree.map(jnp.mean, ms)
 
         def skip(vstate):
             return vstate, (jnp.zeros(()), jnp.zeros(()))
@@ -263,6 +303,32 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
     return Programs(init=init, iteration=iteration, evaluate=evaluate, env=env,
                     online=online, prior=prior, agent=agent, vice=vice, obs_spec=spec,
                     reset_steps=reset_steps, bc=bc)
+
+
+def env_keys(key: jax.Array, n: int) -> jax.Array:
+    """`n` keys for a seed's envs; with one env, the seed's own key (the same draws as a
+    loop written for one env)."""
+    return key[None] if n == 1 else jax.random.split(key, n)
+
+
+def over_envs(fn: Callable, n: int, in_axes=0) -> Callable:
+    """`fn` over a leading axis of `n` envs: a vmap, or with one env a plain call with the
+    axis squeezed off and put back (the program of an unbatched env)."""
+    if n > 1:
+        return jax.vmap(fn, in_axes=in_axes)
+    axes = in_axes if isinstance(in_axes, tuple) else None
+
+    def one(*args):
+        args = [a if axes is not None and axes[i] is None else jax.tree.map(lambda x: x[0], a)
+                for i, a in enumerate(args)]
+        return jax.tree.map(lambda x: jnp.asarray(x)[None], fn(*args))
+
+    return one
+
+
+def rows_of(mask: jax.Array, leaf: jax.Array) -> jax.Array:
+    """A per-env mask `[E]` shaped to broadcast over `leaf` `[E, ...]`."""
+    return mask.reshape(mask.shape + (1,) * (leaf.ndim - mask.ndim))
 
 
 def pickup_overrides(cfg: TrainConfig) -> dict:

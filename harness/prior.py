@@ -51,15 +51,15 @@ FORMAT_VERSION = 1
 
 
 def save_source(path, state: replay.BufferState, seed_index: int, rewards: np.ndarray,
-                task: str) -> pathlib.Path:
-    """One seed's online buffer (vmapped state) with its static rewards -> compressed npz.
-    Keys: obs/<name>, action, reward, terminal, valid, ptr."""
+                task: str, row: int = 0) -> pathlib.Path:
+    """One ring row (env `row`) of one seed's online buffer (vmapped state) with its static
+    rewards -> compressed npz. Keys: obs/<name>, action, reward, terminal, valid, ptr."""
     path = pathlib.Path(path)
-    take = lambda x: np.asarray(x[seed_index, 0])
+    take = lambda x: np.asarray(x[seed_index, row])
     arrays = {f"obs/{k}": take(v) for k, v in state.data["obs"].items()}
     arrays.update(action=take(state.data["action"]), terminal=take(state.data["terminal"]),
                   reward=np.asarray(rewards, np.float32), valid=take(state.valid),
-                  ptr=np.asarray(state.ptr[seed_index, 0]))
+                  ptr=np.asarray(state.ptr[seed_index, row]))
     return atomic.replace_with(path, lambda tmp: np.savez_compressed(
         tmp, format_version=FORMAT_VERSION, task=task, **arrays))
 

@@ -5,15 +5,16 @@ RUN_DIR layout:
   goals.npz           the goal images the classifier trains on (appendix E procedure)
   results.parquet     one row per evaluation per seed (also results.jsonl, same rows)
   ckpt/               orbax checkpoints of the whole carry (see harness/checkpoint.py)
-  buffer-seed<k>.npz  each seed's final online buffer with its static rewards (prior data)
+  buffer-seed<k>.npz  each seed's final online buffer with its static rewards (prior data);
+                      with run.envs_per_seed E > 1, one file per env row: buffer-seed<k>-env<e>.npz
   DONE                written last; a finished run refuses a different config
 
-Schedule: `start_steps / episode_length` warm-up episodes of random actions, then
-iterations. Chunk k ends once every seed has taken (k + 1) * eval_every env steps (capped at
+Schedule: `start_steps / (episode_length * envs_per_seed)` warm-up iterations of random
+actions (rounded up), then iterations. Chunk k ends once every seed has taken (k + 1) * eval_every env steps (capped at
 total_env_steps) with evaluation, results rows and a checkpoint. Episodes cut short by a drop
 take fewer steps, so seeds get there after different numbers of episodes; one that arrives
 first sits the remaining iterations out. A row's `env_step` is the seed's own count: at the
-mark or less than one episode past it.
+mark or less than one iteration (E episodes) past it.
 """
 
 from __future__ import annotations
@@ -283,7 +284,8 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     iteration, evaluate = c.iteration, c.evaluate
 
     L = r.episode_length
-    warm_eps = -(-r.start_steps // L)  # all in chunk 0 (RunConfig: start_steps <= eval_every)
+    per_iter = L * r.envs_per_seed  # env steps an iteration takes at most
+    warm_eps = -(-r.start_steps // per_iter)  # all in chunk 0 (start_steps <= eval_every)
     n_chunks = -(-r.total_env_steps // r.eval_every)
     if resume and checkpoint.latest(out) is not None:
         chunk, carry, rows = checkpoint.restore(out, like)
@@ -307,7 +309,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
         while (behind := target - int(np.min(np.asarray(carry.env_steps)))) > 0:
             # as many episodes as the seed furthest behind needs if none drops, queued
             # without waiting; then look again
-            for _ in range(-(-behind // L)):
+            for _ in range(-(-behind // per_iter)):
                 learn = chunk > 0 or e >= warm_eps
                 carry, m = iteration(carry, prior_state, goals, jnp.asarray(learn), resets,
                                      use_prior, until)
@@ -348,21 +350,25 @@ def _finish(cfg: TrainConfig, c: Compiled, carry, out: pathlib.Path) -> None:
     """Save each seed's buffer with the rewards it keeps as prior data, then DONE."""
     task = cfg.task
     online = carry.online
-    rewards = np.array(online.data["reward"])  # [seeds, 1, C], writable copy
+    rewards = np.array(online.data["reward"])  # [seeds, E, C], writable copy
+    n_seeds, E, C = rewards.shape
     if cfg.run.reward == "vice":
         rew = c.vice_reward
         obs = online.data["obs"]
-        C = rewards.shape[-1]
-        for s in range(rewards.shape[0]):
+        for s in range(n_seeds):
             vs = jax.tree.map(lambda x: x[s], carry.vice)
-            # reward of transition i is log p(goal | next frame) = frame i + 1
-            nxt = jax.tree.map(lambda x: jnp.roll(x[s, 0], -1, axis=0), obs)
-            vals = []
-            for lo in range(0, C, 1024):
-                vals.append(np.asarray(rew(vs, jax.tree.map(lambda x: x[lo:lo + 1024], nxt))))
-            rewards[s, 0] = np.concatenate(vals)
-    for s in range(rewards.shape[0]):
-        prior_lib.save_source(out / f"buffer-seed{s}.npz", online, s, rewards[s, 0], task)
+            for e in range(E):
+                # reward of transition i is log p(goal | next frame) = frame i + 1 of its row
+                nxt = jax.tree.map(lambda x: jnp.roll(x[s, e], -1, axis=0), obs)
+                vals = []
+                for lo in range(0, C, 1024):
+                    vals.append(np.asarray(rew(vs, jax.tree.map(lambda x: x[lo:lo + 1024],
+                                                                nxt))))
+                rewards[s, e] = np.concatenate(vals)
+    for s in range(n_seeds):
+        for e in range(E):  # each env row is a ring of its own: one prior source each
+            name = f"buffer-seed{s}.npz" if E == 1 else f"buffer-seed{s}-env{e}.npz"
+            prior_lib.save_source(out / name, online, s, rewards[s, e], task, row=e)
     (out / "DONE").write_text(cfg.run_id + "\n")
 
 

@@ -116,6 +116,23 @@ def test_save_load_roundtrip(buf, tmp_path):
         replay.load(str(tmp_path / "bad.npz"), buf.init())
 
 
+def test_masked_row_is_left_untouched(buf):
+    """`add(mask=...)`: a row whose episode has ended is not written (slots, valid flags,
+    pointer, count), while the other row adds as usual: the same as adding to it alone."""
+    state = rollout(buf, 5, ep_len=3)
+    tr = {"obs": frame(50), "next_obs": frame(51), "action": jnp.full((E, 1), 50.0),
+          "reward": jnp.full((E,), 50.0), "terminal": jnp.zeros((E,), bool),
+          "last": jnp.zeros((E,), bool)}
+    masked = jax.jit(buf.add)(state, tr, jnp.asarray([False, True]))
+    full = jax.jit(buf.add)(state, tr)
+    for a, m, f in zip(jax.tree.leaves(state), jax.tree.leaves(masked), jax.tree.leaves(full)):
+        if np.ndim(a) == 0:  # `added`
+            continue
+        np.testing.assert_array_equal(np.asarray(m)[0], np.asarray(a)[0])  # row 0 as before
+        np.testing.assert_array_equal(np.asarray(m)[1], np.asarray(f)[1])  # row 1 as added
+    assert int(masked.added) == int(state.added) + 1 and int(full.added) == int(state.added) + 2
+
+
 def test_bad_capacity():
     with pytest.raises(ValueError, match="capacity"):
         replay.make_buffer(10, example(), num_envs=3)

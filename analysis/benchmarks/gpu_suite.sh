@@ -28,16 +28,18 @@
 #   state-split  state update at 32 seeds with the time split
 #   resets-pixels BC pick-up resets from both cameras at 32x32 (demos, both policies,
 #                100 starts an object); 4 x 10K BC steps of 12.5 GFLOP: hours on a 2-core CPU
-#   loop         the training iteration's env steps/s, pixels 64x64 + VICE, 8 seeds: updates
-#                all vmapped | one seed at a time; state + ground truth at 8 and 32 seeds
-#   gt-curves    ground-truth state RLPD (UTD 4, 8 seeds) on valve_pose_a and reposition_valve;
-#                ~78 env steps/s a seed on an H100 at 4 seeds once compiled (by elimination
-#                mostly the env step at a few envs), so 12K steps each
+#   loop         the training iteration's env steps/s: state + ground truth at 8 seeds with
+#                1 | 8 envs a seed (run.envs_per_seed), then pixels 32x32 + VICE at 4 seeds,
+#                updates one seed at a time, 1 | 4 envs a seed
+#   gt-curves    ground-truth state RLPD (UTD 4, 8 seeds, 8 envs a seed: the same updates per
+#                transition) on valve_pose_a and reposition_valve, cut off by the cap; one
+#                env a seed ran ~78 env steps/s a seed on an H100 (2026-12-15), mostly the
+#                env step's launch latency at a few envs
 #   sac          Brax SAC vs our RLPD at UTD 1 and 4, same env and budget
 #   vice         pixel VICE at 32x32: valve_pose_a from scratch, then valve_pose_b with its
 #                buffers as prior data plus from-scratch lanes in the same program; agent
-#                updates one seed at a time (run.seed_batch=1); 6K env steps a seed each, so
-#                both fit one call (pose B needs pose A finished)
+#                updates one seed at a time (run.seed_batch=1), 4 envs a seed; 6K env steps
+#                a seed each, so both fit one call (pose B needs pose A finished)
 set -u
 OUT=${1:?OUT dir}; BUDGET=${2:?budget in seconds}; shift 2
 STAGES="render64 render-ab render128 memory encoder-ab strides mobilenet profile seed-groups ensemble-ab state-split resets-pixels loop gt-curves sac vice"
@@ -81,7 +83,7 @@ train_run() {  # NAME CAP ARGS... : a `reboot train` whose rows and config come 
 }
 GT="run.pixels=false run.reward=ground_truth env.privileged=true"
 VICE="run.image_size=32 run.total_env_steps=6000 run.eval_every=1500 run.eval_episodes=16
-      run.seed_batch=1"
+      run.seed_batch=1 run.envs_per_seed=4"
 
 for stage in "$@"; do
   case $stage in
@@ -125,13 +127,13 @@ for stage in "$@"; do
     resets-pixels)
       step 300 rb bench resets --pixels --image-sizes 32 --starts 100 --out "$B" ;;
     loop)
-      step 300 rb bench loop --pixels --image-sizes 64 --seeds 8 --seed-batch 1 --steps 3 \
-        --out "$B"
-      step 150 rb bench loop --seeds 8 32 --steps 3 --out "$B" ;;
+      step 150 rb bench loop --seeds 8 --envs-per-seed 1 8 --steps 2 --out "$B"
+      step 300 rb bench loop --pixels --image-sizes 32 --seeds 4 --seed-batch 1 \
+        --envs-per-seed 1 4 --steps 2 --out "$B" ;;
     gt-curves)
       for t in valve_pose_a reposition_valve; do
-        train_run "gt_$t" 300 --task "$t" --preset small --seeds 8 \
-          --set $GT run.total_env_steps=12000 run.eval_every=3000
+        train_run "gt_$t" 280 --task "$t" --preset small --seeds 8 \
+          --set $GT run.envs_per_seed=8 run.total_env_steps=96000 run.eval_every=8000
       done ;;
     sac)
       step 450 rb bench sac --steps 20000 --eval-every 2000 --seeds 2 --out "$B" ;;

@@ -1,0 +1,97 @@
+"""run.envs_per_seed: each seed's agent acts in several envs side by side (beyond the
+paper). Every live env's transition must get its own agent update (updates per transition
+stay agent.utd), every env its own ring row and episode count, and a finished run's rows
+must come back as prior data. State-based with the ground-truth reward (cheap CPU
+compiles); one compiled program, shared with the training run below."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from harness import config, train
+
+SETS = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged": True,
+        "run.seeds": 2, "run.envs_per_seed": 2}
+NEVER = jnp.full((2,), 2**30, jnp.int32)
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return config.build("smoke", "valve_pose_a", SETS)
+
+
+def test_one_update_per_transition_and_one_ring_row_per_env(cfg):
+    c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
+    prior = c.programs.prior.init()
+    carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(2)))
+    carry, m = c.iteration(carry, prior, {}, jnp.asarray(False), {}, jnp.ones((2,), bool),
+                           NEVER)  # warm-up: stored, no updates
+    warm = np.asarray(carry.env_steps)
+    assert (np.asarray(carry.agent.step) == 0).all() and (warm >= 2).all()
+    steps = [warm]
+    for _ in range(2):
+        carry, m = c.iteration(carry, prior, {}, jnp.asarray(True), {},
+                               jnp.ones((2,), bool), NEVER)
+        steps.append(np.asarray(carry.env_steps))
+    env_steps = np.asarray(carry.env_steps)
+    np.testing.assert_array_equal(np.asarray(m["episode_steps"]), steps[2] - steps[1])
+    # an agent update for every transition of the learning iterations, however the two
+    # envs' episodes ended (a drop ends one env's episode early; the other's goes on)
+    np.testing.assert_array_equal(np.asarray(carry.agent.step), env_steps - warm)
+    assert (np.asarray(carry.episodes) == 3 * 2).all()
+    L = cfg.run.episode_length
+    assert (env_steps <= 3 * 2 * L).all()
+    # two ring rows a seed, every transition sampleable, each row holding 3 episodes' worth
+    valid = np.asarray(carry.online.valid)  # [seeds, envs, slots]
+    assert valid.shape == (2, 2, cfg.run.online_capacity // 2)
+    np.testing.assert_array_equal(valid.sum((1, 2)), env_steps)
+    assert (valid.sum(2) >= 3).all()
+    assert int(np.asarray(carry.online.added).sum()) == int(env_steps.sum())
+
+
+def test_run_saves_each_env_row_as_prior_data(cfg, tmp_path):
+    out = tmp_path / "run"
+    rows = train.train(cfg, out, log=lambda *a: None)
+    assert sorted(p.name for p in out.glob("buffer-seed*.npz")) == [
+        f"buffer-seed{s}-env{e}.npz" for s in range(2) for e in range(2)]
+    assert {r["chunk"] for r in rows} == {0, 1}
+    assert all(r["env_step"] >= cfg.run.eval_every * (r["chunk"] + 1) for r in rows)
+    # a later run draws its prior transitions from all four rings
+    later = config.build("smoke", "valve_pose_b", SETS)
+    prior = train._prior_state(later, [out], 30)
+    assert int(np.asarray(prior.valid).sum()) == 30
+    assert set(np.asarray(prior.data["task_id"])[np.asarray(prior.valid)].tolist()) == {
+        train.TASK_IDS["valve_pose_a"]}
+
+
+@pytest.mark.parametrize("value", [0, 3, 2.5])
+def test_bad_envs_per_seed_names_the_field(value):
+    with pytest.raises(ValueError, match=r"run.envs_per_seed=.*allowed an int >= 1 dividing"):
+        config.build("smoke", "valve_pose_a", {**SETS, "run.envs_per_seed": value})
+
+
+def test_default_keeps_run_ids():
+    assert config.preset("smoke").run_id == "valve_pose_a-44f6d6b86b"
+    assert config.build("smoke", "valve_pose_a", {"run.envs_per_seed": 2}).run_id != \
+        config.preset("smoke").run_id
+
+
+def test_loop_benchmark_times_several_envs_a_seed(cfg, tmp_path):
+    """`reboot bench loop --envs-per-seed 2` on this file's config (its program reused)."""
+    import json
+
+    from analysis import benchmarks
+    from harness import bench
+
+    path = bench.loop("valve_pose_a", (2,), (0,), False, 32, 1, "smoke", out_dir=tmp_path,
+                      log=lambda *_: None, envs_per_seed=(2,))
+    (e,) = json.loads(path.read_text())["entries"]
+    L = cfg.run.episode_length
+    assert e["envs_per_seed"] == 2 and 0 < e["env_steps"] <= 2 * 2 * L
+    # one iteration: every env of every seed waits for the longest episode
+    assert e["loop_steps"] <= L and e["env_steps"] <= 2 * 2 * e["loop_steps"]
+    (row,) = [r for r in benchmarks.table(tmp_path).splitlines() if "training loop" in r]
+    assert "2 seeds, 2 envs a seed, UTD 2" in row
