@@ -90,6 +90,8 @@ def _rows(record: dict) -> list[list[str]]:
                          f"{seeds}, UTD {e['utd']}, batch {e['batch_size']}",
                          f"{e['critic_updates_per_s']:,.0f} critic updates/s{work}", "-",
                          where, record["_file"]])
+        elif kind == "loop" and e.get("kind") in ("memory", "memory_fit"):
+            rows += _loop_memory_row(record, e, where)
         elif kind == "loop":
             what = (f"pixels {e['image_size']}x{e['image_size']}, {e['reward']} reward"
                     if e["pixels"] else "state, ground-truth reward")
@@ -123,8 +125,7 @@ def _rows(record: dict) -> list[list[str]]:
                             is not None else ")")
                          for name, what in accounts if f"{name}_bytes_per_agent" in m]
             if "out_of_memory" in m:  # the account was compiled; running it failed
-                need = (m["program_argument_bytes"] + m["program_output_bytes"]
-                        - m["program_alias_bytes"] + m["program_temp_bytes"])
+                need = m["program_bytes"]  # written with every out-of-memory entry
                 parts = [f"out of memory when run (XLA's account {need / 2**30:.1f} GiB, "
                          f"limit {m['bytes_limit'] / 2**30:.1f} GiB)"]
             if parts:
@@ -132,6 +133,22 @@ def _rows(record: dict) -> list[list[str]]:
                 rows.append(["pixel agent memory (200K + 60K buffers, 2x64x64)", size,
                              "; ".join(parts), "-", where, record["_file"]])
     return rows
+
+
+def _loop_memory_row(record: dict, e: dict, where: str) -> list[list[str]]:
+    gib = 2**30
+    name = f"training loop memory `{record['task']}` (XLA's account, from shapes)"
+    if e["kind"] == "memory_fit":
+        return [[name, "per seed", f"{e['bytes_per_seed'] / gib:.2f} GiB a seed; "
+                 f"{e['seeds_that_fit']} fit in {e['pool_bytes'] / gib:.1f} GiB", "-", where,
+                 record["_file"]]]
+    obs = (f"pixels {e['image_size']}x{e['image_size']}" if e["pixels"] else "state")
+    size = (f"{_seeds(e, 'updates')}, {e['online_capacity'] // 1000}K + "
+            f"{e['prior_capacity'] // 1000}K buffers, {obs}")
+    if "program_bytes" not in e:
+        return []
+    return [[name, size, f"{e['program_bytes'] / gib:.2f} GiB (scratch "
+             f"{e['program_temp_bytes'] / gib:.2f} GiB)", "-", where, record["_file"]]]
 
 
 def table(bench_dir=BENCH_DIR) -> str:

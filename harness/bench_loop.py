@@ -75,6 +75,78 @@ def measure(cfg: config_lib.TrainConfig, iterations: int) -> dict:
             "critic_updates_per_s": steps * cfg.agent.utd / secs}
 
 
+# the allocator's pool on an 80 GB H100 with XLA's default preallocation fraction (0.75),
+# as the card reported it (bench update, 2026-12-15): what "fits" is counted against
+H100_DEFAULT_POOL_BYTES = 63_771_674_624
+MEMORY_BUFFERS = {"run.online_capacity": 200_000, "run.prior_capacity": 60_000}
+
+
+def memory(cfg: config_lib.TrainConfig) -> dict:
+    """XLA's account of the compiled training iteration (the program `reboot train` runs,
+    carry donated), from shapes only: nothing is allocated, so any machine can ask what a
+    card would need. The prior ring is one for all seeds (unbatched); the online rings, agents
+    and classifiers are per seed."""
+    from harness import train
+    from harness.bench_update import program_bytes
+
+    r = cfg.run
+    n = r.seeds + r.scratch_seeds
+    c = train.compiled(cfg, max(r.prior_capacity, 4))
+    carry = jax.eval_shape(c.init, jax.vmap(jax.random.PRNGKey)(np.arange(n)))
+    prior = jax.eval_shape(c.programs.prior.init)
+    s = r.image_size
+    goals = ({cam: jax.ShapeDtypeStruct((r.goal_images, s, s, 3), jnp.uint8)
+              for cam in c.programs.obs_spec if cam != "state"} if r.reward == "vice" else {})
+    spec = jax.ShapeDtypeStruct
+    ma = c.iteration.lower(carry, prior, goals, spec((), bool), {}, spec((n,), bool),
+                           spec((n,), jnp.int32)).compile().memory_analysis()
+    nbytes = lambda tree: int(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree)))
+    e = {"kind": "memory", "seeds": n, "seed_batch": r.seed_batch or n,
+         "envs_per_seed": r.envs_per_seed, "pixels": r.pixels,
+         "image_size": r.image_size if r.pixels else None, "reward": r.reward,
+         "online_capacity": r.online_capacity, "prior_capacity": r.prior_capacity,
+         "carry_bytes": nbytes(carry), "online_bytes": nbytes(carry.online),
+         "prior_bytes": nbytes(prior)}
+    if ma is not None:
+        e.update({f"program_{k}_bytes": int(getattr(ma, f"{k}_size_in_bytes"))
+                  for k in ("argument", "output", "alias", "temp")})
+        e["program_bytes"] = program_bytes(e)
+    return e
+
+
+def fit(a: dict, b: dict, pool: int = H100_DEFAULT_POOL_BYTES) -> dict:
+    """Bytes per extra seed between two memory entries and how many seeds `pool` holds."""
+    per = (b["program_bytes"] - a["program_bytes"]) / (b["seeds"] - a["seeds"])
+    fixed = a["program_bytes"] - per * a["seeds"]
+    return {"kind": "memory_fit", "bytes_per_seed": per, "fixed_bytes": fixed,
+            "pool_bytes": pool, "seeds_that_fit": int((pool - fixed) // per) if per > 0 else None}
+
+
+def run_memory(task: str = "valve_pose_a", seeds=(1, 8), pixels: bool = True,
+               image_size: int = 64, preset: str = "small", seed_batch: int = 0,
+               envs_per_seed: int = 1, log=print, on_entry=lambda e: None) -> list[dict]:
+    """Memory entries of the training iteration with the issue's buffers (200K online +
+    60K prior slots) at each seed count, then the per-seed fit."""
+    cfgs = [config_lib.override(_config(preset, task, n, seed_batch, pixels, image_size,
+                                        envs_per_seed), MEMORY_BUFFERS) for n in seeds]
+    entries = []
+    for cfg in cfgs:
+        e = {"task": task, "preset": preset, **memory(cfg)}
+        log(f"loop memory seeds={e['seeds']}: XLA's account "
+            f"{e.get('program_bytes', 0) / 2**30:.2f} GiB (scratch "
+            f"{e.get('program_temp_bytes', 0) / 2**30:.2f} GiB; online rings "
+            f"{e['online_bytes'] / 2**30:.2f} GiB, prior ring {e['prior_bytes'] / 2**30:.2f} GiB)")
+        entries.append(e)
+        on_entry(e)
+    if len(entries) >= 2 and all("program_bytes" in e for e in entries):
+        f = fit(entries[0], entries[-1])
+        log(f"loop memory: {f['bytes_per_seed'] / 2**30:.2f} GiB a seed, "
+            f"{f['seeds_that_fit']} fit in {f['pool_bytes'] / 2**30:.1f} GiB")
+        entries.append(f)
+        on_entry(f)
+    return entries
+
+
 def run(task: str = "valve_pose_a", seeds=(4,), seed_batches=(0,), pixels: bool = True,
         image_size: int = 64, iterations: int = 3, preset: str = "small", log=print,
         on_entry=lambda e: None, envs_per_seed=(1,)) -> list[dict]:

@@ -328,6 +328,7 @@ def memory(n: int, cfg: RLPDConfig, online_capacity: int = 200_000,
              **(_peak_bytes() if execute and oom is None else {}),
              **({"out_of_memory": oom, "bytes_limit": _peak_bytes()["bytes_limit"]}
                 if oom else {})}
+    entry["program_bytes"] = program_bytes(entry)
     log(f"memory pixels seeds={n}: {entry['bytes_per_transition']:,.0f} B/transition "
         f"(frame {image_bytes:,} B), update scratch {entry.get('program_temp_bytes')} B, "
         + (f"out of memory: {oom}" if oom else f"peak {entry.get('peak_bytes_in_use')} B"))
@@ -336,7 +337,7 @@ def memory(n: int, cfg: RLPDConfig, online_capacity: int = 200_000,
     return entry
 
 
-def _program_bytes(m: dict) -> int | None:
+def program_bytes(m: dict) -> int | None:
     """Device bytes the training-like program needs at once by XLA's account: inputs,
     outputs not aliased to a donated input, and scratch."""
     if "program_temp_bytes" not in m:
@@ -349,7 +350,7 @@ def _fit(a: dict, b: dict) -> dict:
     """Bytes per extra agent between two memory entries, and how many agents the
     allocator's limit holds, by the program's own account and by the measured peak."""
     out, ds = {}, b["seeds"] - a["seeds"]
-    for name, get in (("program", _program_bytes),
+    for name, get in (("program", program_bytes),
                       ("peak", lambda m: m.get("peak_bytes_in_use"))):
         ya, yb = get(a), get(b)
         if ya is None or yb is None or not ds:

@@ -131,6 +131,9 @@ def _parser() -> argparse.ArgumentParser:
                         "run one after another (lax.map); default: all seeds vmapped")
     b.add_argument("--envs-per-seed", type=int, nargs="+", default=[1], metavar="E",
                    help="loop: envs each seed's agent acts in (run.envs_per_seed) to time")
+    b.add_argument("--memory", action="store_true",
+                   help="loop: XLA's account of the iteration with 200K + 60K buffers at each "
+                        "--seeds count, from shapes (any machine), instead of timing it")
     b.add_argument("--profile", action="store_true",
                    help="update: trace each full program once; device ms by code scope")
     b.add_argument("--eval-every", type=int, default=3000, help="sac: env steps per eval")
@@ -313,7 +316,8 @@ def main(argv: list[str] | None = None) -> int:
                 path = bench.loop(args.task, args.seeds or [4], (0,) + tuple(args.seed_batch),
                                   args.pixels, args.image_sizes[0], args.steps or 3,
                                   args.preset, out_dir=kw["out_dir"],
-                                  envs_per_seed=tuple(args.envs_per_seed))
+                                  envs_per_seed=tuple(args.envs_per_seed),
+                                  memory=args.memory)
             elif args.what == "resets":
                 path = bench.resets(starts=args.starts, pixels=args.pixels,
                                     image_size=args.image_sizes[0], bc_steps=args.bc_steps, **kw)

@@ -72,6 +72,8 @@ def test_memory_entry_survives_the_card_running_out(monkeypatch):
     e = bench_update.memory(1, cfg, **kw)
     assert e["executed"] is False and e["out_of_memory"].startswith("RESOURCE_EXHAUSTED")
     assert "summary" not in e["out_of_memory"] and e["program_argument_bytes"] > 0
+    assert e["program_bytes"] == (e["program_argument_bytes"] + e["program_output_bytes"]
+                                  - e["program_alias_bytes"] + e["program_temp_bytes"])
     assert "peak_bytes_in_use" not in e
     monkeypatch.setattr(bench_update, "_train_like", failing("INTERNAL: something else"))
     with pytest.raises(jax.errors.JaxRuntimeError, match="INTERNAL"):

@@ -163,7 +163,8 @@ def test_memory_rows_say_whose_account(tmp_path):
                                 "bytes_limit": 60 * gib, "program_argument_bytes": 50 * gib,
                                 "program_output_bytes": 40 * gib,
                                 "program_alias_bytes": 40 * gib,
-                                "program_temp_bytes": 5 * gib}])):
+                                "program_temp_bytes": 5 * gib,
+                                "program_bytes": 55 * gib}])):
         (tmp_path / name).write_text(json.dumps({"benchmark": "update", "env": env,
                                                  "entries": [], "memory": mem}))
     rows = [r.split(" | ")[2] for r in benchmarks.table(tmp_path).splitlines()

@@ -95,3 +95,23 @@ def test_loop_benchmark_times_several_envs_a_seed(cfg, tmp_path):
     assert e["loop_steps"] <= L and e["env_steps"] <= 2 * 2 * e["loop_steps"]
     (row,) = [r for r in benchmarks.table(tmp_path).splitlines() if "training loop" in r]
     assert "2 seeds, 2 envs a seed, UTD 2" in row
+
+
+def test_loop_memory_account_from_shapes(tmp_path):
+    """`reboot bench loop --memory`: the real iteration's account from shapes. One shared
+    prior ring, per-seed online rings; the fit is the per-seed slope. (Smoke-sized buffers
+    through `bench_loop.memory`; the CLI's 200K + 60K ones compile the same way.)"""
+    from harness import bench_loop
+
+    entries = [bench_loop.memory(config.build("smoke", "valve_pose_a", {
+        **SETS, "run.seeds": n, "run.online_capacity": 400, "run.prior_capacity": 64}))
+        for n in (1, 3)]
+    one, three = entries
+    assert three["online_bytes"] == 3 * one["online_bytes"]
+    assert three["prior_bytes"] == one["prior_bytes"] > 0  # one ring for all seeds
+    for e in entries:
+        assert e["program_bytes"] >= e["carry_bytes"] >= e["online_bytes"] > 0
+        assert e["program_alias_bytes"] > 0  # the carry is donated
+    f = bench_loop.fit(one, three, pool=10 * three["program_bytes"])
+    assert f["bytes_per_seed"] == (three["program_bytes"] - one["program_bytes"]) / 2
+    assert f["seeds_that_fit"] >= 25
