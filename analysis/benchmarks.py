@@ -205,7 +205,8 @@ def import_files(src, bench_dir=BENCH_DIR) -> list[tuple[str, str]]:
         if data in have:
             done.append((path.name, "already on record"))
             continue
-        stem = re.sub(r"-\d+$", "", path.stem)
+        # a `-N` counter after the date is dropped (the day of the date itself is not)
+        stem = re.sub(r"(-\d{4}-\d{2}-\d{2})-\d+$", r"\1", path.stem)
         name, n = f"{stem}.json", 1
         while (bench_dir / name).exists():
             n += 1

@@ -182,15 +182,15 @@ def test_perf_table_import_copies_under_free_names(tmp_path, capsys):
     dst.mkdir()
     env = {"card": "X", "date": "d", "jax": "j", "mujoco": "m"}
     rec = lambda n: json.dumps({"benchmark": "update", "env": env, "entries": [], "n": n})
-    (dst / "update-x-d.json").write_text(rec(0))
-    (dst / "update-x-d-2.json").write_text(rec(1))
-    (src / "update-x-d.json").write_text(rec(2))  # a new measurement, name taken
-    (src / "update-x-d-2.json").write_text(rec(1))  # already on record
+    (dst / "update-x-2026-12-17.json").write_text(rec(0))
+    (dst / "update-x-2026-12-17-2.json").write_text(rec(1))
+    (src / "update-x-2026-12-17.json").write_text(rec(2))  # a new measurement, name taken
+    (src / "update-x-2026-12-17-2.json").write_text(rec(1))  # already on record
     done = benchmarks.import_files(src, dst)
-    assert done == [("update-x-d-2.json", "already on record"),
-                    ("update-x-d.json", "update-x-d-3.json")]
-    assert json.loads((dst / "update-x-d.json").read_text())["n"] == 0  # not overwritten
-    assert json.loads((dst / "update-x-d-3.json").read_text())["n"] == 2
+    assert done == [("update-x-2026-12-17-2.json", "already on record"),
+                    ("update-x-2026-12-17.json", "update-x-2026-12-17-3.json")]
+    assert json.loads((dst / "update-x-2026-12-17.json").read_text())["n"] == 0  # not overwritten
+    assert json.loads((dst / "update-x-2026-12-17-3.json").read_text())["n"] == 2
     (src / "update-y-d.json").write_text(rec(3))  # new, but a later file is bad
     (src / "zz.json").write_text("{not json")
     with pytest.raises(ValueError, match="zz.json: not JSON"):

@@ -13,7 +13,7 @@ import subprocess
 from harness import cli, config
 
 SUITE = pathlib.Path(__file__).resolve().parent.parent / "analysis" / "benchmarks" / "gpu_suite.sh"
-STAGES = ("render64 render-ab render128 memory encoder-ab strides mobilenet profile seed-groups "
+STAGES = ("render64 render-ab render128 memory loop-memory encoder-ab strides mobilenet profile seed-groups "
           "ensemble-ab state-split resets-pixels loop gt-curves sac vice").split()
 
 
@@ -30,7 +30,7 @@ def test_every_stage_runs_a_command_the_cli_accepts(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "rc=127" not in out.stdout and "rc=126" not in out.stdout, out.stdout
     calls = [json.loads(line) for line in log.read_text().splitlines()]
-    assert [c[0] for c in calls].count("bench") == 17 and [c[0] for c in calls].count(
+    assert [c[0] for c in calls].count("bench") == 18 and [c[0] for c in calls].count(
         "train") == 4, calls
     parser = cli._parser()
     for argv in calls:

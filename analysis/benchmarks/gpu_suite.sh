@@ -15,6 +15,9 @@
 #                program's XLA account and the allocator peak (bytes, how many fit); run
 #                with the allocator's pool preallocated (on-demand growth left a 4.9 GiB-
 #                buffer heap too fragmented for the 8-seed scratch on an H100, 2026-12-15)
+#   loop-memory  XLA's account of the real training iteration (pixels 64x64 + VICE, 200K + 60K
+#                buffers) at 1 and 8 seeds, updates one seed at a time, from shapes: how many
+#                seeds fit (the CPU's account, 2026-12-17: 8 fit with 40 GiB)
 #   encoder-ab   pixel update at 8 seeds: conv lax | gemm x float32 | bfloat16
 #   strides      pixel update at 8 seeds, conv strides 2,2,1,1 | 2,2,2,2 (2,1,1,1 and
 #                1 seed: session 13, H200)
@@ -42,7 +45,7 @@
 #                a seed each, so both fit one call (pose B needs pose A finished)
 set -u
 OUT=${1:?OUT dir}; BUDGET=${2:?budget in seconds}; shift 2
-STAGES="render64 render-ab render128 memory encoder-ab strides mobilenet profile seed-groups ensemble-ab state-split resets-pixels loop gt-curves sac vice"
+STAGES="render64 render-ab render128 memory loop-memory encoder-ab strides mobilenet profile seed-groups ensemble-ab state-split resets-pixels loop gt-curves sac vice"
 for stage in "$@"; do  # every name is checked before anything runs
   case " $STAGES " in *" $stage "*) ;; *)
     echo "gpu_suite.sh: stage=$stage; allowed: ${STAGES// /, }" >&2; exit 2 ;; esac
@@ -100,6 +103,9 @@ for stage in "$@"; do
     memory)
       XLA_PYTHON_CLIENT_PREALLOCATE=true \
         step 120 rb bench update --kinds --memory-seeds 1 8 --out "$B" ;;
+    loop-memory)
+      step 240 rb bench loop --memory --pixels --image-sizes 64 --seeds 1 8 --seed-batch 1 \
+        --out "$B" ;;
     encoder-ab)
       step 200 rb bench update --kinds pixels --seeds 8 --memory-seeds --conv lax gemm \
         --encoder-dtype float32 bfloat16 --no-split --out "$B" ;;
