@@ -90,7 +90,8 @@ class RunConfig:
     # E agent updates in turn (updates per transition stay agent.utd) and the iteration E
     # classifier steps (one per episode). Pays where an env step at a few envs costs
     # launch latency, not work: a GPU. The online ring is split into E rows of
-    # online_capacity / E slots.
+    # online_capacity / E slots. Env steps and robot hours count all E envs' steps (E
+    # robots' time, summed).
     envs_per_seed: int = 1
 
     def __post_init__(self):
