@@ -32,8 +32,9 @@
 #   resets-pixels BC pick-up resets from both cameras at 32x32 (demos, both policies,
 #                100 starts an object); 4 x 10K BC steps of 12.5 GFLOP: hours on a 2-core CPU
 #   loop         the training iteration's env steps/s: state + ground truth at 8 seeds with
-#                1 | 8 envs a seed (run.envs_per_seed), then pixels 32x32 + VICE at 4 seeds,
-#                updates one seed at a time, 1 | 4 envs a seed
+#                1 | 8 envs a seed (run.envs_per_seed)
+#   loop-pixels  the same for pixels 32x32 + VICE at 4 seeds, updates one seed at a time,
+#                1 | 4 envs a seed
 #   gt-curves    ground-truth state RLPD (UTD 4, 8 seeds, 8 envs a seed: the same updates per
 #                transition) on valve_pose_a and reposition_valve, cut off by the cap; one
 #                env a seed ran ~78 env steps/s a seed on an H100 (2026-12-15), mostly the
@@ -45,7 +46,7 @@
 #                a seed each, so both fit one call (pose B needs pose A finished)
 set -u
 OUT=${1:?OUT dir}; BUDGET=${2:?budget in seconds}; shift 2
-STAGES="render64 render-ab render128 memory loop-memory encoder-ab strides mobilenet profile seed-groups ensemble-ab state-split resets-pixels loop gt-curves sac vice"
+STAGES="render64 render-ab render128 memory loop-memory encoder-ab strides mobilenet profile seed-groups ensemble-ab state-split resets-pixels loop loop-pixels gt-curves sac vice"
 for stage in "$@"; do  # every name is checked before anything runs
   case " $STAGES " in *" $stage "*) ;; *)
     echo "gpu_suite.sh: stage=$stage; allowed: ${STAGES// /, }" >&2; exit 2 ;; esac
@@ -133,7 +134,8 @@ for stage in "$@"; do
     resets-pixels)
       step 300 rb bench resets --pixels --image-sizes 32 --starts 100 --out "$B" ;;
     loop)
-      step 150 rb bench loop --seeds 8 --envs-per-seed 1 8 --steps 2 --out "$B"
+      step 150 rb bench loop --seeds 8 --envs-per-seed 1 8 --steps 2 --out "$B" ;;
+    loop-pixels)
       step 300 rb bench loop --pixels --image-sizes 32 --seeds 4 --seed-batch 1 \
         --envs-per-seed 1 4 --steps 2 --out "$B" ;;
     gt-curves)
