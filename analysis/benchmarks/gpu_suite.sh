@@ -52,6 +52,10 @@ for stage in "$@"; do  # every name is checked before anything runs
     echo "gpu_suite.sh: stage=$stage; allowed: ${STAGES// /, }" >&2; exit 2 ;; esac
 done
 B=$OUT/bench; mkdir -p "$B" "$OUT/runs"
+# compiled programs persist on the machine between calls while it stays warm: a run resumed
+# in the next call, or a benchmark repeated, compiles nothing again (only `first_seconds`
+# of the timings changes)
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/gpu_suite_jax_cache}
 T0=$(date +%s)
 # `rb` must be a program (timeout runs it), not a shell function
 RBIN=/tmp/gpu_suite_bin; mkdir -p "$RBIN"; export PATH="$RBIN:$PATH"
