@@ -115,3 +115,29 @@ def test_loop_memory_account_from_shapes(tmp_path):
     f = bench_loop.fit(one, three, pool=10 * three["program_bytes"])
     assert f["bytes_per_seed"] == (three["program_bytes"] - one["program_bytes"]) / 2
     assert f["seeds_that_fit"] >= 25
+
+
+def test_pixel_vice_bc_reset_iteration_with_two_envs_traces():
+    """Pixels, VICE rewards and BC pick-up resets with two envs a seed: the resets run per
+    env, the classifier takes a step per episode, the ring has a row per env. Traced only
+    (shapes): compiling this program is minutes on a CPU."""
+    cfg = config.build("smoke", "valve_pose_a", {
+        "run.seeds": 2, "run.envs_per_seed": 2, "reset.oracle": False,
+        "reset.pickup_steps": 3, "reset.roll_steps": 2})
+    p = train.make_programs(cfg, max(cfg.run.prior_capacity, 4), seed_axis=train.SEED_AXIS)
+    policy = jax.eval_shape(lambda k: p.bc.init(k).params, jax.random.PRNGKey(0))
+    resets = {"multi": policy, "single": policy,
+              "weights": jax.ShapeDtypeStruct((3,), jnp.float32)}
+    s = cfg.run.image_size
+    goals = {c: jax.ShapeDtypeStruct((cfg.run.goal_images, s, s, 3), jnp.uint8)
+             for c in ("overhead", "palm")}
+    carry = jax.eval_shape(jax.vmap(p.init), jax.ShapeDtypeStruct((2, 2), jnp.uint32))
+    out, m = jax.eval_shape(
+        jax.vmap(p.iteration, in_axes=(0, None, None, None, None, 0, 0),
+                 axis_name=train.SEED_AXIS),
+        carry, jax.eval_shape(p.prior.init), goals, True, resets, jnp.ones((2,), bool),
+        NEVER)
+    assert jax.tree.map(lambda a: a.shape, out) == jax.tree.map(lambda a: a.shape, carry)
+    assert out.online.valid.shape == (2, 2, cfg.run.online_capacity // 2)
+    assert out.online.data["obs"]["palm"].shape == (2, 2, cfg.run.online_capacity // 2, s, s, 3)
+    assert m["vice_accuracy"].shape == (2,) and m["episode_steps"].shape == (2,)
