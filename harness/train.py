@@ -6,15 +6,16 @@ RUN_DIR layout:
   results.parquet     one row per evaluation per seed (also results.jsonl, same rows)
   ckpt/               orbax checkpoints of the whole carry (see harness/checkpoint.py)
   buffer-seed<k>.npz  each seed's final online buffer with its static rewards (prior data);
-                      with run.envs_per_seed E > 1, one file per env row: buffer-seed<k>-env<e>.npz
+                      with run.envs_per_seed > 1 one file per env row (-env<e> added)
   DONE                written last; a finished run refuses a different config
 
 Schedule: `start_steps / (episode_length * envs_per_seed)` warm-up iterations of random
-actions (rounded up), then iterations. Chunk k ends once every seed has taken (k + 1) * eval_every env steps (capped at
-total_env_steps) with evaluation, results rows and a checkpoint. Episodes cut short by a drop
-take fewer steps, so seeds get there after different numbers of episodes; one that arrives
-first sits the remaining iterations out. A row's `env_step` is the seed's own count: at the
-mark or less than one iteration (E episodes) past it.
+actions (rounded up), then iterations. Chunk k ends once every seed has taken
+(k + 1) * eval_every env steps (capped at total_env_steps) with evaluation, results rows and
+a checkpoint. Episodes cut short by a drop take fewer steps, so seeds get there after
+different numbers of episodes; one that arrives first sits the remaining iterations out. A
+row's `env_step` is the seed's own count: at the mark or less than one iteration (one
+episode per env) past it.
 """
 
 from __future__ import annotations

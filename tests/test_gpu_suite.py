@@ -13,8 +13,9 @@ import subprocess
 from harness import cli, config
 
 SUITE = pathlib.Path(__file__).resolve().parent.parent / "analysis" / "benchmarks" / "gpu_suite.sh"
-STAGES = ("render64 render-ab render128 memory loop-memory encoder-ab strides mobilenet profile seed-groups "
-          "ensemble-ab state-split resets-pixels loop loop-pixels gt-curves sac vice").split()
+STAGES = ("render64 render-ab render128 memory loop-memory encoder-ab strides mobilenet profile "
+          "seed-groups ensemble-ab state-split resets-pixels loop loop-pixels gt-curves sac "
+          "vice").split()
 
 
 def test_every_stage_runs_a_command_the_cli_accepts(tmp_path):
