@@ -58,9 +58,9 @@ class RunConfig:
     eval_every more of them (total_env_steps in all). An episode that ends early (a drop)
     counts only its live steps, so seeds reach a mark after different numbers of episodes;
     in the one compiled program for all seeds, a seed that reaches it first sits out until
-    the others have too. A row's `env_step` is at the mark or less than one episode (one per env) past.
-    Warm-up (start_steps of uniform random actions) is counted in episodes of
-    episode_length and fits before the first evaluation."""
+    the others have too. A row's `env_step` is at the mark or less than one episode (one
+    per env) past. Warm-up (start_steps of uniform random actions) is counted in episodes
+    of episode_length and fits before the first evaluation."""
 
     total_env_steps: int = 120_000
     eval_every: int = 12_000
