@@ -97,24 +97,24 @@ def test_loop_benchmark_times_several_envs_a_seed(cfg, tmp_path):
     assert "2 seeds, 2 envs a seed, UTD 2" in row
 
 
-def test_loop_memory_account_from_shapes(tmp_path):
-    """`reboot bench loop --memory`: the real iteration's account from shapes. One shared
-    prior ring, per-seed online rings; the fit is the per-seed slope. (Smoke-sized buffers
-    through `bench_loop.memory`; the CLI's 200K + 60K ones compile the same way.)"""
+def test_loop_memory_account_from_shapes(cfg):
+    """`reboot bench loop --memory`: the real iteration's account from shapes (this file's
+    config, one compile): per-seed online rings, one shared prior ring, the carry donated;
+    the fit is the per-seed slope between two entries."""
     from harness import bench_loop
 
-    entries = [bench_loop.memory(config.build("smoke", "valve_pose_a", {
-        **SETS, "run.seeds": n, "run.online_capacity": 400, "run.prior_capacity": 64}))
-        for n in (1, 3)]
-    one, three = entries
-    assert three["online_bytes"] == 3 * one["online_bytes"]
-    assert three["prior_bytes"] == one["prior_bytes"] > 0  # one ring for all seeds
-    for e in entries:
-        assert e["program_bytes"] >= e["carry_bytes"] >= e["online_bytes"] > 0
-        assert e["program_alias_bytes"] > 0  # the carry is donated
-    f = bench_loop.fit(one, three, pool=10 * three["program_bytes"])
-    assert f["bytes_per_seed"] == (three["program_bytes"] - one["program_bytes"]) / 2
-    assert f["seeds_that_fit"] >= 25
+    e = bench_loop.memory(cfg)
+    c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
+    nbytes = lambda t: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(t))
+    assert e["online_bytes"] == 2 * nbytes(jax.eval_shape(c.programs.online.init))
+    assert e["prior_bytes"] == nbytes(jax.eval_shape(c.programs.prior.init)) > 0
+    assert e["program_bytes"] >= e["carry_bytes"] >= e["online_bytes"] > 0
+    assert e["program_alias_bytes"] > 0  # the carry is donated
+    a = {"seeds": 1, "program_bytes": 10 * 2**30}
+    b = {"seeds": 8, "program_bytes": 45 * 2**30}
+    f = bench_loop.fit(a, b, pool=60 * 2**30)
+    assert f["bytes_per_seed"] == 5 * 2**30 and f["fixed_bytes"] == 5 * 2**30
+    assert f["seeds_that_fit"] == 11
 
 
 def test_pixel_vice_bc_reset_iteration_with_two_envs_traces():
