@@ -92,14 +92,9 @@ def memory(cfg: config_lib.TrainConfig) -> dict:
     r = cfg.run
     n = r.seeds + r.scratch_seeds
     c = train.compiled(cfg, max(r.prior_capacity, 4))
-    carry = jax.eval_shape(c.init, jax.vmap(jax.random.PRNGKey)(np.arange(n)))
-    prior = jax.eval_shape(c.programs.prior.init)
-    s = r.image_size
-    goals = ({cam: jax.ShapeDtypeStruct((r.goal_images, s, s, 3), jnp.uint8)
-              for cam in c.programs.obs_spec if cam != "state"} if r.reward == "vice" else {})
-    spec = jax.ShapeDtypeStruct
-    ma = c.iteration.lower(carry, prior, goals, spec((), bool), {}, spec((n,), bool),
-                           spec((n,), jnp.int32)).compile().memory_analysis()
+    args = train.iteration_inputs(c.programs, cfg)
+    carry, prior = args[:2]
+    ma = c.iteration.lower(*args).compile().memory_analysis()
     nbytes = lambda tree: int(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree)))
     e = {"kind": "memory", "seeds": n, "seed_batch": r.seed_batch or n,
          "envs_per_seed": r.envs_per_seed, "pixels": r.pixels,

@@ -114,12 +114,29 @@ class Compiled(NamedTuple):
     vice_reward: Callable | None
 
 
+# the iteration's vmap over seeds: carry, use_prior and until per seed, the rest shared
+ITERATION_AXES = (0, None, None, None, None, 0, 0)
+
+
+def iteration_inputs(programs, cfg: TrainConfig, resets=None) -> tuple:
+    """Shapes of the seed-vmapped iteration's arguments (carry, prior, goals, learn, resets,
+    use_prior, until), for tracing or compiling it without allocating anything."""
+    r, S = cfg.run, jax.ShapeDtypeStruct
+    n = r.seeds + r.scratch_seeds
+    carry = jax.eval_shape(jax.vmap(programs.init), S((n, 2), jnp.uint32))
+    s = r.image_size
+    goals = ({cam: S((r.goal_images, s, s, 3), jnp.uint8)
+              for cam in programs.obs_spec if cam != "state"} if r.reward == "vice" else {})
+    return (carry, jax.eval_shape(programs.prior.init), goals, S((), bool),
+            {} if resets is None else resets, S((n,), bool), S((n,), jnp.int32))
+
+
 @functools.lru_cache(maxsize=8)
 def compiled(cfg: TrainConfig, prior_capacity: int) -> Compiled:
     """The run's jitted programs, cached per (config, prior capacity), so a resumed or
     repeated run in the same process compiles nothing again."""
     programs = make_programs(cfg, prior_capacity, seed_axis=SEED_AXIS)
-    iteration = jax.jit(jax.vmap(programs.iteration, in_axes=(0, None, None, None, None, 0, 0),
+    iteration = jax.jit(jax.vmap(programs.iteration, in_axes=ITERATION_AXES,
                                  axis_name=SEED_AXIS), donate_argnums=0)
     return Compiled(programs, jax.jit(jax.vmap(programs.init)), iteration,
                     jax.jit(jax.vmap(programs.evaluate, in_axes=(0, 0, None),

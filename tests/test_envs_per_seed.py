@@ -128,15 +128,10 @@ def test_pixel_vice_bc_reset_iteration_with_two_envs_traces():
     policy = jax.eval_shape(lambda k: p.bc.init(k).params, jax.random.PRNGKey(0))
     resets = {"multi": policy, "single": policy,
               "weights": jax.ShapeDtypeStruct((3,), jnp.float32)}
-    s = cfg.run.image_size
-    goals = {c: jax.ShapeDtypeStruct((cfg.run.goal_images, s, s, 3), jnp.uint8)
-             for c in ("overhead", "palm")}
-    carry = jax.eval_shape(jax.vmap(p.init), jax.ShapeDtypeStruct((2, 2), jnp.uint32))
-    out, m = jax.eval_shape(
-        jax.vmap(p.iteration, in_axes=(0, None, None, None, None, 0, 0),
-                 axis_name=train.SEED_AXIS),
-        carry, jax.eval_shape(p.prior.init), goals, True, resets, jnp.ones((2,), bool),
-        NEVER)
+    args = train.iteration_inputs(p, cfg, resets)
+    carry, s = args[0], cfg.run.image_size
+    out, m = jax.eval_shape(jax.vmap(p.iteration, in_axes=train.ITERATION_AXES,
+                                     axis_name=train.SEED_AXIS), *args)
     assert jax.tree.map(lambda a: a.shape, out) == jax.tree.map(lambda a: a.shape, carry)
     assert out.online.valid.shape == (2, 2, cfg.run.online_capacity // 2)
     assert out.online.data["obs"]["palm"].shape == (2, 2, cfg.run.online_capacity // 2, s, s, 3)

@@ -99,15 +99,10 @@ def test_pixel_vice_iteration_groups_both_learners(monkeypatch):
 
     monkeypatch.setattr(jax.lax, "map", spy)
     p = train.make_programs(cfg, max(cfg.run.prior_capacity, 4), seed_axis=train.SEED_AXIS)
-    s = cfg.run.image_size
-    goals = {c: jax.ShapeDtypeStruct((cfg.run.goal_images, s, s, 3), jnp.uint8)
-             for c in ("overhead", "palm")}
-    carry = jax.eval_shape(jax.vmap(p.init), jax.ShapeDtypeStruct((2, 2), jnp.uint32))
-    out, m = jax.eval_shape(
-        jax.vmap(p.iteration, in_axes=(0, None, None, None, None, 0, 0),
-                 axis_name=train.SEED_AXIS),
-        carry, jax.eval_shape(p.prior.init), goals, True, {}, jnp.ones((2,), bool),
-        jnp.full((2,), 2**30, jnp.int32))
+    args = train.iteration_inputs(p, cfg)
+    carry = args[0]
+    out, m = jax.eval_shape(jax.vmap(p.iteration, in_axes=train.ITERATION_AXES,
+                                     axis_name=train.SEED_AXIS), *args)
     assert jax.tree.map(lambda a: a.shape, out) == jax.tree.map(lambda a: a.shape, carry)
     assert m["vice_accuracy"].shape == (2,)
     assert set(groups) == {("learn_from_in_groups", 1), ("update_in_groups", 1)}, groups
