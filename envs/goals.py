@@ -45,16 +45,20 @@ def _rollout(task: str, image_size: int, render_method: str):
         state = state.replace(pipeline_state=d.replace(
             qpos=d.qpos.at[obj_q + 3:obj_q + 7].set(goal_quat)))
 
-        def close(s, _):
-            return env.step(s, closed), None
+        # one scan for both phases (noise off while closing), so the env step is compiled
+        # once: two scans inlined it twice, doubling this program's compile time on a CPU
+        steps = CLOSE_STEPS + RANDOM_STEPS
+        keys = jnp.concatenate([jnp.broadcast_to(k1, (CLOSE_STEPS,) + k1.shape),
+                                jax.random.split(k1, RANDOM_STEPS)])
 
-        def jiggle(s, k):
+        def body(s, tk):
+            t, k = tk
             noise = jax.random.uniform(k, closed.shape, minval=-RANDOM_SCALE,
                                        maxval=RANDOM_SCALE)
-            return env.step(s, jnp.clip(closed + noise, -1, 1)), None
+            action = jnp.where(t < CLOSE_STEPS, closed, jnp.clip(closed + noise, -1, 1))
+            return env.step(s, action), None
 
-        state, _ = jax.lax.scan(close, state, None, length=CLOSE_STEPS)
-        state, _ = jax.lax.scan(jiggle, state, jax.random.split(k1, RANDOM_STEPS))
+        state, _ = jax.lax.scan(body, state, (jnp.arange(steps), keys))
         images = {cam: render.render_camera(env.mjx_model, state.pipeline_state, cam,
                                             image_size, image_size,
                                             method=env.config.render_method)[0]
