@@ -247,7 +247,8 @@ class _Progress:
         eta = max(self.total - done, 0) / rate if rate > 0 else float("inf")
         bar = "#" * int(30 * min(done, self.total) / self.total)
         shown = "-" if np.isnan(self.success) else f"{self.success:.2f}"
-        print(f"\r[{bar:<30}] {done:,}/{self.total:,} env steps  {rate:,.0f} steps/s  "
+        speed = f"{rate:,.0f}" if rate >= 10 else f"{rate:.2g}"  # a CPU smoke run: 0.3, not 0
+        print(f"\r[{bar:<30}] {done:,}/{self.total:,} env steps  {speed} steps/s  "
               f"success {shown}  ETA {eta:,.0f} s {extra}", end="", file=self.stream,
               flush=True)
 

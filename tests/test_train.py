@@ -173,7 +173,7 @@ def test_vice_check_scores_each_seed_from_the_checkpoint(first_run):
 
 
 def test_progress_line_counts_a_resumed_runs_rate_anew(monkeypatch):
-    clock = iter([100.0, 110.0, 120.0, 130.0, 140.0])
+    clock = iter([100.0, 110.0, 120.0, 130.0, 140.0, 4140.0])
     monkeypatch.setattr(train.time, "perf_counter", lambda: next(clock))
     stream = io.StringIO()
     bar = train._Progress(10_000, stream=stream, done=4_000)  # resumed at 4,000 steps
@@ -186,3 +186,5 @@ def test_progress_line_counts_a_resumed_runs_rate_anew(monkeypatch):
     bar.update(10_040)  # the last episode ran past the total: full bar, nothing left
     assert stream.getvalue().endswith("[" + "#" * 30 + "] 10,040/10,000 env steps  151 "
                                       "steps/s  success 0.25  ETA 0 s ")
+    bar.update(5_000)  # slow: under 10 steps/s the rate keeps two digits, not "0"
+    assert "5,000/10,000 env steps  0.25 steps/s" in stream.getvalue()
