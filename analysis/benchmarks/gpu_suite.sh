@@ -38,7 +38,7 @@
 #   gt-curves    ground-truth state RLPD (UTD 4, 8 seeds, 8 envs a seed: the same updates per
 #                transition) on valve_pose_a and reposition_valve, cut off by the cap; one
 #                env a seed ran ~78 env steps/s a seed on an H100 (2026-12-15), mostly the
-#                env step's launch latency at a few envs
+#                env step's launch latency at a few envs; GT_TASKS=valve_pose_a runs one
 #   sac          Brax SAC vs our RLPD at UTD 1 and 4, same env and budget
 #   vice         pixel VICE at 32x32: valve_pose_a from scratch, then valve_pose_b with its
 #                buffers as prior data plus from-scratch lanes in the same program; agent
@@ -143,7 +143,7 @@ for stage in "$@"; do
       step 300 rb bench loop --pixels --image-sizes 32 --seeds 4 --seed-batch 1 \
         --envs-per-seed 1 4 --steps 2 --out "$B" ;;
     gt-curves)
-      for t in valve_pose_a reposition_valve; do
+      for t in ${GT_TASKS:-valve_pose_a reposition_valve}; do
         train_run "gt_$t" 280 --task "$t" --preset small --seeds 8 \
           --set $GT run.envs_per_seed=8 run.total_env_steps=96000 run.eval_every=8000
       done ;;
