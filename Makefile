@@ -18,7 +18,7 @@ quickstart: $(STAMP)
 	$(VENV)/bin/reboot quickstart
 
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadgroup tests
+	$(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder tests
 
 bench-table: $(STAMP)
 	$(VENV)/bin/reboot perf-table --write README.md

@@ -62,13 +62,29 @@ def get_compiled():
 _SHARES_COMPILED = {"test_env_smoke", "test_physics", "test_render"}
 
 
+# The longest groups, longest first (seconds of one worker, `make test`, 2026-12-17: 189,
+# 186, 135, 71, 67, 67, 62; everything else is under 40). xdist hands groups out in item
+# order (`make test` passes --no-loadscope-reorder; its default orders them by test count),
+# so these start first and the short ones fill in behind: in collection order the two
+# workers ended 94 s apart (544 vs 450 s of tests).
+_LONGEST_FIRST = ("test_train", "envs", "test_bc_reset_loop", "test_envs_per_seed",
+                  "test_expert", "test_seed_groups", "test_bc")
+
+
+def _group(item) -> str:
+    name = item.module.__name__.rsplit(".", 1)[-1]
+    return "envs" if name in _SHARES_COMPILED else name
+
+
 def pytest_collection_modifyitems(config, items):
     """Skip `slow` tests unless REBOOT_SLOW=1; one xdist group per test file (module-scoped
-    fixtures stay on one worker), except the files above, which form one group."""
+    fixtures stay on one worker), except the files above, which form one group; the longest
+    groups first (a stable sort: each file's tests stay together and in order)."""
     run_slow = os.environ.get("REBOOT_SLOW") == "1"
     skip = pytest.mark.skip(reason="slow; set REBOOT_SLOW=1 to run")
     for item in items:
         if "slow" in item.keywords and not run_slow:
             item.add_marker(skip)
-        name = item.module.__name__.rsplit(".", 1)[-1]
-        item.add_marker(pytest.mark.xdist_group("envs" if name in _SHARES_COMPILED else name))
+        item.add_marker(pytest.mark.xdist_group(_group(item)))
+    rank = {g: i for i, g in enumerate(_LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(_group(item), len(rank)))
