@@ -36,9 +36,10 @@
 #   loop-pixels  the same for pixels 32x32 + VICE at 4 seeds, updates one seed at a time,
 #                1 | 4 envs a seed
 #   gt-curves    ground-truth state RLPD (UTD 4, 8 seeds, 8 envs a seed: the same updates per
-#                transition) on valve_pose_a and reposition_valve, cut off by the cap; one
-#                env a seed ran ~78 env steps/s a seed on an H100 (2026-12-15), mostly the
-#                env step's launch latency at a few envs; GT_TASKS=valve_pose_a runs one
+#                transition) on valve_pose_a and reposition_valve, cut off by the cap (at
+#                99.7 env steps/s a seed, bench loop on an H100 2026-12-17, ~20K of the 96K
+#                steps a call; run the stage again on the warm machine to resume);
+#                GT_TASKS=valve_pose_a runs one
 #   sac          Brax SAC vs our RLPD at UTD 1 and 4, same env and budget
 #   vice         pixel VICE at 32x32: valve_pose_a from scratch, then valve_pose_b with its
 #                buffers as prior data plus from-scratch lanes in the same program; agent
