@@ -295,7 +295,7 @@ def sac(task: str = "valve_pose_a", total: int = 30_000, eval_every: int = 3_000
 def loop(task: str = "valve_pose_a", seeds=(4,), seed_batches=(0,), pixels: bool = True,
          image_size: int = 64, iterations: int = 3, preset: str = "small",
          out_dir=DEFAULT_OUT, log=print, envs_per_seed=(1,),
-         memory: bool = False) -> pathlib.Path:
+         memory: bool = False, auto_resets=(False,)) -> pathlib.Path:
     """`memory`: instead of timing, XLA's account of the iteration with 200K + 60K buffer
     slots at each seed count, from shapes (`bench_loop.run_memory`; the last seed group
     size and the first envs-per-seed value)."""
@@ -308,5 +308,6 @@ def loop(task: str = "valve_pose_a", seeds=(4,), seed_batches=(0,), pixels: bool
                               log=log, on_entry=rec.add)
         return rec.save(complete=True)
     bench_loop.run(task, tuple(seeds), tuple(seed_batches), pixels, image_size, iterations,
-                   preset, log=log, on_entry=rec.add, envs_per_seed=tuple(envs_per_seed))
+                   preset, log=log, on_entry=rec.add, envs_per_seed=tuple(envs_per_seed),
+                   auto_resets=tuple(auto_resets))
     return rec.save(complete=True)

@@ -10,7 +10,8 @@ warm-up episode per seed so the learning steps sample a filled buffer.
 
 Env steps are the in-hand steps the seeds actually took (episodes that end early in a
 drop count their live steps only); `loop_steps` are the episode loop's trips (the longest
-episode of each iteration: every seed waits for it).
+episode of each iteration: every seed waits for it). With `run.auto_reset` every env steps
+every trip (an ended episode is reset at once), so env steps = trips x envs.
 """
 
 from __future__ import annotations
@@ -25,9 +26,10 @@ from harness import config as config_lib
 
 
 def _config(preset: str, task: str, seeds: int, seed_batch: int, pixels: bool,
-            image_size: int, envs_per_seed: int = 1) -> config_lib.TrainConfig:
+            image_size: int, envs_per_seed: int = 1,
+            auto_reset: bool = False) -> config_lib.TrainConfig:
     sets = {"run.seeds": seeds, "run.seed_batch": seed_batch, "run.pixels": pixels,
-            "run.envs_per_seed": envs_per_seed}
+            "run.envs_per_seed": envs_per_seed, "run.auto_reset": auto_reset}
     if pixels:
         sets["run.image_size"] = image_size
     else:
@@ -65,7 +67,7 @@ def measure(cfg: config_lib.TrainConfig, iterations: int) -> dict:
         steps, trips = steps + int(taken.sum()), trips + int(np.max(m["loop_steps"]))
     secs = time.perf_counter() - t0
     return {"seeds": n, "seed_batch": r.seed_batch or n, "envs_per_seed": r.envs_per_seed,
-            "pixels": r.pixels,
+            "auto_reset": r.auto_reset, "pixels": r.pixels,
             "image_size": r.image_size if r.pixels else None, "reward": r.reward,
             "utd": cfg.agent.utd, "batch_size": cfg.agent.batch_size,
             "iterations": iterations, "env_steps": steps, "loop_steps": trips,
@@ -144,21 +146,21 @@ def run_memory(task: str = "valve_pose_a", seeds=(1, 8), pixels: bool = True,
 
 def run(task: str = "valve_pose_a", seeds=(4,), seed_batches=(0,), pixels: bool = True,
         image_size: int = 64, iterations: int = 3, preset: str = "small", log=print,
-        on_entry=lambda e: None, envs_per_seed=(1,)) -> list[dict]:
-    """One entry per (seed count, group size, envs a seed); every config is built
-    (validated) before anything is compiled."""
+        on_entry=lambda e: None, envs_per_seed=(1,), auto_resets=(False,)) -> list[dict]:
+    """One entry per (seed count, group size, envs a seed, auto-reset); every config is
+    built (validated) before anything is compiled."""
     if not (isinstance(iterations, int) and iterations >= 1):
         raise ValueError(f"iterations={iterations!r}: allowed an int >= 1")
-    cfgs = [_config(preset, task, n, g, pixels, image_size, k)
+    cfgs = [_config(preset, task, n, g, pixels, image_size, k, a)
             for n in seeds for g in dict.fromkeys(0 if g >= n else g for g in seed_batches)
-            for k in dict.fromkeys(envs_per_seed)]
+            for k in dict.fromkeys(envs_per_seed) for a in dict.fromkeys(auto_resets)]
     entries = []
     for cfg in cfgs:
         e = {"task": task, "preset": preset, **measure(cfg, iterations)}
         what = (f"pixels {e['image_size']}x{e['image_size']}, {e['reward']}" if e["pixels"]
                 else "state, ground truth")
         log(f"loop {task} ({what}) seeds={e['seeds']} seed_batch={e['seed_batch']} "
-            f"envs_per_seed={e['envs_per_seed']}: "
+            f"envs_per_seed={e['envs_per_seed']} auto_reset={e['auto_reset']}: "
             f"{e['env_steps_per_s']:,.0f} env steps/s ({e['env_steps_per_s_per_seed']:,.1f} a "
             f"seed, {e['loop_steps_per_s']:,.1f} loop steps/s; first two iterations "
             f"{e['first_seconds']:.0f} s)")

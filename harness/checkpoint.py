@@ -10,6 +10,7 @@ beyond `keep` are deleted after the pointer moves.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 import shutil
@@ -19,6 +20,13 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from harness import atomic
+
+
+def _storable(x) -> np.ndarray:
+    """Orbax refuses zero-size arrays (an MJX `Data` has them, e.g. `act` of a model
+    without actuator state): those are stored as a scalar and rebuilt from `like`."""
+    x = np.asarray(x)
+    return np.zeros((), x.dtype) if x.size == 0 else x
 
 
 def _dir(run_dir) -> pathlib.Path:
@@ -39,7 +47,7 @@ def save(run_dir, chunk: int, carry, rows: list[dict], keep: int = 2) -> pathlib
     if path.exists():  # a half-written one from a killed run
         shutil.rmtree(path)
     ckptr = ocp.StandardCheckpointer()
-    ckptr.save(path, jax.tree.map(np.asarray, carry))
+    ckptr.save(path, jax.tree.map(_storable, carry))
     ckptr.wait_until_finished()
     (path / "rows.json").write_text(json.dumps(rows))
     atomic.write_text(root / "LATEST", str(chunk))
@@ -50,14 +58,40 @@ def save(run_dir, chunk: int, carry, rows: list[dict], keep: int = 2) -> pathlib
     return path
 
 
+# carry fields added after checkpoints were already on disk, and the placeholder value an
+# older run holds in them (a run that uses the field for more was written after it existed)
+ADDED_FIELDS = {"envs": ()}
+
+
+def _restore_older(path, target, like):
+    """A checkpoint without the added fields, restored into `like` with their placeholders;
+    anything else that does not match raises orbax's own error."""
+    if not dataclasses.is_dataclass(like):
+        raise
+    fields = {f.name: getattr(target, f.name) for f in dataclasses.fields(target)}
+    added = [k for k, shape in ADDED_FIELDS.items()
+             if k in fields and np.shape(getattr(like, k)) == (len(like.key),) + shape]
+    if not added:
+        raise
+    for k in added:
+        del fields[k]
+    return target.replace(**ocp.StandardCheckpointer().restore(path, fields),
+                          **{k: getattr(like, k) for k in added})
+
+
 def restore(run_dir, like):
     """-> (chunk, carry shaped like `like`, rows) from the newest complete checkpoint."""
     chunk = latest(run_dir)
     if chunk is None:
         raise FileNotFoundError(f"{run_dir}: no checkpoint")
     path = (_dir(run_dir) / f"{chunk:06d}").resolve()
-    target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype)
+    target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(_storable(x)), x.dtype)
                           if hasattr(x, "shape") else x, like)
-    carry = ocp.StandardCheckpointer().restore(path, target)
+    try:
+        carry = ocp.StandardCheckpointer().restore(path, target)
+    except ValueError:  # written before a field of `ADDED_FIELDS` existed?
+        carry = _restore_older(path, target, like)
     rows = json.loads((path / "rows.json").read_text())
+    carry = jax.tree.map(lambda x, ref: np.zeros(ref.shape, ref.dtype) if np.size(ref) == 0
+                         else x, carry, like)
     return chunk, carry, rows

@@ -131,6 +131,9 @@ def _parser() -> argparse.ArgumentParser:
                         "run one after another (lax.map); default: all seeds vmapped")
     b.add_argument("--envs-per-seed", type=int, nargs="+", default=[1], metavar="E",
                    help="loop: envs each seed's agent acts in (run.envs_per_seed) to time")
+    b.add_argument("--auto-reset", nargs="+", default=["off"], choices=["off", "on"],
+                   help="loop: run.auto_reset values to time (on: an ended episode is reset "
+                        "inside the iteration; oracle resets)")
     b.add_argument("--memory", action="store_true",
                    help="loop: XLA's account of the iteration with 200K + 60K buffers at each "
                         "--seeds count, from shapes (any machine), instead of timing it")
@@ -317,7 +320,8 @@ def main(argv: list[str] | None = None) -> int:
                                   args.pixels, args.image_sizes[0], args.steps or 3,
                                   args.preset, out_dir=kw["out_dir"],
                                   envs_per_seed=tuple(args.envs_per_seed),
-                                  memory=args.memory)
+                                  memory=args.memory,
+                                  auto_resets=tuple(a == "on" for a in args.auto_reset))
             elif args.what == "resets":
                 path = bench.resets(starts=args.starts, pixels=args.pixels,
                                     image_size=args.image_sizes[0], bc_steps=args.bc_steps, **kw)

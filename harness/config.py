@@ -93,6 +93,13 @@ class RunConfig:
     # online_capacity / E slots. Env steps and robot hours count all E envs' steps (E
     # robots' time, summed).
     envs_per_seed: int = 1
+    # beyond the paper, oracle resets only: every env steps all episode_length steps of an
+    # iteration, an ended episode reset at once and an unfinished one carried into the next
+    # iteration (Brax-style auto-reset), where the default loop idles an ended env until
+    # the iteration's longest episode ends (early in training most lane-steps idle). An
+    # iteration is then exactly episode_length * envs_per_seed env steps, and takes
+    # envs_per_seed classifier steps whatever number of episodes ended in it.
+    auto_reset: bool = False
 
     def __post_init__(self):
         w = "run"
@@ -123,6 +130,8 @@ class RunConfig:
               "scratch_seeds", self.scratch_seeds, "an int >= 0")
         _need(isinstance(self.seed_batch, int) and self.seed_batch >= 0, w, "seed_batch",
               self.seed_batch, "an int >= 0 (0: all seeds at once)")
+        _need(isinstance(self.auto_reset, bool), w, "auto_reset", self.auto_reset,
+              "True/False")
         E = self.envs_per_seed
         _need(isinstance(E, int) and E >= 1 and self.online_capacity % E == 0 and
               self.online_capacity // E >= 4 * self.episode_length, w, "envs_per_seed", E,
@@ -147,6 +156,9 @@ class TrainConfig:
             _need(self.run.reward == "ground_truth" and self.reset.oracle, "train", "task",
                   self.task, "an in-hand task unless run.reward='ground_truth' with the "
                   "env's own reset (reset.oracle=True)")
+        _need(self.reset.oracle or not self.run.auto_reset, "run", "auto_reset",
+              self.run.auto_reset, "False with BC pick-up resets (reset.oracle=False): an "
+              "env is reset inside the step loop only by the oracle")
         env = self.env_config  # unknown keys / bad values raise here
         # the loop vmaps seeds, evaluation episodes and reset programs at different sizes;
         # a Warp render context holds one fixed batch
@@ -175,6 +187,7 @@ class TrainConfig:
 # fields added after runs were already on disk: left out of the run id at their default, so
 # those runs keep their ids and resume (any other value is another program: another id)
 _ID_DEFAULTS = {("run", "seed_batch"): 0, ("run", "envs_per_seed"): 1,
+                ("run", "auto_reset"): False,
                 ("agent", "ensemble_input"): "shared"}
 
 

@@ -63,7 +63,10 @@ class Carry:
     key: jax.Array
     env_steps: jax.Array  # in-hand control steps taken (int32)
     robot_steps: jax.Array  # every control step the robot would spend, resets included
-    episodes: jax.Array
+    episodes: jax.Array  # episodes ended
+    # run.auto_reset: the E envs' unfinished episodes (env state, return so far), carried
+    # from one iteration to the next; a placeholder scalar otherwise
+    envs: Any
 
 
 class Programs(NamedTuple):
@@ -134,10 +137,14 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
 
     def init(key) -> Carry:
         k_agent, k_vice, k_run = jax.random.split(key, 3)
+        lanes = (jnp.zeros(()) if not r.auto_reset else
+                 {"state": reset_envs(env_keys(jax.random.fold_in(k_run, 1), E), {}),
+                  "return": jnp.zeros((E,), jnp.float32)})
         return Carry(agent=agent.init(k_agent),
                      vice=vice.init(k_vice) if use_vice else jnp.zeros(()),
                      online=online.init(), key=k_run, env_steps=jnp.zeros((), jnp.int32),
-                     robot_steps=jnp.zeros((), jnp.int32), episodes=jnp.zeros((), jnp.int32))
+                     robot_steps=jnp.zeros((), jnp.int32), episodes=jnp.zeros((), jnp.int32),
+                     envs=lanes)
 
     def relabel(vice_state, batch):
         """Live classifier rewards for online and same-object prior rows; static otherwise."""
@@ -157,13 +164,94 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
     # the classifier's conv gradients (and its gradient penalty's) likewise
     vice_update = in_groups(vice.update, r.seed_batch) if use_vice else None
 
+    def no_step(agent_state, buf, k_samp, k_upd, alive):
+        return agent_state, (jnp.zeros(()), jnp.zeros(()), jnp.zeros(()))
+
+    def advance(agent_state, buf, state, alive, key, learn, learn_steps):
+        """One control step of the seed's E envs: act (policy, or uniform when warming
+        up), step, store the live envs' transitions, one agent update per live env.
+        -> (agent, ring, next env states, `last` per env, update metrics, any env alive)"""
+        k_act, k_rand, k_samp, k_upd = jax.random.split(key, 4)
+        obs = state.obs
+        policy_a = agent.act(agent_state, obs, k_act)
+        random_a = jax.random.uniform(k_rand, (E, A), minval=-1.0, maxval=1.0)
+        action = jnp.where(learn, policy_a, random_a)
+        nxt = step_envs(state, action)
+        terminal = nxt.done > 0
+        last = terminal | (nxt.info["t"] >= L)
+        tr = {"obs": obs, "next_obs": nxt.obs, "action": action,
+              "reward": nxt.reward, "terminal": terminal, "last": last}
+        # an env that is not alive (its episode has ended, or its seed sits out) idles: its
+        # ring row is not written
+        buf = online.add(buf, tr, mask=alive)
+        any_alive = jnp.any(alive)
+        new_agent, m = jax.lax.cond(learn, learn_steps, no_step, agent_state, buf, k_samp,
+                                    k_upd, alive)
+        agent_state = jax.tree.map(lambda a, b: jnp.where(any_alive, a, b), new_agent,
+                                   agent_state)
+        return agent_state, buf, nxt, last, m, any_alive
+
+    def continuing(carry: Carry, key, keys, learn, learn_steps, active):
+        """run.auto_reset: exactly L control steps of every env. An env whose episode ends
+        is reset (oracle) for the next step; one still running carries over into the next
+        iteration (`carry.envs`). Every lane-step is a live one, where the episode loop
+        above waits, at each step, on the longest of the iteration's episodes."""
+        alive = jnp.full((E,), active)
+        f32 = jnp.float32
+
+        def step(c, k):
+            agent_state, buf, state, ret, sums = c
+            agent_state, buf, nxt, last, (closs, q, brew), _ = advance(
+                agent_state, buf, state, alive, k, learn, learn_steps)
+            ret = ret + nxt.reward
+            ended = last & alive
+            on = ended.astype(f32)
+            sums = {"critic_loss": sums["critic_loss"] + closs, "q": sums["q"] + q,
+                    "batch_reward": sums["batch_reward"] + brew,
+                    "return_gt": sums["return_gt"] + ret * on,
+                    "success_end": sums["success_end"] + nxt.metrics["success"] * on,
+                    "ended": sums["ended"] + ended.astype(jnp.int32)}
+            # reset only on a step where some env (of any seed) has ended: unbatched, so
+            # under the seed vmap `cond` runs one branch (late in training, most steps none)
+            reset_now = jnp.any(ended)
+            if seed_axis is not None:
+                reset_now = jax.lax.pmax(reset_now.astype(jnp.int32), seed_axis) > 0
+            fresh = jax.lax.cond(reset_now,
+                                 lambda: reset_envs(env_keys(jax.random.fold_in(k, 1), E), {}),
+                                 lambda: nxt)
+            nxt = jax.tree.map(lambda a, b: jnp.where(rows_of(last, a), a, b), fresh, nxt)
+            state = jax.tree.map(lambda a, b: jnp.where(rows_of(alive, a), a, b), nxt, state)
+            ret = jnp.where(alive, jnp.where(last, 0.0, ret), c[3])
+            return (agent_state, buf, state, ret, sums), None
+
+        zeros = jnp.zeros((E,), f32)
+        sums0 = {"critic_loss": jnp.zeros((), f32), "q": jnp.zeros((), f32),
+                 "batch_reward": jnp.zeros((), f32), "return_gt": zeros,
+                 "success_end": zeros, "ended": jnp.zeros((E,), jnp.int32)}
+        c0 = (carry.agent, carry.online, carry.envs["state"], carry.envs["return"], sums0)
+        (agent_state, buf, state, ret, sums), _ = jax.lax.scan(step, c0, keys)
+        taken = (L * E) * active.astype(jnp.int32)
+        ended = jnp.sum(sums["ended"])
+        carry = carry.replace(agent=agent_state, online=buf,
+                              envs={"state": state, "return": ret},
+                              key=jnp.where(active, key, carry.key),
+                              env_steps=carry.env_steps + taken,
+                              robot_steps=carry.robot_steps + taken,  # oracle: resets free
+                              episodes=carry.episodes + ended)
+        n = jnp.maximum(ended, 1).astype(f32)
+        summary = {"episode_steps": taken, "loop_steps": L * active.astype(jnp.int32),
+                   "episodes_ended": ended,
+                   "episode_success_end": jnp.sum(sums["success_end"]) / n,
+                   "episode_return_gt": jnp.sum(sums["return_gt"]) / n,
+                   **{k: sums[k] / L for k in ("critic_loss", "q", "batch_reward")}}
+        return carry, summary
+
     def episode(carry: Carry, prior_state, learn, resets, use_prior, active):
         """One episode; `learn` (an unbatched traced bool) picks policy actions + updates
         over uniform random actions without updates (warm-up). Unbatched, so under the seed
         vmap `lax.cond` still runs one branch only, and both phases share one program.
         `active=False`: the seed takes no step and its carry comes back unchanged."""
         key, k_reset, k_ep = jax.random.split(carry.key, 3)
-        state = reset_envs(env_keys(k_reset, E), resets)
         # an arm without prior data sees an empty prior ring, so the sampler falls back to
         # online rows exactly as in a run without --prior
         prior_state = prior_state.replace(valid=prior_state.valid & use_prior)
@@ -191,32 +279,16 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
             w = alive.astype(jnp.float32) / jnp.maximum(jnp.sum(alive), 1)
             return agent_state, jax.tree.map(lambda m: jnp.sum(m * w), ms)
 
-        def no_step(agent_state, buf, k_samp, k_upd, alive):
-            return agent_state, (jnp.zeros(()), jnp.zeros(()), jnp.zeros(()))
-
         keys = jax.random.split(k_ep, L)
+        if r.auto_reset:
+            return continuing(carry, key, keys, learn, learn_steps, active)
+        state = reset_envs(env_keys(k_reset, E), resets)
 
         def step(c):
             # leaves of `state`, `alive` and the per-env sums lead with the seed's E envs
             t, agent_state, buf, state, alive, taken, ticks, sums = c
-            k_act, k_rand, k_samp, k_upd = jax.random.split(keys[t], 4)
-            obs = state.obs
-            policy_a = agent.act(agent_state, obs, k_act)
-            random_a = jax.random.uniform(k_rand, (E, A), minval=-1.0, maxval=1.0)
-            action = jnp.where(learn, policy_a, random_a)
-            nxt = step_envs(state, action)
-            terminal = nxt.done > 0
-            last = terminal | (nxt.info["t"] >= L)
-            tr = {"obs": obs, "next_obs": nxt.obs, "action": action,
-                  "reward": nxt.reward, "terminal": terminal, "last": last}
-            # an env whose episode has ended idles until every env's (of every seed) has:
-            # its ring row is not written, its state kept
-            buf = online.add(buf, tr, mask=alive)
-            any_alive = jnp.any(alive)
-            new_agent, (closs, q, brew) = jax.lax.cond(learn, learn_steps, no_step,
-                                                       agent_state, buf, k_samp, k_upd, alive)
-            agent_state = jax.tree.map(lambda a, b: jnp.where(any_alive, a, b), new_agent,
-                                       agent_state)
+            agent_state, buf, nxt, last, (closs, q, brew), any_alive = advance(
+                agent_state, buf, state, alive, keys[t], learn, learn_steps)
             on, tick = alive.astype(jnp.float32), any_alive.astype(jnp.float32)
             sums = {"critic_loss": sums["critic_loss"] + closs * tick,
                     "q": sums["q"] + q * tick, "batch_reward": sums["batch_reward"] + brew * tick,
@@ -253,7 +325,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
                               episodes=carry.episodes + E * active)
         n = jnp.maximum(ticks, 1).astype(jnp.float32)
         # env steps over the seed's envs, and the loop trips it was alive for
-        summary = {"episode_steps": taken, "loop_steps": ticks,
+        summary = {"episode_steps": taken, "loop_steps": ticks, "episodes_ended": E * active,
                    "episode_success_end": jnp.mean(sums["success_end"]),
                    "episode_return_gt": jnp.mean(sums["return_gt"]),
                    **{k: sums[k] / n for k in ("critic_loss", "q", "batch_reward")}}

@@ -31,14 +31,16 @@
 #   state-split  state update at 32 seeds with the time split
 #   resets-pixels BC pick-up resets from both cameras at 32x32 (demos, both policies,
 #                100 starts an object); 4 x 10K BC steps of 12.5 GFLOP: hours on a 2-core CPU
-#   loop         the training iteration's env steps/s: state + ground truth at 8 seeds with
-#                1 | 8 envs a seed (run.envs_per_seed)
+#   loop         the training iteration's env steps/s: state + ground truth at 8 seeds, 8
+#                envs a seed, ended envs idle | reset at once (run.auto_reset); 1 | 8 envs:
+#                2026-12-17 (30.4 | 99.7 env steps/s a seed, H100)
 #   loop-pixels  the same for pixels 32x32 + VICE at 4 seeds, updates one seed at a time,
 #                1 | 4 envs a seed
 #   gt-curves    ground-truth state RLPD (UTD 4, 8 seeds, 8 envs a seed: the same updates per
-#                transition) on valve_pose_a and reposition_valve, cut off by the cap (at
-#                99.7 env steps/s a seed, bench loop on an H100 2026-12-17, ~20K of the 96K
-#                steps a call; run the stage again on the warm machine to resume);
+#                transition; run.auto_reset) on valve_pose_a and reposition_valve, cut off by
+#                the cap (at 99.7 env steps/s a seed without auto-reset, bench loop on an H100
+#                2026-12-17, ~20K of the 96K steps a call; run the stage again on the warm
+#                machine to resume);
 #                GT_TASKS=valve_pose_a runs one
 #   sac          Brax SAC vs our RLPD at UTD 1 and 4, same env and budget
 #   vice         pixel VICE at 32x32: valve_pose_a from scratch, then valve_pose_b with its
@@ -139,14 +141,16 @@ for stage in "$@"; do
     resets-pixels)
       step 300 rb bench resets --pixels --image-sizes 32 --starts 100 --out "$B" ;;
     loop)
-      step 150 rb bench loop --seeds 8 --envs-per-seed 1 8 --steps 2 --out "$B" ;;
+      step 150 rb bench loop --seeds 8 --envs-per-seed 8 --auto-reset off on --steps 2 \
+        --out "$B" ;;
     loop-pixels)
       step 300 rb bench loop --pixels --image-sizes 32 --seeds 4 --seed-batch 1 \
         --envs-per-seed 1 4 --steps 2 --out "$B" ;;
     gt-curves)
       for t in ${GT_TASKS:-valve_pose_a reposition_valve}; do
         train_run "gt_$t" 280 --task "$t" --preset small --seeds 8 \
-          --set $GT run.envs_per_seed=8 run.total_env_steps=96000 run.eval_every=8000
+          --set $GT run.envs_per_seed=8 run.auto_reset=true run.total_env_steps=96000 \
+          run.eval_every=8000
       done ;;
     sac)
       step 450 rb bench sac --steps 20000 --eval-every 2000 --seeds 2 --out "$B" ;;

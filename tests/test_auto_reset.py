@@ -1,0 +1,133 @@
+"""run.auto_reset: an env whose episode ends is reset at once inside the iteration and an
+unfinished episode carries over into the next one, so every lane-step is a live env step
+(the default loop idles an ended env until the iteration's longest episode ends). State-based,
+ground truth, two seeds with two envs each; 40-step episodes under uniform random actions,
+which drop the object well inside 40 steps, so resets inside iterations and carried-over
+episodes both happen. One compiled program for the whole module."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from harness import checkpoint, config, train
+
+L, E, SEEDS = 40, 2, 2
+SETS = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged": True,
+        "run.seeds": SEEDS, "run.envs_per_seed": E, "run.auto_reset": True,
+        "run.episode_length": L, "run.online_capacity": 8 * L, "run.start_steps": L * E,
+        "run.eval_every": 2 * L * E, "run.total_env_steps": 4 * L * E,
+        "run.eval_episodes": 2}
+NEVER = jnp.full((SEEDS,), 2**30, jnp.int32)
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return config.build("smoke", "valve_pose_a", SETS)
+
+
+@pytest.fixture(scope="module")
+def run(cfg):
+    """Three iterations (a warm-up one of random actions, then two learning ones) and the
+    metrics of each, from one compiled program."""
+    c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
+    prior = c.programs.prior.init()
+    carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(SEEDS)))
+    ms = []
+    for learn in (False, True, True):
+        carry, m = c.iteration(carry, prior, {}, jnp.asarray(learn), {},
+                               jnp.ones((SEEDS,), bool), NEVER)
+        ms.append(jax.tree.map(np.asarray, m))
+    return c, carry, ms
+
+
+def test_every_env_steps_every_step_of_an_iteration(run):
+    _, carry, ms = run
+    # exactly L steps of each of the E envs an iteration, however many episodes ended
+    assert [m["episode_steps"].tolist() for m in ms] == [[L * E] * SEEDS] * 3
+    np.testing.assert_array_equal(np.asarray(carry.env_steps), 3 * L * E)
+    # one agent update per transition of the two learning iterations
+    np.testing.assert_array_equal(np.asarray(carry.agent.step), 2 * L * E)
+    valid = np.asarray(carry.online.valid)  # [seeds, envs, slots]
+    np.testing.assert_array_equal(valid.sum(2), 3 * L)  # every step of every env stored
+
+
+def test_ended_episodes_are_reset_inside_the_iteration(run):
+    _, carry, ms = run
+    ended = sum(m["episodes_ended"] for m in ms)
+    np.testing.assert_array_equal(np.asarray(carry.episodes), ended)
+    # random actions drop the object well inside 40 steps: more episodes end than a loop
+    # of one episode per env an iteration could hold
+    assert (ended > 3 * E).all(), ended
+    # each ended episode costs its ring row one frame-only slot (its true final frame), so a
+    # row's write pointer is its steps plus its ended episodes: the episodes really ended
+    # and restarted in the row, in the same iteration
+    ptr = np.asarray(carry.online.ptr)
+    np.testing.assert_array_equal(ptr.sum(1), 3 * L * E + ended)
+    # the unfinished episodes carry over: each env's step counter is inside an episode
+    t = np.asarray(carry.envs["state"].info["t"])
+    assert t.shape == (SEEDS, E) and ((t >= 0) & (t < L)).all()
+    assert (t > 0).any()  # some episode is mid-way at the iteration's end
+
+
+def test_the_carried_episodes_survive_a_checkpoint(run, tmp_path):
+    _, carry, _ = run
+    checkpoint.save(tmp_path, 0, carry, [])
+    _, back, _ = checkpoint.restore(tmp_path, carry)
+    same = jax.tree.map(lambda a, b: np.array_equal(np.asarray(a), np.asarray(b)), carry, back)
+    assert all(jax.tree.leaves(same))
+
+
+def test_checkpoint_from_before_the_envs_field_restores(tmp_path):
+    """A run checkpointed before `Carry.envs` existed resumes: the field gets its
+    placeholder; any other mismatch still raises."""
+    import orbax.checkpoint as ocp
+
+    cfg = config.build("smoke", "valve_pose_a", {k: v for k, v in SETS.items()
+                                                 if k != "run.auto_reset"})
+    c = train.compiled(cfg, 4)
+    like = jax.eval_shape(c.init, jax.ShapeDtypeStruct((SEEDS, 2), jnp.uint32))
+    carry = jax.tree.map(lambda s: np.ones(s.shape, s.dtype), like)
+    path = (tmp_path / "ckpt" / "000003").resolve()
+    old = {f: getattr(carry, f) for f in ("agent", "vice", "online", "key", "env_steps",
+                                         "robot_steps", "episodes")}
+    ckptr = ocp.StandardCheckpointer()
+    ckptr.save(path, old)
+    ckptr.wait_until_finished()
+    (path / "rows.json").write_text("[]")
+    (tmp_path / "ckpt" / "LATEST").write_text("3")
+    chunk, back, rows = checkpoint.restore(tmp_path, jax.tree.map(
+        lambda s: np.zeros(s.shape, s.dtype), like))
+    assert chunk == 3 and rows == []
+    np.testing.assert_array_equal(np.asarray(back.env_steps), 1)
+    assert np.asarray(back.envs).shape == (SEEDS,)
+    with pytest.raises(ValueError):  # an auto-reset run cannot take it (envs differ)
+        auto = jax.eval_shape(train.compiled(config.build("smoke", "valve_pose_a", SETS), 4
+                                             ).init, jax.ShapeDtypeStruct((SEEDS, 2), jnp.uint32))
+        checkpoint.restore(tmp_path, jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), auto))
+
+
+def test_train_runs_resumes_and_reports(cfg, tmp_path):
+    """`reboot train` with auto-reset: rows at the exact marks (an iteration is exactly
+    L x E env steps), a killed run resumes to the uninterrupted run's results."""
+    full = train.train(cfg, tmp_path / "full", log=lambda *a: None)
+    assert [r["env_step"] for r in full] == [2 * L * E] * SEEDS + [4 * L * E] * SEEDS
+    assert all(r["episodes"] > r["env_step"] // L for r in full)  # drops: more episodes
+    out = tmp_path / "cut"
+    train.train(cfg, out, log=lambda *a: None, max_chunks=1)
+    assert not (out / "DONE").exists()
+    resumed = train.train(cfg, out, log=lambda *a: None)
+    key = lambda rows: [(r["seed"], r["env_step"], r["success"], r["return"], r["episodes"])
+                        for r in rows]
+    assert key(resumed) == key(full)
+
+
+def test_auto_reset_needs_the_oracle():
+    with pytest.raises(ValueError, match=r"run.auto_reset=True: allowed False with BC"):
+        config.build("smoke", "valve_pose_a", {**SETS, "reset.oracle": False})
+    with pytest.raises(ValueError, match=r"run.auto_reset='yes': allowed True/False"):
+        config.build("smoke", "valve_pose_a", {**SETS, "run.auto_reset": "yes"})
+    assert config.build("smoke", "valve_pose_a", {"run.auto_reset": True}).run_id != \
+        config.preset("smoke").run_id
