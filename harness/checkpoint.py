@@ -69,8 +69,8 @@ def _restore_older(path, target, like):
     if not dataclasses.is_dataclass(like):
         raise
     fields = {f.name: getattr(target, f.name) for f in dataclasses.fields(target)}
-    added = [k for k, shape in ADDED_FIELDS.items()
-             if k in fields and np.shape(getattr(like, k)) == (len(like.key),) + shape]
+    added = [k for k, shape in ADDED_FIELDS.items() if k in fields and
+             getattr(getattr(like, k), "shape", None) == like.key.shape[:1] + shape]
     if not added:
         raise
     for k in added:
@@ -80,18 +80,19 @@ def _restore_older(path, target, like):
 
 
 def restore(run_dir, like):
-    """-> (chunk, carry shaped like `like`, rows) from the newest complete checkpoint."""
+    """-> (chunk, carry shaped like `like` (arrays or shapes), rows) from the newest complete
+    checkpoint."""
     chunk = latest(run_dir)
     if chunk is None:
         raise FileNotFoundError(f"{run_dir}: no checkpoint")
     path = (_dir(run_dir) / f"{chunk:06d}").resolve()
-    target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(_storable(x)), x.dtype)
-                          if hasattr(x, "shape") else x, like)
+    target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(
+        () if np.prod(x.shape) == 0 else x.shape, x.dtype) if hasattr(x, "shape") else x, like)
     try:
         carry = ocp.StandardCheckpointer().restore(path, target)
     except ValueError:  # written before a field of `ADDED_FIELDS` existed?
         carry = _restore_older(path, target, like)
     rows = json.loads((path / "rows.json").read_text())
-    carry = jax.tree.map(lambda x, ref: np.zeros(ref.shape, ref.dtype) if np.size(ref) == 0
-                         else x, carry, like)
+    carry = jax.tree.map(lambda x, ref: np.zeros(ref.shape, ref.dtype)
+                         if np.prod(ref.shape) == 0 else x, carry, like)
     return chunk, carry, rows

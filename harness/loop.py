@@ -21,6 +21,15 @@ live env's transition gets its own agent update (in turn: updates per transition
 `agent.utd`) and the iteration E classifier steps. A GPU steps E envs in about the time of
 one, since an MJX step at a few envs costs kernel launches, not work.
 
+Auto-reset (`run.auto_reset`, oracle resets, beyond the paper): the loop above idles an
+ended env until the iteration's longest episode ends (on an H100 early in training, 8 seeds
+x 8 envs: 36-39% of lane-steps live, 2026-12-17). With it, an iteration is exactly L steps
+of every env: an env whose episode ends is reset on that step and its next episode starts
+on the next one; an episode still running at the iteration's end carries over into the next
+iteration (`Carry.envs`, checkpointed with the rest). The reset runs only on steps where
+some env of some seed ended (the same unbatched-predicate trick), and the classifier takes
+E steps an iteration (one per episode length of experience) however many episodes ended.
+
 Programs (each `jit(vmap(..., axis_name=seed_axis))` over seeds, compiled once per run):
   iteration(carry, prior, goals, learn, resets, use_prior, until)  one training iteration as
                                  above; learn=False is a warm-up episode of uniform random

@@ -201,9 +201,25 @@ def _prior_state(cfg, priors, init_transitions):
                                  capacity=cfg.run.prior_capacity)
 
 
-def _finetune(carry: Carry, source: pathlib.Path, like) -> Carry:
-    """Load actor and critics (and their targets) from a finished run; fresh optimisers."""
-    chunk, src, _ = checkpoint.restore(source, like)
+def _finetune(carry: Carry, source: pathlib.Path, like=None) -> Carry:
+    """Load actor and critics (and their targets) from a finished run; fresh optimisers.
+    The source's carry is read in its own config's shapes (its buffers, envs a seed or
+    auto-reset may differ from this run's); the networks must match."""
+    src_cfg = load_config(source)
+    n_src = src_cfg.run.seeds + src_cfg.run.scratch_seeds
+    n = int(carry.key.shape[0])
+    if n_src != n:
+        raise RunError(f"--finetune-from {source}: it has {n_src} seeds, this run {n}; "
+                       "fine-tuning loads each seed's networks, so the counts must match")
+    src_init = make_programs(src_cfg, 4, seed_axis=SEED_AXIS).init
+    src_like = jax.eval_shape(jax.vmap(src_init), jax.ShapeDtypeStruct((n, 2), jnp.uint32))
+    chunk, src, _ = checkpoint.restore(source, src_like)
+    shapes = lambda t: jax.tree.map(lambda x: (tuple(x.shape), str(x.dtype)), t)
+    for name in ("critic_params", "actor_params"):
+        if shapes(getattr(src.agent, name)) != shapes(getattr(carry.agent, name)):
+            raise RunError(f"--finetune-from {source}: its {name} differ in shape from this "
+                           "run's (another agent config); fine-tune from a run of the same "
+                           "networks")
     agent = carry.agent.replace(critic_params=src.agent.critic_params,
                                 target_critic_params=src.agent.target_critic_params,
                                 actor_params=src.agent.actor_params)
@@ -314,7 +330,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     else:
         carry, rows, start = like, [], 0
         if finetune_from is not None:
-            carry = _finetune(carry, pathlib.Path(finetune_from), like)
+            carry = _finetune(carry, pathlib.Path(finetune_from))
     bar = _Progress(r.total_env_steps, done=int(np.mean(np.asarray(carry.env_steps))))
     t_start = time.perf_counter()
     for chunk in range(start, n_chunks):

@@ -109,10 +109,16 @@ def test_checkpoint_from_before_the_envs_field_restores(tmp_path):
         checkpoint.restore(tmp_path, jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), auto))
 
 
-def test_train_runs_resumes_and_reports(cfg, tmp_path):
+@pytest.fixture(scope="module")
+def finished(cfg, tmp_path_factory):
+    out = tmp_path_factory.mktemp("auto") / "full"
+    return out, train.train(cfg, out, log=lambda *a: None)
+
+
+def test_train_runs_resumes_and_reports(cfg, finished, tmp_path):
     """`reboot train` with auto-reset: rows at the exact marks (an iteration is exactly
     L x E env steps), a killed run resumes to the uninterrupted run's results."""
-    full = train.train(cfg, tmp_path / "full", log=lambda *a: None)
+    _, full = finished
     assert [r["env_step"] for r in full] == [2 * L * E] * SEEDS + [4 * L * E] * SEEDS
     assert all(r["episodes"] > r["env_step"] // L for r in full)  # drops: more episodes
     out = tmp_path / "cut"
@@ -131,3 +137,23 @@ def test_auto_reset_needs_the_oracle():
         config.build("smoke", "valve_pose_a", {**SETS, "run.auto_reset": "yes"})
     assert config.build("smoke", "valve_pose_a", {"run.auto_reset": True}).run_id != \
         config.preset("smoke").run_id
+
+
+def test_finetune_from_a_run_of_another_loop_config(finished):
+    """--finetune-from reads the source in its own shapes: here an auto-reset run with two
+    envs a seed into a default run with one (other ring shapes, no carried envs)."""
+    src_dir, _ = finished
+    sets = {k: v for k, v in SETS.items() if k not in ("run.auto_reset", "run.envs_per_seed")}
+    c = train.compiled(config.build("smoke", "valve_pose_a", sets), 4)
+    carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(SEEDS)))
+    tuned = train._finetune(carry, src_dir)
+    src = train.compiled(config.build("smoke", "valve_pose_a", SETS), 4)
+    _, want, _ = checkpoint.restore(src_dir, jax.eval_shape(
+        src.init, jax.ShapeDtypeStruct((SEEDS, 2), jnp.uint32)))
+    for a, b in zip(jax.tree.leaves(tuned.agent.actor_params),
+                    jax.tree.leaves(want.agent.actor_params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert np.asarray(tuned.online.valid).shape == (SEEDS, 1, 8 * L)  # this run's own ring
+    one = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(1)))
+    with pytest.raises(train.RunError, match="it has 2 seeds, this run 1"):
+        train._finetune(one, src_dir)
