@@ -45,7 +45,7 @@
 #   sac          Brax SAC vs our RLPD at UTD 1 and 4, same env and budget
 #   vice         pixel VICE at 32x32: valve_pose_a from scratch, then valve_pose_b with its
 #                buffers as prior data plus from-scratch lanes in the same program; agent
-#                updates one seed at a time (run.seed_batch=1), 4 envs a seed; 6K env steps
+#                updates one seed at a time (run.seed_batch=1), 4 envs a seed, auto-reset; 6K env steps
 #                a seed each, so both fit one call (pose B needs pose A finished)
 set -u
 OUT=${1:?OUT dir}; BUDGET=${2:?budget in seconds}; shift 2
@@ -94,7 +94,7 @@ train_run() {  # NAME CAP ARGS... : a `reboot train` whose rows and config come 
 }
 GT="run.pixels=false run.reward=ground_truth env.privileged=true"
 VICE="run.image_size=32 run.total_env_steps=6000 run.eval_every=1500 run.eval_episodes=16
-      run.seed_batch=1 run.envs_per_seed=4"
+      run.seed_batch=1 run.envs_per_seed=4 run.auto_reset=true"
 
 for stage in "$@"; do
   case $stage in
