@@ -45,8 +45,8 @@
 #   sac          Brax SAC vs our RLPD at UTD 1 and 4, same env and budget
 #   vice         pixel VICE at 32x32: valve_pose_a from scratch, then valve_pose_b with its
 #                buffers as prior data plus from-scratch lanes in the same program; agent
-#                updates one seed at a time (run.seed_batch=1), 4 envs a seed, auto-reset; 6K env steps
-#                a seed each, so both fit one call (pose B needs pose A finished)
+#                updates one seed at a time (run.seed_batch=1), 4 envs a seed, auto-reset;
+#                6K env steps a seed each, so both fit one call (pose B needs pose A done)
 set -u
 OUT=${1:?OUT dir}; BUDGET=${2:?budget in seconds}; shift 2
 STAGES="render64 render-ab render128 memory loop-memory encoder-ab strides mobilenet profile seed-groups ensemble-ab state-split resets-pixels loop loop-pixels gt-curves sac vice"
