@@ -15,7 +15,8 @@ actions (rounded up), then iterations. Chunk k ends once every seed has taken
 a checkpoint. Episodes cut short by a drop take fewer steps, so seeds get there after
 different numbers of episodes; one that arrives first sits the remaining iterations out. A
 row's `env_step` is the seed's own count: at the mark or less than one iteration (one
-episode per env) past it.
+episode per env) past it. With `run.auto_reset` an iteration is exactly
+episode_length x envs_per_seed env steps, so every seed reaches each mark together.
 """
 
 from __future__ import annotations
