@@ -76,7 +76,8 @@ def _restore_older(path, target, like):
     for k in added:
         del fields[k]
     return target.replace(**ocp.StandardCheckpointer().restore(path, fields),
-                          **{k: getattr(like, k) for k in added})
+                          **{k: np.zeros(getattr(like, k).shape, getattr(like, k).dtype)
+                             for k in added})
 
 
 def restore(run_dir, like):
@@ -94,5 +95,6 @@ def restore(run_dir, like):
         carry = _restore_older(path, target, like)
     rows = json.loads((path / "rows.json").read_text())
     carry = jax.tree.map(lambda x, ref: np.zeros(ref.shape, ref.dtype)
-                         if np.prod(ref.shape) == 0 else x, carry, like)
+                         if hasattr(ref, "shape") and np.prod(ref.shape) == 0 else x,
+                         carry, like)
     return chunk, carry, rows

@@ -145,10 +145,13 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
     step_envs = over_envs(env.step, E)
 
     def init(key) -> Carry:
-        k_agent, k_vice, k_run = jax.random.split(key, 3)
-        lanes = (jnp.zeros(()) if not r.auto_reset else
-                 {"state": reset_envs(env_keys(jax.random.fold_in(k_run, 1), E), {}),
-                  "return": jnp.zeros((E,), jnp.float32)})
+        if not r.auto_reset:
+            k_agent, k_vice, k_run = jax.random.split(key, 3)
+            lanes = jnp.zeros(())
+        else:  # the first episodes' placements: a key of their own
+            k_agent, k_vice, k_run, k_envs = jax.random.split(key, 4)
+            lanes = {"state": reset_envs(env_keys(k_envs, E), {}),
+                     "return": jnp.zeros((E,), jnp.float32)}
         return Carry(agent=agent.init(k_agent),
                      vice=vice.init(k_vice) if use_vice else jnp.zeros(()),
                      online=online.init(), key=k_run, env_steps=jnp.zeros((), jnp.int32),
@@ -200,7 +203,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
                                    agent_state)
         return agent_state, buf, nxt, last, m, any_alive
 
-    def continuing(carry: Carry, key, keys, learn, learn_steps, active):
+    def continuing(carry: Carry, key, keys, reset_keys, learn, learn_steps, active):
         """run.auto_reset: exactly L control steps of every env. An env whose episode ends
         is reset (oracle) for the next step; one still running carries over into the next
         iteration (`carry.envs`). Every lane-step is a live one, where the episode loop
@@ -208,15 +211,18 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         alive = jnp.full((E,), active)
         f32 = jnp.float32
 
-        def step(c, k):
+        tick = active.astype(f32)
+
+        def step(c, ks):
             agent_state, buf, state, ret, sums = c
+            k, k_reset = ks
             agent_state, buf, nxt, last, (closs, q, brew), _ = advance(
                 agent_state, buf, state, alive, k, learn, learn_steps)
             ret = ret + nxt.reward
             ended = last & alive
             on = ended.astype(f32)
-            sums = {"critic_loss": sums["critic_loss"] + closs, "q": sums["q"] + q,
-                    "batch_reward": sums["batch_reward"] + brew,
+            sums = {"critic_loss": sums["critic_loss"] + closs * tick,
+                    "q": sums["q"] + q * tick, "batch_reward": sums["batch_reward"] + brew * tick,
                     "return_gt": sums["return_gt"] + ret * on,
                     "success_end": sums["success_end"] + nxt.metrics["success"] * on,
                     "ended": sums["ended"] + ended.astype(jnp.int32)}
@@ -226,7 +232,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
             if seed_axis is not None:
                 reset_now = jax.lax.pmax(reset_now.astype(jnp.int32), seed_axis) > 0
             fresh = jax.lax.cond(reset_now,
-                                 lambda: reset_envs(env_keys(jax.random.fold_in(k, 1), E), {}),
+                                 lambda: reset_envs(env_keys(k_reset, E), {}),
                                  lambda: nxt)
             nxt = jax.tree.map(lambda a, b: jnp.where(rows_of(last, a), a, b), fresh, nxt)
             state = jax.tree.map(lambda a, b: jnp.where(rows_of(alive, a), a, b), nxt, state)
@@ -237,8 +243,10 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         sums0 = {"critic_loss": jnp.zeros((), f32), "q": jnp.zeros((), f32),
                  "batch_reward": jnp.zeros((), f32), "return_gt": zeros,
                  "success_end": zeros, "ended": jnp.zeros((E,), jnp.int32)}
+        # per seed from the start, so the body is traced once under the seed vmap
+        sums0 = batching.per_lane(sums0, carry.episodes)
         c0 = (carry.agent, carry.online, carry.envs["state"], carry.envs["return"], sums0)
-        (agent_state, buf, state, ret, sums), _ = jax.lax.scan(step, c0, keys)
+        (agent_state, buf, state, ret, sums), _ = jax.lax.scan(step, c0, (keys, reset_keys))
         taken = (L * E) * active.astype(jnp.int32)
         ended = jnp.sum(sums["ended"])
         carry = carry.replace(agent=agent_state, online=buf,
@@ -290,7 +298,8 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
 
         keys = jax.random.split(k_ep, L)
         if r.auto_reset:
-            return continuing(carry, key, keys, learn, learn_steps, active)
+            return continuing(carry, key, keys, jax.random.split(k_reset, L), learn,
+                              learn_steps, active)
         state = reset_envs(env_keys(k_reset, E), resets)
 
         def step(c):

@@ -202,7 +202,7 @@ def _prior_state(cfg, priors, init_transitions):
                                  capacity=cfg.run.prior_capacity)
 
 
-def _finetune(carry: Carry, source: pathlib.Path, like=None) -> Carry:
+def _finetune(carry: Carry, source: pathlib.Path) -> Carry:
     """Load actor and critics (and their targets) from a finished run; fresh optimisers.
     The source's carry is read in its own config's shapes (its buffers, envs a seed or
     auto-reset may differ from this run's); the networks must match."""

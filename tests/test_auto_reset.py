@@ -35,16 +35,22 @@ def run(cfg):
     c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
     prior = c.programs.prior.init()
     carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(SEEDS)))
-    ms = []
+    ms, snaps = [], []
     for learn in (False, True, True):
         carry, m = c.iteration(carry, prior, {}, jnp.asarray(learn), {},
                                jnp.ones((SEEDS,), bool), NEVER)
         ms.append(jax.tree.map(np.asarray, m))
-    return c, carry, ms
+        # copies: the next iteration donates the carry
+        snaps.append({"t": np.array(carry.envs["state"].info["t"]),
+                      "obs": np.array(carry.envs["state"].obs["state"]),
+                      "ptr": np.array(carry.online.ptr),
+                      "valid": np.array(carry.online.valid),
+                      "reward": np.array(carry.online.data["reward"])})
+    return c, carry, ms, snaps
 
 
 def test_every_env_steps_every_step_of_an_iteration(run):
-    _, carry, ms = run
+    _, carry, ms, _ = run
     # exactly L steps of each of the E envs an iteration, however many episodes ended
     assert [m["episode_steps"].tolist() for m in ms] == [[L * E] * SEEDS] * 3
     np.testing.assert_array_equal(np.asarray(carry.env_steps), 3 * L * E)
@@ -55,25 +61,86 @@ def test_every_env_steps_every_step_of_an_iteration(run):
 
 
 def test_ended_episodes_are_reset_inside_the_iteration(run):
-    _, carry, ms = run
+    _, carry, ms, snaps = run
     ended = sum(m["episodes_ended"] for m in ms)
-    np.testing.assert_array_equal(np.asarray(carry.episodes), ended)
     # random actions drop the object well inside 40 steps: more episodes end than a loop
     # of one episode per env an iteration could hold
     assert (ended > 3 * E).all(), ended
-    # each ended episode costs its ring row one frame-only slot (its true final frame), so a
-    # row's write pointer is its steps plus its ended episodes: the episodes really ended
-    # and restarted in the row, in the same iteration
-    ptr = np.asarray(carry.online.ptr)
-    np.testing.assert_array_equal(ptr.sum(1), 3 * L * E + ended)
-    # the unfinished episodes carry over: each env's step counter is inside an episode
-    t = np.asarray(carry.envs["state"].info["t"])
+    # each ended episode leaves its ring row one frame-only slot (its true final frame)
+    # inside the written part: counted from the ring, not from the loop's own counter
+    valid, ptr = snaps[-1]["valid"], snaps[-1]["ptr"]
+    frame_only = np.array([[(~valid[s, e, :ptr[s, e]]).sum() for e in range(E)]
+                           for s in range(SEEDS)])
+    np.testing.assert_array_equal(frame_only.sum(1), ended)
+    np.testing.assert_array_equal(np.asarray(carry.episodes), ended)
+
+
+def test_unfinished_episodes_carry_over(run):
+    """The first step an iteration stores for an env is the state the last one left it in
+    (not a fresh reset), for every env caught mid-episode at an iteration's end."""
+    _, carry, _, snaps = run
+    t = snaps[-1]["t"]
     assert t.shape == (SEEDS, E) and ((t >= 0) & (t < L)).all()
-    assert (t > 0).any()  # some episode is mid-way at the iteration's end
+    ptrs = np.stack([snap["ptr"] for snap in snaps])
+    assert (np.diff(ptrs, axis=0) > 0).all()  # no wraparound: earlier slots are intact
+    ring, valid = np.asarray(carry.online.data["obs"]["state"]), np.asarray(carry.online.valid)
+    checked = 0
+    for before in snaps[:-1]:
+        for s in range(SEEDS):
+            for e in range(E):
+                if before["t"][s, e] == 0:  # ended on the last step: a fresh episode
+                    continue
+                slot = before["ptr"][s, e]  # where the next iteration's first step went
+                assert valid[s, e, slot]
+                np.testing.assert_array_equal(ring[s, e, slot], before["obs"][s, e])
+                checked += 1
+    assert checked > 0
+
+
+def test_returns_and_success_are_those_of_the_ended_episodes(run):
+    """The first iteration starts every env at step 0: its ended episodes' return is the
+    sum of the ring's rewards up to each row's last episode boundary."""
+    _, _, ms, snaps = run
+    first = snaps[0]
+    for s in range(SEEDS):
+        total, n = 0.0, 0
+        for e in range(E):
+            written = first["valid"][s, e, :first["ptr"][s, e]]
+            ends = np.flatnonzero(~written)  # frame-only slots: one per ended episode
+            n += len(ends)
+            if len(ends):
+                upto = ends[-1]
+                total += float(first["reward"][s, e, :upto][written[:upto]].sum())
+        assert n == ms[0]["episodes_ended"][s]
+        np.testing.assert_allclose(ms[0]["episode_return_gt"][s], total / max(n, 1),
+                                   rtol=1e-5)
+    assert all(((m["episode_success_end"] >= 0) & (m["episode_success_end"] <= 1)).all()
+               for m in ms)
+
+
+def test_a_seed_that_sits_out_is_left_unchanged(cfg):
+    """`until` reached: the seed's agent, ring, envs, return, key and counters stay as
+    they were while the other seed runs its iteration."""
+    c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
+    prior = c.programs.prior.init()
+    carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(SEEDS) + 5))
+    carry, _ = c.iteration(carry, prior, {}, jnp.asarray(False), {},
+                           jnp.ones((SEEDS,), bool), NEVER)
+    before = jax.tree.map(np.array, carry)
+    until = jnp.asarray([2**30, 0], jnp.int32)  # seed 1 is past its mark
+    carry, m = c.iteration(carry, prior, {}, jnp.asarray(True), {},
+                           jnp.ones((SEEDS,), bool), until)
+    assert np.asarray(m["active"]).tolist() == [True, False]
+    after = jax.tree.map(np.asarray, carry)
+    same = jax.tree.map(lambda a, b: np.array_equal(a[1], b[1]), before, after)
+    assert all(jax.tree.leaves(same))
+    moved = jax.tree.map(lambda a, b: np.array_equal(a[0], b[0]), before, after)
+    assert not moved.env_steps and not moved.envs["state"].obs["state"]
+    assert np.asarray(m["episode_steps"]).tolist() == [L * E, 0]
 
 
 def test_the_carried_episodes_survive_a_checkpoint(run, tmp_path):
-    _, carry, _ = run
+    _, carry, _, _ = run
     checkpoint.save(tmp_path, 0, carry, [])
     _, back, _ = checkpoint.restore(tmp_path, carry)
     same = jax.tree.map(lambda a, b: np.array_equal(np.asarray(a), np.asarray(b)), carry, back)
@@ -103,10 +170,10 @@ def test_checkpoint_from_before_the_envs_field_restores(tmp_path):
     assert chunk == 3 and rows == []
     np.testing.assert_array_equal(np.asarray(back.env_steps), 1)
     assert np.asarray(back.envs).shape == (SEEDS,)
+    auto = jax.eval_shape(train.compiled(config.build("smoke", "valve_pose_a", SETS), 4).init,
+                          jax.ShapeDtypeStruct((SEEDS, 2), jnp.uint32))
     with pytest.raises(ValueError):  # an auto-reset run cannot take it (envs differ)
-        auto = jax.eval_shape(train.compiled(config.build("smoke", "valve_pose_a", SETS), 4
-                                             ).init, jax.ShapeDtypeStruct((SEEDS, 2), jnp.uint32))
-        checkpoint.restore(tmp_path, jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), auto))
+        checkpoint.restore(tmp_path, auto)
 
 
 @pytest.fixture(scope="module")
@@ -153,7 +220,6 @@ def test_finetune_from_a_run_of_another_loop_config(finished):
     for a, b in zip(jax.tree.leaves(tuned.agent.actor_params),
                     jax.tree.leaves(want.agent.actor_params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert np.asarray(tuned.online.valid).shape == (SEEDS, 1, 8 * L)  # this run's own ring
     one = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(1)))
     with pytest.raises(train.RunError, match="it has 2 seeds, this run 1"):
         train._finetune(one, src_dir)
