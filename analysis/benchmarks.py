@@ -98,6 +98,8 @@ def _rows(record: dict) -> list[list[str]]:
             seeds = _seeds(e, "updates")
             if e.get("envs_per_seed", 1) > 1:
                 seeds += f", {e['envs_per_seed']} envs a seed"
+            if e.get("auto_reset"):
+                seeds += ", auto-reset"
             rows.append([f"training loop `{record['task']}` ({what}, `{e['preset']}`)",
                          f"{seeds}, UTD {e['utd']}, batch {e['batch_size']}",
                          f"{e['env_steps_per_s']:,.0f} env steps/s "
