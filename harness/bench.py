@@ -298,14 +298,14 @@ def loop(task: str = "valve_pose_a", seeds=(4,), seed_batches=(0,), pixels: bool
          memory: bool = False, auto_resets=(False,)) -> pathlib.Path:
     """`memory`: instead of timing, XLA's account of the iteration with 200K + 60K buffer
     slots at each seed count, from shapes (`bench_loop.run_memory`; the last seed group
-    size and the first envs-per-seed value)."""
+    size, the first envs-per-seed and auto-reset values)."""
     from harness import bench_loop
 
     rec = _Record(out_dir, f"loop-{task}", benchmark="loop", task=task, preset=preset)
     if memory:
         bench_loop.run_memory(task, tuple(seeds), pixels, image_size, preset,
                               seed_batches[-1] if seed_batches else 0, envs_per_seed[0],
-                              log=log, on_entry=rec.add)
+                              log=log, on_entry=rec.add, auto_reset=auto_resets[0])
         return rec.save(complete=True)
     bench_loop.run(task, tuple(seeds), tuple(seed_batches), pixels, image_size, iterations,
                    preset, log=log, on_entry=rec.add, envs_per_seed=tuple(envs_per_seed),

@@ -99,7 +99,7 @@ def memory(cfg: config_lib.TrainConfig) -> dict:
     ma = c.iteration.lower(*args).compile().memory_analysis()
     nbytes = lambda tree: int(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree)))
     e = {"kind": "memory", "seeds": n, "seed_batch": r.seed_batch or n,
-         "envs_per_seed": r.envs_per_seed, "pixels": r.pixels,
+         "envs_per_seed": r.envs_per_seed, "auto_reset": r.auto_reset, "pixels": r.pixels,
          "image_size": r.image_size if r.pixels else None, "reward": r.reward,
          "online_capacity": r.online_capacity, "prior_capacity": r.prior_capacity,
          "carry_bytes": nbytes(carry), "online_bytes": nbytes(carry.online),
@@ -121,11 +121,13 @@ def fit(a: dict, b: dict, pool: int = H100_DEFAULT_POOL_BYTES) -> dict:
 
 def run_memory(task: str = "valve_pose_a", seeds=(1, 8), pixels: bool = True,
                image_size: int = 64, preset: str = "small", seed_batch: int = 0,
-               envs_per_seed: int = 1, log=print, on_entry=lambda e: None) -> list[dict]:
+               envs_per_seed: int = 1, log=print, on_entry=lambda e: None,
+               auto_reset: bool = False) -> list[dict]:
     """Memory entries of the training iteration with the issue's buffers (200K online +
     60K prior slots) at each seed count, then the per-seed fit."""
     cfgs = [config_lib.override(_config(preset, task, n, seed_batch, pixels, image_size,
-                                        envs_per_seed), MEMORY_BUFFERS) for n in seeds]
+                                        envs_per_seed, auto_reset), MEMORY_BUFFERS)
+            for n in seeds]
     entries = []
     for cfg in cfgs:
         e = {"task": task, "preset": preset, **memory(cfg)}
