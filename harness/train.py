@@ -359,7 +359,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
                 if queued is not None:
                     bar.update(int(np.mean(np.asarray(queued))))
                 queued = jnp.copy(carry.env_steps)
-        ev = evaluate(carry, jax.vmap(lambda k: jax.random.fold_in(k, chunk))(keys), resets)
+        ev = evaluate(carry, eval_keys(keys, chunk), resets)
         ev = jax.tree.map(np.asarray, ev)
         env_steps = np.asarray(carry.env_steps)
         robot = np.asarray(carry.robot_steps) / ROBOT_STEPS_PER_HOUR
@@ -380,6 +380,19 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     if max_chunks is None or n_chunks - start <= max_chunks:
         _finish(cfg, c, carry, out)
     return rows
+
+
+# the evaluations' key stream, folded off each seed's root key. jax's (partitionable)
+# threefry makes fold_in(k, i) equal split(k, n)[i], so folding the chunk in directly gave
+# chunk 0's evaluation the agent's init key and chunk 2's the run key (its first episode's
+# starts); a fold of its own first keeps the stream apart from init's split (i < 4).
+EVAL_STREAM = 0x45564C  # "EVL"
+
+
+def eval_keys(keys: jax.Array, chunk: int) -> jax.Array:
+    """The seeds' evaluation keys after chunk `chunk` (one per seed, from their root keys)."""
+    return jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, EVAL_STREAM), chunk)
+                    )(keys)
 
 
 def _finish(cfg: TrainConfig, c: Compiled, carry, out: pathlib.Path) -> None:

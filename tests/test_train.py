@@ -145,7 +145,7 @@ def test_prior_and_finetune_runs(first_run, smoke, tmp_path):
     # fine-tuning starts from the source's actor and critics, with fresh optimisers
     c = train.compiled(smoke, max(smoke.run.prior_capacity, 4))
     like = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(smoke.run.seeds)))
-    start = train._finetune(like, src, like)
+    start = train._finetune(like, src)
     src_carry, _ = _params(src, smoke)
     for x, y in zip(jax.tree.leaves(start.agent.actor_params),
                     jax.tree.leaves(src_carry.agent.actor_params)):
@@ -188,3 +188,18 @@ def test_progress_line_counts_a_resumed_runs_rate_anew(monkeypatch):
                                       "steps/s  success 0.25  ETA 0 s ")
     bar.update(5_000)  # slow: under 10 steps/s the rate keeps two digits, not "0"
     assert "5,000/10,000 env steps  0.25 steps/s" in stream.getvalue()
+
+
+def test_evaluation_keys_are_a_stream_of_their_own():
+    """No evaluation reuses a key the run's init or first iterations draw from: jax's
+    threefry makes fold_in(k, i) equal split(k, n)[i], so the chunk folded in directly
+    gave chunk 0's evaluation the agent's init key."""
+    roots = jax.vmap(jax.random.PRNGKey)(np.arange(3))
+    used = set()
+    for k in roots:
+        for child in jax.random.split(k, 4):  # init: agent, classifier, run (+ envs)
+            used.add(tuple(np.asarray(child).tolist()))
+            for grand in jax.random.split(child, 3):  # an iteration's key, reset, episode
+                used.add(tuple(np.asarray(grand).tolist()))
+    evals = [tuple(np.asarray(k).tolist()) for c in range(8) for k in train.eval_keys(roots, c)]
+    assert len(set(evals)) == len(evals) and not used & set(evals)
