@@ -223,3 +223,19 @@ def test_finetune_from_a_run_of_another_loop_config(finished):
     one = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(1)))
     with pytest.raises(train.RunError, match="it has 2 seeds, this run 1"):
         train._finetune(one, src_dir)
+
+
+def test_pixel_vice_iteration_with_auto_reset_traces():
+    """Pixels and VICE rewards with auto-reset and two envs a seed: the carried envs hold
+    both cameras' frames, the classifier takes its E steps. Traced only (shapes):
+    compiling this program is minutes on a CPU."""
+    cfg = config.build("smoke", "valve_pose_a", {"run.seeds": 2, "run.envs_per_seed": 2,
+                                                 "run.auto_reset": True})
+    p = train.make_programs(cfg, max(cfg.run.prior_capacity, 4), seed_axis=train.SEED_AXIS)
+    args = train.iteration_inputs(p, cfg)
+    carry, s = args[0], cfg.run.image_size
+    out, m = jax.eval_shape(jax.vmap(p.iteration, in_axes=train.ITERATION_AXES,
+                                     axis_name=train.SEED_AXIS), *args)
+    assert jax.tree.map(lambda a: a.shape, out) == jax.tree.map(lambda a: a.shape, carry)
+    assert out.envs["state"].obs["palm"].shape == (2, 2, s, s, 3)
+    assert m["vice_accuracy"].shape == (2,) and m["episodes_ended"].shape == (2,)
