@@ -210,7 +210,6 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         above waits, at each step, on the longest of the iteration's episodes."""
         alive = jnp.full((E,), active)
         f32 = jnp.float32
-
         tick = active.astype(f32)
 
         def step(c, ks):
