@@ -63,10 +63,10 @@ _SHARES_COMPILED = {"test_env_smoke", "test_physics", "test_render"}
 
 
 # The longest groups, longest first (seconds of one worker, `make test`, 2026-12-17: 189,
-# 186, 135, test_auto_reset ~82 alone, 71, 67, 67, 62; everything else is under 40). xdist hands groups out in item
-# order (`make test` passes --no-loadscope-reorder; its default orders them by test count),
-# so these start first and the short ones fill in behind: in collection order the two
-# workers ended 94 s apart (544 vs 450 s of tests).
+# 186, 135, test_auto_reset ~75 alone, 71, 67, 67, 62; everything else is under 40). xdist
+# hands groups out in item order (`make test` passes --no-loadscope-reorder; its default
+# orders them by test count), so these start first and the short ones fill in behind: in
+# collection order the two workers ended 94 s apart (544 vs 450 s of tests).
 _LONGEST_FIRST = ("test_train", "envs", "test_bc_reset_loop", "test_auto_reset",
                   "test_envs_per_seed", "test_expert", "test_seed_groups", "test_bc")
 
