@@ -22,11 +22,15 @@ import orbax.checkpoint as ocp
 from harness import atomic
 
 
-def _storable(x) -> np.ndarray:
+def _empty(x) -> bool:
     """Orbax refuses zero-size arrays (an MJX `Data` has them, e.g. `act` of a model
     without actuator state): those are stored as a scalar and rebuilt from `like`."""
+    return hasattr(x, "shape") and np.prod(x.shape) == 0
+
+
+def _storable(x) -> np.ndarray:
     x = np.asarray(x)
-    return np.zeros((), x.dtype) if x.size == 0 else x
+    return np.zeros((), x.dtype) if _empty(x) else x
 
 
 def _dir(run_dir) -> pathlib.Path:
@@ -65,19 +69,18 @@ ADDED_FIELDS = {"envs": ()}
 
 def _restore_older(path, target, like):
     """A checkpoint without the added fields, restored into `like` with their placeholders;
-    anything else that does not match raises orbax's own error."""
+    None when `like` has no such field at its placeholder (the caller re-raises)."""
     if not dataclasses.is_dataclass(like):
-        raise
+        return None
     fields = {f.name: getattr(target, f.name) for f in dataclasses.fields(target)}
-    added = [k for k, shape in ADDED_FIELDS.items() if k in fields and
-             getattr(getattr(like, k), "shape", None) == like.key.shape[:1] + shape]
+    added = {k: getattr(like, k) for k, shape in ADDED_FIELDS.items() if k in fields and
+             getattr(getattr(like, k), "shape", None) == like.key.shape[:1] + shape}
     if not added:
-        raise
+        return None
     for k in added:
         del fields[k]
     return target.replace(**ocp.StandardCheckpointer().restore(path, fields),
-                          **{k: np.zeros(getattr(like, k).shape, getattr(like, k).dtype)
-                             for k in added})
+                          **{k: np.zeros(v.shape, v.dtype) for k, v in added.items()})
 
 
 def restore(run_dir, like):
@@ -87,14 +90,15 @@ def restore(run_dir, like):
     if chunk is None:
         raise FileNotFoundError(f"{run_dir}: no checkpoint")
     path = (_dir(run_dir) / f"{chunk:06d}").resolve()
-    target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(
-        () if np.prod(x.shape) == 0 else x.shape, x.dtype) if hasattr(x, "shape") else x, like)
+    target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(() if _empty(x) else x.shape, x.dtype)
+                          if hasattr(x, "shape") else x, like)
     try:
         carry = ocp.StandardCheckpointer().restore(path, target)
     except ValueError:  # written before a field of `ADDED_FIELDS` existed?
         carry = _restore_older(path, target, like)
+        if carry is None:
+            raise
     rows = json.loads((path / "rows.json").read_text())
-    carry = jax.tree.map(lambda x, ref: np.zeros(ref.shape, ref.dtype)
-                         if hasattr(ref, "shape") and np.prod(ref.shape) == 0 else x,
+    carry = jax.tree.map(lambda x, ref: np.zeros(ref.shape, ref.dtype) if _empty(ref) else x,
                          carry, like)
     return chunk, carry, rows
