@@ -15,20 +15,23 @@ from envs.batching import per_lane
 
 def make_evaluate(env, agent, vice, reset_env, episodes: int, episode_length: int,
                   seed_axis: str | None = None):
-    """-> evaluate(carry, key, resets) -> {"success", "return"[, "vice_reward"]} over
-    `episodes` fresh episodes run side by side, each started by the run's own reset (one
-    seed's agent; vmap the result over seeds, with `axis_name=seed_axis` if given). Steps
-    stop once every episode (of every seed, with `seed_axis`) has ended."""
+    """-> evaluate(agent_state, vice_state, key, resets) -> {"success", "return"[,
+    "vice_reward"]} over `episodes` fresh episodes run side by side, each started by the
+    run's own reset (one seed's agent; vmap the result over seeds, with `axis_name=seed_axis`
+    if given). Steps stop once every episode (of every seed, with `seed_axis`) has ended.
+    It takes the learners' states, not the training carry: its program is then the same for
+    runs whose buffers or env loop differ (one compile serves them all) and it needs no
+    buffers to score a checkpoint."""
     L = episode_length
 
-    def evaluate(carry, key, resets):
+    def evaluate(agent_state, vice_state, key, resets):
         keys = jax.random.split(key, episodes)
         state = jax.vmap(reset_env, in_axes=(0, None))(keys, resets)
         zeros = jnp.zeros((episodes,), jnp.float32)
 
         def step(c):
             t, state, alive, sums = c
-            action = agent.act(carry.agent, state.obs, key, deterministic=True)
+            action = agent.act(agent_state, state.obs, key, deterministic=True)
             nxt = jax.vmap(env.step)(state, action)
             on = alive.astype(jnp.float32)
             sums = {**sums, "return": sums["return"] + nxt.reward * on,
@@ -36,7 +39,7 @@ def make_evaluate(env, agent, vice, reset_env, episodes: int, episode_length: in
                     "success": nxt.metrics["success"] * on}
             if vice is not None:
                 # the classifier's view of the same frames: its mean log p(goal | obs)
-                sums["vice_reward"] = sums["vice_reward"] + vice.reward(carry.vice, nxt.obs) * on
+                sums["vice_reward"] = sums["vice_reward"] + vice.reward(vice_state, nxt.obs) * on
                 sums["alive"] = sums["alive"] + on
             last = (nxt.done > 0) | (nxt.info["t"] >= L)
             keep = lambda a, b: jnp.where(alive.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)

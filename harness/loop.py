@@ -38,7 +38,8 @@ Programs (each `jit(vmap(..., axis_name=seed_axis))` over seeds, compiled once p
                                  program; a seed whose env steps already reach `until` (per
                                  seed) sits the iteration out, its carry unchanged, so the
                                  caller can bring every seed to the same evaluation point
-  evaluate(carry, key)           N deterministic episodes on fresh envs, ground-truth success
+  evaluate(agent, vice, key, resets)  N deterministic episodes on fresh envs, ground-truth
+                                 success (the learners' states only, not the carry)
 Python runs only between chunks of iterations (evaluation, checkpoint, results row).
 """
 

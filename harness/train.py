@@ -140,7 +140,7 @@ def compiled(cfg: TrainConfig, prior_capacity: int) -> Compiled:
     iteration = jax.jit(jax.vmap(programs.iteration, in_axes=ITERATION_AXES,
                                  axis_name=SEED_AXIS), donate_argnums=0)
     return Compiled(programs, jax.jit(jax.vmap(programs.init)), iteration,
-                    jax.jit(jax.vmap(programs.evaluate, in_axes=(0, 0, None),
+                    jax.jit(jax.vmap(programs.evaluate, in_axes=(0, 0, 0, None),
                                      axis_name=SEED_AXIS)),
                     jax.jit(programs.vice.reward) if programs.vice is not None else None)
 
@@ -359,7 +359,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
                 if queued is not None:
                     bar.update(int(np.mean(np.asarray(queued))))
                 queued = jnp.copy(carry.env_steps)
-        ev = evaluate(carry, eval_keys(keys, chunk), resets)
+        ev = evaluate(carry.agent, carry.vice, eval_keys(keys, chunk), resets)
         ev = jax.tree.map(np.asarray, ev)
         env_steps = np.asarray(carry.env_steps)
         robot = np.asarray(carry.robot_steps) / ROBOT_STEPS_PER_HOUR
