@@ -6,6 +6,8 @@
 
 from __future__ import annotations
 
+import functools
+
 from envs.config import FIELDS as OVERRIDES
 from envs.config import EnvConfig, make_config
 from envs.tasks import TASK_SPECS, TASKS, angle_error_deg, get_task
@@ -16,11 +18,19 @@ def make(name: str, **overrides):
 
     Overrides are flat `EnvConfig` fields (`envs.OVERRIDES`); anything else is a ValueError
     that lists the valid names.
+
+    Equal (task, config) give the same env object: an env is fixed at construction (its MJX
+    model is put on the device then), and sharing it lets every program of a process that
+    steps it reuse one trace of its jitted reset and step (a few seconds each on a CPU).
     """
+    return _built(get_task(name), make_config(**overrides))
+
+
+@functools.lru_cache(maxsize=32)
+def _built(task, config):
     from envs.env import HandEnv  # MJX import deferred so `import envs` stays light
 
-    task = get_task(name)
-    return HandEnv(task, make_config(**overrides))
+    return HandEnv(task, config)
 
 
 __all__ = ["EnvConfig", "OVERRIDES", "TASKS", "TASK_SPECS", "angle_error_deg", "make"]
