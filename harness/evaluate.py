@@ -19,9 +19,8 @@ def make_evaluate(env, agent, vice, reset_env, episodes: int, episode_length: in
     "vice_reward"]} over `episodes` fresh episodes run side by side, each started by the
     run's own reset (one seed's agent; vmap the result over seeds, with `axis_name=seed_axis`
     if given). Steps stop once every episode (of every seed, with `seed_axis`) has ended.
-    It takes the learners' states, not the training carry: its program is then the same for
-    runs whose buffers or env loop differ (one compile serves them all) and it needs no
-    buffers to score a checkpoint."""
+    It takes the learners' states, not the training carry, so its program depends on the
+    env, the networks and the evaluation settings only, not on the buffers or the env loop."""
     L = episode_length
 
     def evaluate(agent_state, vice_state, key, resets):

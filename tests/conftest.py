@@ -62,8 +62,8 @@ def get_compiled():
 _SHARES_COMPILED = {"test_env_smoke", "test_physics", "test_render"}
 
 
-# The longest groups, longest first (seconds of one worker, `make test`, 2026-12-17: 189,
-# 186, 135, test_auto_reset ~75 alone, 71, 67, 67, 62; everything else is under 40). xdist
+# The longest groups, longest first (seconds of one worker, `make test`, 2026-12-17, after
+# envs.make shared env objects: 184, ~173, 125, 92, 79, 71, 57, 51; the rest under 35). xdist
 # hands groups out in item order (`make test` passes --no-loadscope-reorder; its default
 # orders them by test count), so these start first and the short ones fill in behind: in
 # collection order the two workers ended 94 s apart (544 vs 450 s of tests).
