@@ -119,14 +119,35 @@ def time_to(agg, target: float, x: str = "env_step") -> dict:
     return res
 
 
+def reference_lines(paths, y: str = "success") -> dict:
+    """`reboot reference` JSON files -> {"hold (valve_pose_a)": level of `y`, ...}: what a
+    policy that learns nothing scores, to draw beside the curves."""
+    out = {}
+    for path in map(pathlib.Path, paths or []):
+        if not path.exists():
+            raise FileNotFoundError(f"reference: {path} does not exist")
+        data = json.loads(path.read_text())
+        if "policies" not in data:
+            raise ValueError(f"reference: {path} is not a `reboot reference` file "
+                             "(no 'policies')")
+        for name, levels in data["policies"].items():
+            if y not in levels:
+                allowed = ", ".join(k for k in levels if not k.endswith("_stderr"))
+                raise ValueError(f"y={y!r} has no reference level in {path}; allowed: {allowed}")
+            out[f"{name} ({data.get('task', path.stem)})"] = float(levels[y])
+    return out
+
+
 def seeds_label(n) -> str:
     """'1 seed', '4 seeds': how many seeds a curve averages, for legends and summaries."""
     n = int(n)
     return f"{n} seed" + ("" if n == 1 else "s")
 
 
-def plot(agg, out, y_label: str = "success", x: str = "env_step", title: str | None = None):
-    """Mean with its confidence band per (run, arm) -> PNG at `out` (headless)."""
+def plot(agg, out, y_label: str = "success", x: str = "env_step", title: str | None = None,
+         references: dict | None = None):
+    """Mean with its confidence band per (run, arm), and each of `references` ({label:
+    level}, from `reference_lines`) as a dashed line -> PNG at `out` (headless)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -136,6 +157,8 @@ def plot(agg, out, y_label: str = "success", x: str = "env_step", title: str | N
         label = f"{run} ({arm}, {seeds_label(g['seeds'].max())})"
         line, = ax.plot(g[x], g["mean"], marker="o", ms=3, label=label)
         ax.fill_between(g[x], g["ci_lo"], g["ci_hi"], color=line.get_color(), alpha=0.2)
+    for i, (label, level) in enumerate((references or {}).items()):
+        ax.axhline(level, ls="--", lw=1, color=f"C{7 + i % 3}", label=f"reference: {label}")
     ax.set_xlabel("env steps" if x == "env_step" else "robot hours")
     ax.set_ylabel(y_label)
     if title:

@@ -236,6 +236,14 @@ class HandEnv(Env):
         return 2.0 * (jnp.asarray(targets) - self._finger_lo) / (
             self._finger_hi - self._finger_lo) - 1.0
 
+    def hold_action(self) -> np.ndarray:
+        """The action that keeps the episode's start pose: in-hand, the neutral cup the
+        fingers start near; pick-up and reposition, the wrist still and the fingers open."""
+        fingers = np.asarray(self.finger_action(
+            self._neutral if self.task.kind == "inhand" else self._open), np.float32)
+        return fingers if self.task.kind == "inhand" else np.concatenate(
+            [np.zeros(3, np.float32), fingers])
+
     def _initial_data(self, key: jax.Array) -> mjx.Data:
         m, cfg = self._mj_model, self.config
         k_yaw, k_xy, k_flip, k_f = jax.random.split(key, 4)

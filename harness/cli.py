@@ -200,6 +200,20 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--smooth", type=float, default=0.0, help="EMA weight per seed, [0, 1)")
     pl.add_argument("--target", type=float, default=None,
                     help="print the first x where each curve's seed-mean reaches it")
+    pl.add_argument("--reference", type=pathlib.Path, nargs="*", default=[],
+                    metavar="JSON", help="`reboot reference` files: each policy's level of "
+                    "--y as a dashed line")
+
+    rf = sub.add_parser("reference", help="what policies that learn nothing (hold still, "
+                                          "random) score: reference lines for curves")
+    rf.add_argument("--task", required=True, choices=envs.TASKS)
+    rf.add_argument("--episodes", type=int, default=256)
+    rf.add_argument("--seed", type=int, default=0)
+    rf.add_argument("--out", type=pathlib.Path, default=None,
+                    help="JSON file (default: analysis/references/TASK.json, never "
+                         "overwritten: -2, -3, ... when it exists)")
+    rf.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
+                    help=f"env overrides: {', '.join(envs.OVERRIDES)}")
 
     vc = sub.add_parser("vice-check", help="a VICE run's classifiers vs the ground truth "
                                            "(held-out goals, random states)")
@@ -263,6 +277,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.cmd == "plot":
         return _plot(args)
+    if args.cmd == "reference":
+        return _reference(args)
     if args.cmd == "vice-check":
         from harness import reward_check
         try:
@@ -335,10 +351,33 @@ def main(argv: list[str] | None = None) -> int:
     return 1
 
 
+def _reference(args) -> int:
+    import json
+
+    from harness import atomic, reference
+    try:
+        levels = reference.reference_levels(args.task, args.episodes, args.seed,
+                                            **_overrides(args.set))
+    except ValueError as e:
+        print(f"reboot reference: {e}", file=sys.stderr)
+        return 2
+    out = args.out or pathlib.Path("analysis/references") / f"{args.task}.json"
+    stem, n = out, 1
+    while out.exists():  # an earlier measurement stays
+        n += 1
+        out = stem.with_name(f"{stem.stem}-{n}{stem.suffix}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic.write_text(out, json.dumps(levels, indent=2, sort_keys=True) + "\n")
+    print(reference.format_levels(levels))
+    print(f"wrote {out}")
+    return 0
+
+
 def _plot(args) -> int:
     from analysis import curves
     try:
         agg = curves.aggregate(curves.load(*args.runs), args.y, args.x, args.smooth)
+        refs = curves.reference_lines(args.reference, args.y)
     except (ValueError, FileNotFoundError) as e:
         print(f"reboot plot: {e}", file=sys.stderr)
         return 2
@@ -351,5 +390,7 @@ def _plot(args) -> int:
         for (run, arm), x in curves.time_to(agg, args.target, args.x).items():
             print(f"{run} [{arm}]: {args.y} >= {args.target} "
                   + (f"at {args.x} {x:,.0f}" if x is not None else "not reached"))
-    print(f"wrote {curves.plot(agg, args.out, args.y, args.x)}")
+    for label, level in refs.items():
+        print(f"reference {label}: {args.y} {level:.3f}")
+    print(f"wrote {curves.plot(agg, args.out, args.y, args.x, references=refs)}")
     return 0

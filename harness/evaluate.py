@@ -30,7 +30,9 @@ def make_evaluate(env, agent, vice, reset_env, episodes: int, episode_length: in
 
         def step(c):
             t, state, alive, sums = c
-            action = agent.act(agent_state, state.obs, key, deterministic=True)
+            # a key a step: a deterministic actor ignores it, a reference policy may not
+            action = agent.act(agent_state, state.obs, jax.random.fold_in(key, t),
+                               deterministic=True)
             nxt = jax.vmap(env.step)(state, action)
             on = alive.astype(jnp.float32)
             sums = {**sums, "return": sums["return"] + nxt.reward * on,

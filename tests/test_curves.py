@@ -123,3 +123,31 @@ def test_learning_curves_notebook_runs_headless(tmp_path, monkeypatch):
             exec(compile("".join(cell["source"]), str(nb_path), "exec"), ns)
     assert ns["reach"] == {("pose_a", "scratch"): 3000.0, ("pose_b", "prior"): 2000.0}
     assert fig.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_reference_levels_drawn_beside_the_curves(tmp_path, capsys):
+    a = _run_dir(tmp_path, "pose_a", {"scratch": [[0.0, 0.2, 0.4]] * 2}, task="valve_pose_a")
+    rows = [{**json.loads(r), "vice_accuracy": 0.9}
+            for r in (a / "results.jsonl").read_text().splitlines()]
+    (a / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    ref = tmp_path / "valve_pose_a.json"
+    ref.write_text(json.dumps({"task": "valve_pose_a", "policies": {
+        "hold": {"success": 0.0833, "success_stderr": 0.01, "return": -8.8},
+        "random": {"success": 0.0, "success_stderr": 0.0, "return": -26.2}}}))
+    assert curves.reference_lines([ref], "return") == {"hold (valve_pose_a)": -8.8,
+                                                       "random (valve_pose_a)": -26.2}
+    png = tmp_path / "curves.png"
+    assert cli.main(["plot", str(a), "--out", str(png), "--reference", str(ref)]) == 0
+    out = capsys.readouterr().out
+    assert "reference hold (valve_pose_a): success 0.083" in out
+    assert "reference random (valve_pose_a): success 0.000" in out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # a column the references do not hold, or a file that is not one, is one clear line
+    assert cli.main(["plot", str(a), "--out", str(png), "--y", "vice_accuracy",
+                     "--reference", str(ref)]) == 2
+    err = capsys.readouterr().err
+    assert "y='vice_accuracy'" in err and "allowed: success, return" in err
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    assert cli.main(["plot", str(a), "--out", str(png), "--reference", str(bad)]) == 2
+    assert "not a `reboot reference` file" in capsys.readouterr().err
