@@ -4,7 +4,13 @@ In-hand tasks (the upper bound that learned VICE rewards are judged against):
   orientation = -angle_error / 180            (per step, in [-1, 0])
   progress    = previous angle - current angle (degrees per control step)
   success     = 1 when the success criterion holds
-  drop        = 1 on the step the object leaves the palm (the episode terminates)
+  drop        = 1 on the step the object leaves the palm (the episode terminates), scaled
+                -100: an episode of the worst orientation (-1 a step for 100 steps). A drop
+                ends the negative orientation terms, so a smaller charge makes dropping the
+                cheapest way out of a badly turned start: at -20, dropping at once beat
+                holding still for every valve start more than 36 deg off (and on the T-pipe,
+                random actions that drop it out-scored holding it: -32 vs -50, `reboot
+                reference`, 2026-12-17)
 Pick-up tasks: reach = -|object - palm centre| (m), lift = clip(height, 0, 0.1) / 0.1, success.
 reposition_valve (appendix D): distance = |object_xy - table centre| (m) with scale -10 over
 a 100-step (10 s) episode, so the return is -10 x the sum of distances. Starts are uniform in
@@ -20,7 +26,7 @@ import jax.numpy as jnp
 from envs.tasks import SUCCESS_DEG, Task, angle_error_deg
 
 DEFAULT_SCALES = {
-    "inhand": {"orientation": 1.0, "progress": 0.1, "success": 1.0, "drop": -20.0},
+    "inhand": {"orientation": 1.0, "progress": 0.1, "success": 1.0, "drop": -100.0},
     "pickup": {"reach": 1.0, "lift": 1.0, "success": 1.0},
     "reposition": {"distance": -10.0},
 }

@@ -19,6 +19,7 @@ from algos.rlpd import RLPDConfig
 from algos.vice import VICEConfig
 
 REWARDS = ("vice", "ground_truth")
+VICE_TERMINALS = ("absorbing", "zero")
 
 
 def _need(ok: bool, where: str, field: str, value, allowed: str):
@@ -100,6 +101,12 @@ class RunConfig:
     # iteration is then exactly episode_length * envs_per_seed env steps, and takes
     # envs_per_seed classifier steps whatever number of episodes ended in it.
     auto_reset: bool = False
+    # reward="vice": how the critic values the state after a drop (a terminal step).
+    # "absorbing": its frame's classifier reward for ever (r / (1 - discount)), so a drop is
+    # never a way out of negative log p rewards (algos/vice.absorbing_terminal_reward);
+    # "zero": the usual terminal. Ground-truth rewards charge a drop through the env's
+    # `drop` term instead.
+    vice_terminal: str = "absorbing"
 
     def __post_init__(self):
         w = "run"
@@ -132,6 +139,8 @@ class RunConfig:
               self.seed_batch, "an int >= 0 (0: all seeds at once)")
         _need(isinstance(self.auto_reset, bool), w, "auto_reset", self.auto_reset,
               "True/False")
+        _need(self.vice_terminal in VICE_TERMINALS, w, "vice_terminal", self.vice_terminal,
+              f"one of {VICE_TERMINALS}")
         E = self.envs_per_seed
         _need(isinstance(E, int) and E >= 1 and self.online_capacity % E == 0 and
               self.online_capacity // E >= 4 * self.episode_length, w, "envs_per_seed", E,

@@ -6,6 +6,10 @@ UTD update after every env step (50/50 prior/online batches, rewards from the cu
 classifier for online and same-object prior rows, the stored static reward for other-object
 prior rows), then one VICE step (goal images vs replay observations).
 
+With VICE rewards (log p <= 0) the transition of a drop is valued as an absorbing state,
+its frame's reward for ever (`run.vice_terminal`): a zero value after it would make dropping
+the object the cheapest way out of an episode.
+
 Episodes end early when the object leaves the palm (the env's `done`). The episode is a
 `while_loop` that runs until every seed's episode has ended (at most `episode_length` steps):
 a seed that is done idles (no env step counted, nothing stored, no update applied: a `where`
@@ -55,7 +59,7 @@ import numpy as np
 import envs
 from algos import replay
 from algos.rlpd import make_rlpd
-from algos.vice import make_vice, sample_goals
+from algos.vice import absorbing_terminal_reward, make_vice, sample_goals
 from envs import batching
 from harness.config import TrainConfig
 from harness.evaluate import make_evaluate
@@ -168,10 +172,16 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         is_live = ~batch["is_prior"] | jnp.isin(batch["task_id"], live_ids)
         return {**batch, "reward": jnp.where(is_live, live, batch["reward"])}
 
+    absorbing = use_vice and r.vice_terminal == "absorbing"
+
     def learn_from(agent_state, vice_state, batch, key):
         batch = relabel(vice_state, batch)
+        mean_reward = jnp.mean(batch["reward"])  # per step, as the classifier scores it
+        if absorbing:  # a drop's row valued as an absorbing state (run.vice_terminal)
+            batch = {**batch, "reward": absorbing_terminal_reward(
+                batch["reward"], batch["terminal"], cfg.agent.discount)}
         new_agent, m = agent.update(agent_state, batch, key)
-        return new_agent, (m["critic_loss"], m["q"], jnp.mean(batch["reward"]))
+        return new_agent, (m["critic_loss"], m["q"], mean_reward)
 
     grouped_learn = in_groups(learn_from, r.seed_batch)
     # the classifier's conv gradients (and its gradient penalty's) likewise

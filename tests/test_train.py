@@ -97,6 +97,10 @@ def test_bad_override_names_field(capsys):
                "--set", "run.start_steps=30"])
     err = capsys.readouterr().err
     assert rc == 2 and "run.start_steps" in err and "eval_every (20)" in err
+    rc = main(["train", "--task", "valve_pose_a", "--preset", "smoke", "--out", "/nonexistent",
+               "--set", "run.vice_terminal=none"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "run.vice_terminal='none'" in err and "absorbing" in err
 
 
 def test_resume_after_kill_matches_uninterrupted(first_run, smoke, tmp_path):
