@@ -5,12 +5,13 @@ In-hand tasks (the upper bound that learned VICE rewards are judged against):
   progress    = previous angle - current angle (degrees per control step)
   success     = 1 when the success criterion holds
   drop        = 1 on the step the object leaves the palm (the episode terminates), scaled
-                -100: an episode of the worst orientation (-1 a step for 100 steps). A drop
-                ends the negative orientation terms, so a smaller charge makes dropping the
-                cheapest way out of a badly turned start: at -20, dropping at once beat
-                holding still for every valve start more than 36 deg off (and on the T-pipe,
-                random actions that drop it out-scored holding it: -32 vs -50, `reboot
-                reference`, 2026-12-17)
+                -100: the worst orientation (-1 a step) for a whole episode, and for ever
+                at the agent's discount 0.99 (the critic bootstraps through the time limit,
+                not through a drop). A drop ends the negative orientation terms, so a
+                smaller charge makes dropping the cheapest way out of a badly turned start:
+                at -20, dropping at once out-scored 100 steps of holding still for every
+                valve start more than 36 deg off, and on the T-pipe random actions (which
+                drop it) out-scored holding it, -32 vs -50 (`reboot reference`, 2026-12-17)
 Pick-up tasks: reach = -|object - palm centre| (m), lift = clip(height, 0, 0.1) / 0.1, success.
 reposition_valve (appendix D): distance = |object_xy - table centre| (m) with scale -10 over
 a 100-step (10 s) episode, so the return is -10 x the sum of distances. Starts are uniform in

@@ -194,7 +194,9 @@ class TrainConfig:
 
 
 # fields added after runs were already on disk: left out of the run id at their default, so
-# those runs keep their ids and resume (any other value is another program: another id)
+# those runs keep their ids and resume (any other value is another program: another id).
+# run.vice_terminal is not among them: its default changed what VICE runs compute (and the
+# drop charge what ground-truth in-hand runs do), so every id changed with it, 2026-12-17.
 _ID_DEFAULTS = {("run", "seed_batch"): 0, ("run", "envs_per_seed"): 1,
                 ("run", "auto_reset"): False,
                 ("agent", "ensemble_input"): "shared"}

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from envs import batching
+from envs import batching, rewards
 from harness.evaluate import make_evaluate
 from harness.versions import environment
 
@@ -43,9 +43,9 @@ class ReferenceAgent:
 
 
 def reference_levels(task: str, episodes: int = 256, seed: int = 0, **overrides) -> dict:
-    """-> {"task", "episodes", "episode_length", "seed", "env_config", "env", "policies":
-    {name: {"success", "success_stderr", "return", "return_stderr"}}} over `episodes` oracle
-    starts. Episodes run in equal batches (at most 32 envs a program on the CPU); standard
+    """-> {"task", "episodes", "episode_length", "seed", "env_config", "reward_scales", "env",
+    "policies": {name: {"success", "success_stderr", "return", "return_stderr"}}} over
+    `episodes` oracle starts. Episodes run in equal batches (at most 32 envs a program on the CPU); standard
     errors are over the episodes (success: binomial; return: from the batch means)."""
     if int(episodes) < 1:
         raise ValueError(f"episodes={episodes!r}; allowed: an integer >= 1")
@@ -76,7 +76,9 @@ def reference_levels(task: str, episodes: int = 256, seed: int = 0, **overrides)
             "return_stderr": (float(ret[:, i].std(ddof=1) / math.sqrt(n_batches))
                               if n_batches > 1 else None)}
     return {"task": task, "episodes": n, "episode_length": L, "seed": int(seed),
-            "env_config": {k: v for k, v in dataclasses.asdict(env.config).items()},
+            "env_config": dataclasses.asdict(env.config),
+            # the scales in force (defaults filled in), since defaults may change
+            "reward_scales": rewards.scales(env.task, env.config.reward_scales),
             "env": environment(), "policies": levels}
 
 

@@ -74,7 +74,7 @@ def test_bad_envs_per_seed_names_the_field(value):
 
 
 def test_default_keeps_run_ids():
-    assert config.preset("smoke").run_id == "valve_pose_a-44f6d6b86b"
+    assert config.preset("smoke").run_id == "valve_pose_a-4770f758a2"  # see test_seed_groups
     assert config.build("smoke", "valve_pose_a", {"run.envs_per_seed": 2}).run_id != \
         config.preset("smoke").run_id
 

@@ -39,6 +39,7 @@ def test_levels_match_a_plain_rollout_of_the_same_starts(levels):
     assert got["success"] == pytest.approx(success.mean())
     assert got["return"] == pytest.approx(ret.mean(), rel=1e-4, abs=1e-4)
     assert levels["episodes"] == 4 and levels["episode_length"] == L
+    assert set(levels["reward_scales"]) == {"orientation", "progress", "success", "drop"}
     # random actions move the fingers away from the cup: the scores differ
     assert levels["policies"]["random"]["return"] != pytest.approx(got["return"], abs=1e-3)
     for v in levels["policies"].values():

@@ -48,10 +48,12 @@ def test_negative_group_is_refused():
 def test_seed_batch_validated_and_kept_out_of_old_run_ids():
     with pytest.raises(ValueError, match=r"run.seed_batch=-2: allowed"):
         config.build("smoke", "valve_pose_a", {"run.seed_batch": -2})
-    # the ids these configs had before run.seed_batch existed (so their RUN_DIRs resume)
-    assert config.preset("smoke").run_id == "valve_pose_a-44f6d6b86b"
+    # the ids these configs have had since run.vice_terminal (2026-12-17; it and the -100
+    # drop charge changed what runs compute, so earlier RUN_DIRs refuse rather than resume
+    # into another algorithm); later fields left at their default keep them
+    assert config.preset("smoke").run_id == "valve_pose_a-4770f758a2"
     assert config.build("small", "reposition_valve", STATE_GT).run_id == \
-        "reposition_valve-89039cfb04"
+        "reposition_valve-24478db928"
     one = config.build("smoke", "valve_pose_a", {"run.seed_batch": 1})
     assert one.run_id != config.preset("smoke").run_id
     assert config.build("smoke", "valve_pose_a", {"agent.ensemble_input": "broadcast"}
