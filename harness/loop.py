@@ -163,23 +163,11 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
                      robot_steps=jnp.zeros((), jnp.int32), episodes=jnp.zeros((), jnp.int32),
                      envs=lanes)
 
-    def relabel(vice_state, batch):
-        """Live classifier rewards for online and same-object prior rows; static otherwise."""
-        if not use_vice:
-            return batch
-        flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch["next_obs"])
-        live = vice.reward(vice_state, flat).reshape(batch["reward"].shape)
-        is_live = ~batch["is_prior"] | jnp.isin(batch["task_id"], live_ids)
-        return {**batch, "reward": jnp.where(is_live, live, batch["reward"])}
-
     absorbing = use_vice and r.vice_terminal == "absorbing"
 
     def learn_from(agent_state, vice_state, batch, key):
-        batch = relabel(vice_state, batch)
-        mean_reward = jnp.mean(batch["reward"])  # per step, as the classifier scores it
-        if absorbing:  # a drop's row valued as an absorbing state (run.vice_terminal)
-            batch = {**batch, "reward": absorbing_terminal_reward(
-                batch["reward"], batch["terminal"], cfg.agent.discount)}
+        batch, mean_reward = vice_rewards(vice, vice_state, batch, live_ids,
+                                          cfg.agent.discount, absorbing)
         new_agent, m = agent.update(agent_state, batch, key)
         return new_agent, (m["critic_loss"], m["q"], mean_reward)
 
@@ -403,6 +391,27 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
     return Programs(init=init, iteration=iteration, evaluate=evaluate, env=env,
                     online=online, prior=prior, agent=agent, vice=vice, obs_spec=spec,
                     reset_steps=reset_steps, bc=bc)
+
+
+def vice_rewards(vice, vice_state, batch: dict, live_ids, discount: float,
+                 absorbing: bool) -> tuple[dict, jax.Array]:
+    """-> (the minibatch with the rewards the agent learns from, their per-step mean).
+
+    With a classifier (`vice` not None): online rows and prior rows of the same object
+    (`task_id` in `live_ids`) get the current classifier's reward of their next frame, other
+    objects' prior rows keep their static reward; with `absorbing`, a terminal (drop) row's
+    reward then becomes its value for ever (`absorbing_terminal_reward`). The mean is of the
+    per-step rewards, before that. Without a classifier the batch is unchanged."""
+    if vice is None:
+        return batch, jnp.mean(batch["reward"])
+    flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch["next_obs"])
+    live = vice.reward(vice_state, flat).reshape(batch["reward"].shape)
+    is_live = ~batch["is_prior"] | jnp.isin(batch["task_id"], live_ids)
+    reward = jnp.where(is_live, live, batch["reward"])
+    mean = jnp.mean(reward)
+    if absorbing:
+        reward = absorbing_terminal_reward(reward, batch["terminal"], discount)
+    return {**batch, "reward": reward}, mean
 
 
 def env_keys(key: jax.Array, n: int) -> jax.Array:
