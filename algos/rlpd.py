@@ -161,14 +161,21 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
     # ------------------------------------------------------------------ losses (pure)
     def critic_loss(cp, tp, ap, log_alpha, batch, next_eps, subset):
         """mean_{i,b} (Q_i(s,a) - y)^2, y = r + gamma m (min_{j in subset} Q'_j(s',a')
-        - alpha log pi(a'|s')), a' = tanh(mu + sigma eps) from the current actor."""
+        - alpha log pi(a'|s')), a' = tanh(mu + sigma eps) from the current actor.
+
+        Rows flagged `batch["absorbing"]` (optional, 0/1; terminal, m = 0) lead to a state
+        the episode never leaves: y = r + gamma (r - alpha log pi(a'|s')) / (1 - gamma), its
+        reward r (the reward of reaching s') and the entropy bonus there at every later
+        step, the soft value of a self-loop (DAC's absorbing states)."""
         next_feats = jax.lax.stop_gradient(encode(cp, batch["next_obs"]))
         next_a, next_logp = policy(ap, next_feats, next_eps)
         next_qs = q_subset(tp, encode(tp, batch["next_obs"]), next_a, subset)  # [M, B]
         next_q = jnp.min(next_qs, axis=0)
-        if cfg.backup_entropy:
-            next_q = next_q - jnp.exp(log_alpha) * next_logp
-        y = batch["reward"] + cfg.discount * batch["discount_mask"] * next_q
+        bonus = -jnp.exp(log_alpha) * next_logp if cfg.backup_entropy else 0.0
+        y = batch["reward"] + cfg.discount * batch["discount_mask"] * (next_q + bonus)
+        if "absorbing" in batch:
+            stay = (batch["reward"] + bonus) / (1.0 - cfg.discount)
+            y = y + cfg.discount * batch["absorbing"] * stay
         y = jax.lax.stop_gradient(y)
         qs = q(cp, encode(cp, batch["obs"]), batch["action"])
         loss = jnp.mean((qs - y[None]) ** 2)

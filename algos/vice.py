@@ -221,20 +221,6 @@ class VICE(NamedTuple):
     logits: Callable
 
 
-def absorbing_terminal_reward(reward: jax.Array, terminal: jax.Array,
-                              discount: float) -> jax.Array:
-    """Rewards for a critic whose terminal rows are not bootstrapped: a terminal row's
-    reward r becomes r / (1 - discount), the value of staying in its state for ever.
-
-    Why: a drop ends an in-hand episode, and VICE rewards are log p <= 0. Valuing the state
-    after a drop at zero (the usual terminal) makes dropping the object the cheapest way out
-    of any episode that is not yet at its goal: the critic would learn that a drop stops the
-    negative rewards. As absorbing states do for adversarial rewards (DAC, Kostrikov et al.
-    2019), the dropped state keeps the classifier's verdict of its own frame (an empty
-    palm: a low log p) at every later step instead."""
-    return jnp.where(terminal, reward / (1.0 - discount), reward)
-
-
 def sample_goals(goals: dict, key: jax.Array, batch_size: int) -> dict:
     """Minibatch with replacement from a device-resident goal set {camera: [N, H, W, 3]};
     one index per sample shared by all cameras (their images are of the same moment)."""

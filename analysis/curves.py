@@ -131,8 +131,9 @@ def reference_lines(paths, y: str = "success") -> dict:
             raise ValueError(f"reference: {path} is not a `reboot reference` file "
                              "(no 'policies')")
         for name, levels in data["policies"].items():
-            if y not in levels:
-                allowed = ", ".join(k for k in levels if not k.endswith("_stderr"))
+            allowed = [k for k in levels if not k.endswith("_stderr")]
+            if y not in allowed:
+                allowed = ", ".join(allowed)
                 raise ValueError(f"y={y!r} has no reference level in {path}; allowed: {allowed}")
             out[f"{name} ({data.get('task', path.stem)})"] = float(levels[y])
     return out

@@ -207,7 +207,8 @@ def _parser() -> argparse.ArgumentParser:
     rf = sub.add_parser("reference", help="what policies that learn nothing (hold still, "
                                           "random) score: reference lines for curves")
     rf.add_argument("--task", required=True, choices=envs.TASKS)
-    rf.add_argument("--episodes", type=int, default=256)
+    rf.add_argument("--episodes", type=int, default=256,
+                    help="rounded up to whole batches (16 a policy on the CPU)")
     rf.add_argument("--seed", type=int, default=0)
     rf.add_argument("--out", type=pathlib.Path, default=None,
                     help="JSON file (default: analysis/references/TASK.json, never "

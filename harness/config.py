@@ -102,10 +102,11 @@ class RunConfig:
     # envs_per_seed classifier steps whatever number of episodes ended in it.
     auto_reset: bool = False
     # reward="vice": how the critic values the state after a drop (a terminal step).
-    # "absorbing": its frame's classifier reward for ever (r / (1 - discount)), so a drop is
-    # never a way out of negative log p rewards (algos/vice.absorbing_terminal_reward);
-    # "zero": the usual terminal. Ground-truth rewards charge a drop through the env's
-    # `drop` term instead.
+    # "absorbing": kept for ever at its frame's classifier reward and the entropy bonus
+    # (algos/rlpd.py, `absorbing` rows), so a drop stops no negative log p rewards; whether
+    # it is then worse than holding on depends on the classifier scoring an empty palm
+    # lowest. "zero": the usual terminal, worth nothing after it. Ground-truth rewards
+    # charge a drop through the env's `drop` term instead.
     vice_terminal: str = "absorbing"
 
     def __post_init__(self):

@@ -7,8 +7,8 @@ classifier for online and same-object prior rows, the stored static reward for o
 prior rows), then one VICE step (goal images vs replay observations).
 
 With VICE rewards (log p <= 0) the transition of a drop is valued as an absorbing state,
-its frame's reward for ever (`run.vice_terminal`): a zero value after it would make dropping
-the object the cheapest way out of an episode.
+its frame's reward (and the entropy bonus) for ever (`run.vice_terminal`): a zero value
+after it would make dropping the object the cheapest way out of an episode.
 
 Episodes end early when the object leaves the palm (the env's `done`). The episode is a
 `while_loop` that runs until every seed's episode has ended (at most `episode_length` steps):
@@ -59,7 +59,7 @@ import numpy as np
 import envs
 from algos import replay
 from algos.rlpd import make_rlpd
-from algos.vice import absorbing_terminal_reward, make_vice, sample_goals
+from algos.vice import make_vice, sample_goals
 from envs import batching
 from harness.config import TrainConfig
 from harness.evaluate import make_evaluate
@@ -166,8 +166,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
     absorbing = use_vice and r.vice_terminal == "absorbing"
 
     def learn_from(agent_state, vice_state, batch, key):
-        batch, mean_reward = vice_rewards(vice, vice_state, batch, live_ids,
-                                          cfg.agent.discount, absorbing)
+        batch, mean_reward = vice_rewards(vice, vice_state, batch, live_ids, absorbing)
         new_agent, m = agent.update(agent_state, batch, key)
         return new_agent, (m["critic_loss"], m["q"], mean_reward)
 
@@ -393,25 +392,25 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
                     reset_steps=reset_steps, bc=bc)
 
 
-def vice_rewards(vice, vice_state, batch: dict, live_ids, discount: float,
+def vice_rewards(vice, vice_state, batch: dict, live_ids,
                  absorbing: bool) -> tuple[dict, jax.Array]:
     """-> (the minibatch with the rewards the agent learns from, their per-step mean).
 
     With a classifier (`vice` not None): online rows and prior rows of the same object
     (`task_id` in `live_ids`) get the current classifier's reward of their next frame, other
-    objects' prior rows keep their static reward; with `absorbing`, a terminal (drop) row's
-    reward then becomes its value for ever (`absorbing_terminal_reward`). The mean is of the
-    per-step rewards, before that. Without a classifier the batch is unchanged."""
+    objects' prior rows keep their static reward; with `absorbing`, terminal (drop) rows
+    are flagged `absorbing` for the critic (`algos.rlpd`: the dropped state is kept for
+    ever, at its frame's reward, instead of being worth nothing after it). Without a
+    classifier the batch is unchanged."""
     if vice is None:
         return batch, jnp.mean(batch["reward"])
     flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch["next_obs"])
     live = vice.reward(vice_state, flat).reshape(batch["reward"].shape)
     is_live = ~batch["is_prior"] | jnp.isin(batch["task_id"], live_ids)
-    reward = jnp.where(is_live, live, batch["reward"])
-    mean = jnp.mean(reward)
+    out = {**batch, "reward": jnp.where(is_live, live, batch["reward"])}
     if absorbing:
-        reward = absorbing_terminal_reward(reward, batch["terminal"], discount)
-    return {**batch, "reward": reward}, mean
+        out["absorbing"] = batch["terminal"].astype(jnp.float32)
+    return out, jnp.mean(out["reward"])
 
 
 def env_keys(key: jax.Array, n: int) -> jax.Array:

@@ -2,9 +2,11 @@
 
 A curve's success and return mean little without them. On valve_pose_a, holding the fingers
 still in the neutral cup keeps the valve in the palm, and its random yaw start already has a
-leg within 5 deg of the goal for about 1 start in 12 (the legs repeat every 120 deg), so
-"hold" scores several percent success: a learner below it has learnt to disturb the valve,
-not to turn it. "random" (uniform actions every step) drops the object in most episodes.
+leg within 5 deg of the goal for about 1 start in 12 (the legs repeat every 120 deg); the
+valve turns a few degrees as it settles in the cup, so "hold" ends within 5 deg in about
+2% of episodes (256 starts, 2026-12-17). A learner below that has learnt to disturb the
+valve, not to turn it. "random" (uniform actions every step) drops the object in most
+episodes.
 
 Scored by the training run's own evaluation (`harness.evaluate`: oracle starts, success on
 the episode's last step, return until the episode ends), with the same starts for every

@@ -177,6 +177,11 @@ def envs_object(task: str) -> str:
     return envs.TASK_SPECS[task].object
 
 
+def envs_kind(task: str) -> str:
+    import envs
+    return envs.TASK_SPECS[task].kind
+
+
 def _prior_state(cfg, priors, init_transitions):
     if not priors:
         return None
@@ -195,6 +200,16 @@ def _prior_state(cfg, priors, init_transitions):
                            f"{meta['config']['run']['pixels']}/"
                            f"{meta['config']['run']['image_size']}, this run "
                            f"{cfg.run.pixels}/{cfg.run.image_size})")
+        src_run = meta["config"]["run"]
+        if src_run.get("reward", "vice") != cfg.run.reward:
+            raise RunError(f"--prior {run}: its rewards are run.reward="
+                           f"{src_run.get('reward')!r}, this run's {cfg.run.reward!r}; "
+                           "prior data must carry rewards of the same kind")
+        if cfg.run.reward == "ground_truth" and "vice_terminal" not in src_run and \
+                envs_kind(meta["config"]["task"]) == "inhand":
+            raise RunError(f"--prior {run}: written before the drop charge became -100 "
+                           "(2026-12-17; its config has no run.vice_terminal), so its stored "
+                           "rewards charge a drop -20; run it again for prior data")
         paths += files
         tids += [TASK_IDS[meta["config"]["task"]]] * len(files)
     sources = prior_lib.load_sources(paths, tids)

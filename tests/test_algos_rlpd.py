@@ -91,6 +91,32 @@ def test_critic_loss_matches_numpy(agent, states):
     np.testing.assert_allclose(float(info["target_q"]), y.mean(), rtol=1e-4, atol=1e-5)
 
 
+def test_absorbing_rows_keep_their_reward_and_entropy_bonus_for_ever(agent, states):
+    """A drop row flagged absorbing (terminal: mask 0): y = r + gamma (r - alpha log pi(a'|s'))
+    / (1 - gamma), the soft value of staying in s' for ever; other rows are unchanged."""
+    s = states
+    batch = make_batch(jax.random.key(2))
+    absorbing = (jnp.arange(B) % 3 == 0).astype(jnp.float32)
+    batch = {**batch, "discount_mask": batch["discount_mask"] * (1 - absorbing),
+             "absorbing": absorbing}
+    eps = jax.random.normal(jax.random.key(3), (B, A)) * 0.5
+    subset = jnp.array([3, 7])
+    loss, info = jax.jit(agent.losses.critic)(s.critic_params, s.target_critic_params,
+                                              s.actor_params, s.log_alpha, batch, eps, subset)
+    nobs = f64(batch["next_obs"]["state"])
+    na, nlogp = np_policy(jax.tree.map(f64, s.actor_params), nobs, f64(eps))
+    nq = np_qs(jax.tree.map(f64, s.target_critic_params), nobs, na)[[3, 7]].min(0)
+    r, m, ab = f64(batch["reward"]), f64(batch["discount_mask"]), f64(absorbing)
+    bonus = -np.exp(-0.7) * nlogp
+    # the for-ever sum written out: r at every step after s', bonus at every step from s'
+    stay = sum(0.99 ** k * (r + bonus) for k in range(3000))
+    y = r + 0.99 * m * (nq + bonus) + 0.99 * ab * stay
+    qs = np_qs(jax.tree.map(f64, s.critic_params), f64(batch["obs"]["state"]),
+               f64(batch["action"]))
+    np.testing.assert_allclose(float(loss), ((qs - y) ** 2).mean(), rtol=1e-4)
+    np.testing.assert_allclose(float(info["target_q"]), y.mean(), rtol=1e-4, atol=1e-4)
+
+
 def test_actor_and_temperature_loss_match_numpy(agent, states):
     s = states
     obs = make_batch(jax.random.key(4))["obs"]

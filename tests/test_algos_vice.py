@@ -313,26 +313,3 @@ def test_bad_cameras_for_spec():
     with pytest.raises(ValueError, match="camera"):
         vice.make_vice(vice.VICEConfig(), {"state": SPEC["state"]})
 
-
-def test_absorbing_terminal_makes_a_drop_no_way_out_of_negative_rewards():
-    """Per-step classifier rewards r <= 0 and a drop (terminal, no bootstrap) at step d: with
-    the usual zero value after it, dropping at once out-scores holding on; with the absorbing
-    value (r / (1 - discount) on the terminal row) the drop is worth the discounted sum of its
-    own frame's reward for ever."""
-    gamma, r_hold, r_drop = 0.99, -2.0, -2.3  # an empty palm looks less like the goal
-    term = jnp.array([False, False, True])
-    got = np.asarray(vice.absorbing_terminal_reward(jnp.full(3, r_drop), term, gamma))
-    np.testing.assert_allclose(got[:2], r_drop)  # non-terminal rows unchanged
-    forever = sum(gamma ** k * r_drop for k in range(5000))
-    assert got[2] == pytest.approx(forever, rel=1e-5)
-
-    def ret(drop_at, terminal_reward, horizon=100):
-        """Discounted return of holding at r_hold, then dropping at step drop_at."""
-        return (sum(gamma ** t * r_hold for t in range(drop_at))
-                + gamma ** drop_at * terminal_reward)
-
-    absorbing = float(vice.absorbing_terminal_reward(jnp.float32(r_drop), True, gamma))
-    # zero after a drop: dropping at once is the best of all
-    assert ret(0, r_drop) > ret(50, r_drop) > sum(gamma ** t * r_hold for t in range(100))
-    # absorbing: dropping at once is the worst, and later drops are better than earlier ones
-    assert ret(0, absorbing) < ret(50, absorbing) < sum(gamma ** t * r_hold for t in range(100))

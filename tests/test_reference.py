@@ -22,26 +22,36 @@ def levels():
 
 
 def test_levels_match_a_plain_rollout_of_the_same_starts(levels):
-    """The hold policy's success (read on the last step) and return (summed until the
-    episode ends) as a loop of env.step computes them from the same four starts."""
+    """Each policy's success (read on the last step) and return (summed until the episode
+    ends) as a loop of env.step computes them from the same four starts: hold with its
+    fixed action, random with a fresh uniform draw every step (the key of step t is the
+    episode batch's key folded with t)."""
     env = envs.make("valve_pose_a", episode_length=L)
-    keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(3), 0), 4)
-    state = jax.vmap(env.reset)(keys)
-    hold = jnp.broadcast_to(jnp.asarray(env.hold_action()), (4, env.action_size))
+    key = jax.random.fold_in(jax.random.PRNGKey(3), 0)
     step = jax.jit(jax.vmap(env.step))
-    ret, alive = np.zeros(4), np.ones(4)
-    for _ in range(L):
-        state = step(state, hold)
-        ret += np.asarray(state.reward) * alive
-        alive *= 1.0 - np.asarray(state.done)
-    success = np.asarray(state.metrics["success"]) * alive
-    got = levels["policies"]["hold"]
-    assert got["success"] == pytest.approx(success.mean())
-    assert got["return"] == pytest.approx(ret.mean(), rel=1e-4, abs=1e-4)
+    hold = jnp.broadcast_to(jnp.asarray(env.hold_action()), (4, env.action_size))
+    policies = {"hold": lambda t: hold,
+                "random": lambda t: jax.random.uniform(jax.random.fold_in(key, t),
+                                                       (4, env.action_size), minval=-1.0,
+                                                       maxval=1.0)}
+    for name, act in policies.items():
+        state = jax.vmap(env.reset)(jax.random.split(key, 4))
+        ret, alive = np.zeros(4), np.ones(4)
+        for t in range(L):
+            state = step(state, act(t))
+            ret += np.asarray(state.reward) * alive
+            alive *= 1.0 - np.asarray(state.done)
+        got = levels["policies"][name]
+        assert got["success"] == pytest.approx((np.asarray(state.metrics["success"])
+                                                * alive).mean()), name
+        # float rounding differs between the vmapped loop and this one (random actions
+        # shake the valve: 4e-4 relative seen); a wrong key is off by far more
+        assert got["return"] == pytest.approx(ret.mean(), rel=2e-3, abs=1e-4), name
     assert levels["episodes"] == 4 and levels["episode_length"] == L
     assert set(levels["reward_scales"]) == {"orientation", "progress", "success", "drop"}
     # random actions move the fingers away from the cup: the scores differ
-    assert levels["policies"]["random"]["return"] != pytest.approx(got["return"], abs=1e-3)
+    assert levels["policies"]["random"]["return"] != pytest.approx(
+        levels["policies"]["hold"]["return"], abs=1e-3)
     for v in levels["policies"].values():
         assert 0.0 <= v["success"] <= 1.0 and v["return_stderr"] is None  # one batch
         assert v["success_stderr"] == pytest.approx(

@@ -146,6 +146,24 @@ def test_prior_and_finetune_runs(first_run, smoke, tmp_path):
     with pytest.raises(ValueError, match="init_transitions"):
         train.train(smoke, tmp_path / "too_many", priors=[src], init_transitions=10**6)
     assert not (tmp_path / "too_many").exists()  # refused before anything was written
+    # prior data whose rewards are of another kind, or charge a drop the old -20
+    fake = tmp_path / "gt_run"
+    fake.mkdir()
+    for f in ("DONE", "buffer-seed0.npz"):
+        (fake / f).symlink_to(src / f)
+    old = yaml.safe_load((src / "config.yaml").read_text())
+    old["config"]["run"]["reward"] = "ground_truth"
+    (fake / "config.yaml").write_text(yaml.safe_dump(old))
+    with pytest.raises(ValueError, match="run.reward='ground_truth', this run's 'vice'"):
+        train.train(smoke, tmp_path / "mixed", priors=[fake])
+    del old["config"]["run"]["vice_terminal"]
+    old["config"]["run"]["pixels"] = False
+    (fake / "config.yaml").write_text(yaml.safe_dump(old))
+    gt = config.build("smoke", "valve_pose_a", {"run.pixels": False, "env.privileged": True,
+                                                "run.reward": "ground_truth"})
+    with pytest.raises(ValueError, match="charge a drop -20"):
+        train.train(gt, tmp_path / "old_drop", priors=[fake])
+    assert not (tmp_path / "mixed").exists() and not (tmp_path / "old_drop").exists()
     # fine-tuning starts from the source's actor and critics, with fresh optimisers
     c = train.compiled(smoke, max(smoke.run.prior_capacity, 4))
     like = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(smoke.run.seeds)))

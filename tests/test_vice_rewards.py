@@ -1,6 +1,6 @@
 """The rewards a VICE run's agent learns from (harness.loop.vice_rewards), on a hand-made
 minibatch with a stand-in classifier: which rows the classifier relabels, which keep their
-stored reward, and how a drop's row is valued."""
+stored reward, and which the critic values as absorbing."""
 
 from types import SimpleNamespace
 
@@ -12,7 +12,6 @@ from harness.loop import vice_rewards
 
 # a classifier whose log p is read off the frame: pixel value v -> reward -v / 100
 VICE = SimpleNamespace(reward=lambda state, obs: -obs["overhead"][:, 0, 0, 0] / 100.0)
-GAMMA = 0.99
 
 
 def _batch():
@@ -29,16 +28,17 @@ def _batch():
 
 @pytest.mark.parametrize("absorbing", [True, False])
 def test_live_static_and_absorbing_rows(absorbing):
-    batch, mean = vice_rewards(VICE, None, _batch(), jnp.array([0, 1]), GAMMA, absorbing)
+    batch, mean = vice_rewards(VICE, None, _batch(), jnp.array([0, 1]), absorbing)
     per_step = np.array([[-1.0, -2.0, -0.7], [-1.5, -1.2, -0.4]])  # live, live, static
-    assert float(mean) == pytest.approx(per_step.mean())  # before the absorbing value
-    want = per_step.copy()
-    if absorbing:  # the drop rows: their reward for ever, -0.7 / (1 - 0.99) = -70
-        want[:, 2] /= 1.0 - GAMMA
-    np.testing.assert_allclose(np.asarray(batch["reward"]), want, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(batch["reward"]), per_step, rtol=1e-6)
+    assert float(mean) == pytest.approx(per_step.mean())
+    if absorbing:  # the drop rows, for the critic (algos/rlpd.py)
+        np.testing.assert_array_equal(np.asarray(batch["absorbing"]), [[0, 0, 1]] * 2)
+    else:
+        assert "absorbing" not in batch
 
 
 def test_ground_truth_batches_pass_through():
     b = _batch()
-    out, mean = vice_rewards(None, None, b, jnp.array([0]), GAMMA, absorbing=False)
+    out, mean = vice_rewards(None, None, b, jnp.array([0]), absorbing=False)
     assert out is b and float(mean) == pytest.approx(float(jnp.mean(b["reward"])))
