@@ -28,14 +28,14 @@ def test_levels_match_a_plain_rollout_of_the_same_starts(levels):
     episode batch's key folded with t)."""
     env = envs.make("valve_pose_a", episode_length=L)
     key = jax.random.fold_in(jax.random.PRNGKey(3), 0)
-    step = jax.jit(jax.vmap(env.step))
+    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
     hold = jnp.broadcast_to(jnp.asarray(env.hold_action()), (4, env.action_size))
     policies = {"hold": lambda t: hold,
                 "random": lambda t: jax.random.uniform(jax.random.fold_in(key, t),
                                                        (4, env.action_size), minval=-1.0,
                                                        maxval=1.0)}
     for name, act in policies.items():
-        state = jax.vmap(env.reset)(jax.random.split(key, 4))
+        state = reset(jax.random.split(key, 4))
         ret, alive = np.zeros(4), np.ones(4)
         for t in range(L):
             state = step(state, act(t))
