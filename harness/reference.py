@@ -47,8 +47,9 @@ class ReferenceAgent:
 def reference_levels(task: str, episodes: int = 256, seed: int = 0, **overrides) -> dict:
     """-> {"task", "episodes", "episode_length", "seed", "env_config", "reward_scales", "env",
     "policies": {name: {"success", "success_stderr", "return", "return_stderr"}}} over
-    `episodes` oracle starts. Episodes run in equal batches (at most 32 envs a program on the CPU); standard
-    errors are over the episodes (success: binomial; return: from the batch means)."""
+    `episodes` oracle starts, rounded up to whole batches (at most 32 envs a program on the
+    CPU, so 16 a policy). Standard errors are over the episodes (success: binomial; return:
+    from the batch means)."""
     if int(episodes) < 1:
         raise ValueError(f"episodes={episodes!r}; allowed: an integer >= 1")
     env = envs.make(task, **overrides)
