@@ -84,6 +84,12 @@ def make_config(**overrides: Any) -> EnvConfig:
     unknown = sorted(set(overrides) - set(FIELDS))
     if unknown:
         raise ValueError(f"unknown env override(s) {unknown}; allowed: {', '.join(FIELDS)}")
-    if isinstance(overrides.get("reward_scales"), dict):
-        overrides["reward_scales"] = tuple(sorted(overrides["reward_scales"].items()))
+    scales = overrides.get("reward_scales")
+    if isinstance(scales, dict):
+        scales = sorted(scales.items())
+    if isinstance(scales, (list, tuple)):  # YAML / --set give lists: a config must hash
+        if not all(isinstance(p, (list, tuple)) and len(p) == 2 for p in scales):
+            raise ValueError(f"reward_scales={scales!r}; allowed: {{term: scale}} or "
+                             "[[term, scale], ...]")
+        overrides["reward_scales"] = tuple((str(k), float(v)) for k, v in scales)
     return EnvConfig(**overrides).validate()

@@ -35,6 +35,11 @@ def test_bad_override_value_names_the_field():
         envs.make("tpipe", timestep=0.03)
     with pytest.raises(ValueError, match="reward_scales key 'bogus'.*orientation"):
         envs.make("tpipe", reward_scales={"bogus": 1.0})
+    # the list form (YAML, `--set reward_scales=[[drop,-20]]`) is the same config
+    assert envs.make_config(reward_scales=[["drop", -20]]) == \
+        envs.make_config(reward_scales={"drop": -20.0})
+    with pytest.raises(ValueError, match=r"reward_scales=\['drop'\]; allowed"):
+        envs.make_config(reward_scales=["drop"])
 
 
 @pytest.mark.parametrize("task,q,expected", [
