@@ -11,7 +11,8 @@ In-hand tasks (the upper bound that learned VICE rewards are judged against):
                 smaller charge makes dropping the cheapest way out of a badly turned start:
                 at -20, dropping at once out-scored 100 steps of holding still for every
                 valve start more than 36 deg off, and on the T-pipe random actions (which
-                drop it) out-scored holding it, -32 vs -50 (`reboot reference`, 2026-12-17)
+                drop it) out-scored holding it, -32 vs -50
+                (analysis/references/tpipe-drop20.json)
 Pick-up tasks: reach = -|object - palm centre| (m), lift = clip(height, 0, 0.1) / 0.1, success.
 reposition_valve (appendix D): distance = |object_xy - table centre| (m) with scale -10 over
 a 100-step (10 s) episode, so the return is -10 x the sum of distances. Starts are uniform in

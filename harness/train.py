@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 import yaml
 
-from envs import batching
+from envs import TASK_SPECS, batching
 from harness import atomic, checkpoint, prior as prior_lib
 from harness.config import TrainConfig, from_dict
 from harness.loop import TASK_IDS, Carry, make_programs
@@ -177,11 +177,6 @@ def envs_object(task: str) -> str:
     return envs.TASK_SPECS[task].object
 
 
-def envs_kind(task: str) -> str:
-    import envs
-    return envs.TASK_SPECS[task].kind
-
-
 def _prior_state(cfg, priors, init_transitions):
     if not priors:
         return None
@@ -206,7 +201,7 @@ def _prior_state(cfg, priors, init_transitions):
                            f"{src_run.get('reward')!r}, this run's {cfg.run.reward!r}; "
                            "prior data must carry rewards of the same kind")
         if cfg.run.reward == "ground_truth" and "vice_terminal" not in src_run and \
-                envs_kind(meta["config"]["task"]) == "inhand":
+                TASK_SPECS[meta["config"]["task"]].kind == "inhand":
             raise RunError(f"--prior {run}: written before the drop charge became -100 "
                            "(2026-12-17; its config has no run.vice_terminal), so its stored "
                            "rewards charge a drop -20; run it again for prior data")

@@ -312,4 +312,3 @@ def test_bad_cameras_for_spec():
         vice.make_vice(vice.VICEConfig(cameras=("wrist",)), SPEC)
     with pytest.raises(ValueError, match="camera"):
         vice.make_vice(vice.VICEConfig(), {"state": SPEC["state"]})
-
