@@ -8,7 +8,8 @@ prior rows), then one VICE step (goal images vs replay observations).
 
 With VICE rewards (log p <= 0) the transition of a drop is valued as an absorbing state,
 its frame's reward (and the entropy bonus) for ever (`run.vice_terminal`): a zero value
-after it would make dropping the object the cheapest way out of an episode.
+after it would make dropping the object the cheapest way out of an episode. A NaN restart
+is stored as a truncation, not as a drop (`transition`).
 
 Episodes end early when the object leaves the palm (the env's `done`). The episode is a
 `while_loop` that runs until every seed's episode has ended (at most `episode_length` steps):
@@ -187,10 +188,8 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         random_a = jax.random.uniform(k_rand, (E, A), minval=-1.0, maxval=1.0)
         action = jnp.where(learn, policy_a, random_a)
         nxt = step_envs(state, action)
-        terminal = nxt.done > 0
-        last = terminal | (nxt.info["t"] >= L)
-        tr = {"obs": obs, "next_obs": nxt.obs, "action": action,
-              "reward": nxt.reward, "terminal": terminal, "last": last}
+        tr = transition(obs, action, nxt, L)
+        last = tr["last"]
         # an env that is not alive (its episode has ended, or its seed sits out) idles: its
         # ring row is not written
         buf = online.add(buf, tr, mask=alive)
@@ -390,6 +389,24 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
     return Programs(init=init, iteration=iteration, evaluate=evaluate, env=env,
                     online=online, prior=prior, agent=agent, vice=vice, obs_spec=spec,
                     reset_steps=reset_steps, bc=bc)
+
+
+def transition(obs, action: jax.Array, nxt, episode_length: int) -> dict:
+    """-> the replay row of one control step of E envs (`nxt`: their states after it).
+
+    A drop (`done`) is terminal. A NaN restart (`metrics["nan_reset"]`, also `done`) is
+    not an outcome the policy should learn about: as a terminal row it would be an exit
+    worth 0, above any ground-truth episode (all costs), and its next frame is the fresh
+    start the env restarted at. It is stored as a truncation at the frame before it
+    instead: `last`, not terminal, next frame = its own frame (bootstrap from where the
+    physics broke)."""
+    nan = nxt.metrics["nan_reset"] > 0
+    ended = nxt.done > 0
+    next_obs = jax.tree.map(
+        lambda before, after: jnp.where(nan.reshape(nan.shape + (1,) * (after.ndim - 1)),
+                                        before, after), obs, nxt.obs)
+    return {"obs": obs, "next_obs": next_obs, "action": action, "reward": nxt.reward,
+            "terminal": ended & ~nan, "last": ended | (nxt.info["t"] >= episode_length)}
 
 
 def vice_rewards(vice, vice_state, batch: dict, live_ids,
