@@ -10,9 +10,10 @@ Why each piece (paper section 4, appendix B):
 With cameras, DrQ applies: shifts on obs/next_obs, the critic trains the shared encoder, the
 actor reads its features through stop-gradient.
 
-`make_rlpd(config, obs_spec, action_size) -> (init, update, act)`, all pure:
-  init(key) -> RLPDState;  update(state, batch, key) -> (state, metrics), batch leaves
-  `[utd, batch_size, ...]`;  act(state, obs, key, deterministic=False) -> action.
+`make_rlpd(config, obs_spec, action_size) -> RLPD(init, update, act, losses, values)`, all
+pure: init(key) -> RLPDState;  update(state, batch, key) -> (state, metrics), batch leaves
+`[utd, batch_size, ...]`;  act(state, obs, key, deterministic=False) -> action;
+values(state, obs, key) -> the sampled action, its log-prob and every critic's Q of it.
 """
 
 from __future__ import annotations
@@ -95,6 +96,7 @@ class RLPD(NamedTuple):
     update: Callable
     act: Callable
     losses: "Losses"
+    values: Callable  # (state, obs, key) -> (action, log pi, Q of every critic, alpha)
 
 
 class Losses(NamedTuple):
@@ -110,8 +112,7 @@ def redq_subset(key: jax.Array, num: int, k: int) -> jax.Array:
 
 def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
     """Bind the static layout; `obs_spec` maps names to objects with `.shape`/`.dtype`
-    (unbatched). Returns RLPD(init, update, act, losses) — a tuple, so it unpacks as
-    `init, update, act, _ = make_rlpd(...)`."""
+    (unbatched). Returns RLPD(init, update, act, losses, values), a named tuple."""
     cfg = config
     if action_size < 1:
         raise ValueError(f"action_size must be >= 1; got {action_size}")
@@ -247,4 +248,13 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
             return jnp.tanh(mean)
         return tanh_gaussian_sample(mean, log_std, jax.random.normal(key, mean.shape))[0]
 
-    return RLPD(init, update, act, Losses(critic_loss, actor_loss, temperature_loss))
+    def values(state: RLPDState, obs: dict, key: jax.Array):
+        """-> (a ~ pi(.|s) `[n, A]`, log pi(a|s) `[n]`, Q_i(s, a) of every critic `[N, n]`,
+        alpha): what a soft Monte-Carlo return of the same policy is compared against
+        (`harness.value_check`)."""
+        feats = encode(state.critic_params, obs)
+        mean, log_std = actor.apply({"params": state.actor_params}, feats)
+        a, logp = tanh_gaussian_sample(mean, log_std, jax.random.normal(key, mean.shape))
+        return a, logp, q(state.critic_params, feats, a), jnp.exp(state.log_alpha)
+
+    return RLPD(init, update, act, Losses(critic_loss, actor_loss, temperature_loss), values)

@@ -223,12 +223,31 @@ def _parser() -> argparse.ArgumentParser:
     vc.add_argument("--goals", type=int, default=100, help="held-out goal images")
     vc.add_argument("--seed", type=int, default=1)
 
+    vq = sub.add_parser("value-check", help="a run's critics vs the soft returns its policy "
+                                            "gets (REDQ's Q-bias diagnostic)")
+    vq.add_argument("run", type=pathlib.Path, help="RUN_DIR with a checkpoint")
+    vq.add_argument("--episodes", type=int, default=16,
+                    help="oracle starts a seed (at most 32 on the CPU)")
+    vq.add_argument("--horizon", type=int, default=300,
+                    help="steps run past the episode length, so returns are cut off late")
+    vq.add_argument("--seed", type=int, default=0)
+
     t = sub.add_parser("perf-table", help="print or write the README performance table")
     t.add_argument("--write", type=pathlib.Path, default=None)
     t.add_argument("--import", dest="import_dir", type=pathlib.Path, default=None,
                    metavar="DIR", help="first copy DIR's benchmark JSON (a device call's "
                    "OUT/bench) into analysis/benchmarks under free names")
     return p
+
+
+def _run_check(cmd: str, check, *args) -> int:
+    """A check of a finished RUN_DIR: a bad directory or argument is one line, exit 2."""
+    try:
+        check(*args)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"reboot {cmd}: {e}", file=sys.stderr)
+        return 2
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -282,12 +301,12 @@ def main(argv: list[str] | None = None) -> int:
         return _reference(args)
     if args.cmd == "vice-check":
         from harness import reward_check
-        try:
-            reward_check.check_run(args.run, args.states, args.goals, args.seed)
-        except (ValueError, FileNotFoundError) as e:
-            print(f"reboot vice-check: {e}", file=sys.stderr)
-            return 2
-        return 0
+        return _run_check(args.cmd, reward_check.check_run, args.run, args.states,
+                          args.goals, args.seed)
+    if args.cmd == "value-check":
+        from harness import value_check
+        return _run_check(args.cmd, value_check.check_run, args.run, args.episodes,
+                          args.horizon, args.seed)
     if args.cmd == "perf-table":
         from analysis import benchmarks
         if args.import_dir:

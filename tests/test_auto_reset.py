@@ -225,6 +225,27 @@ def test_finetune_from_a_run_of_another_loop_config(finished):
         train._finetune(one, src_dir)
 
 
+def test_value_check_reads_each_seed_of_the_checkpoint(finished):
+    """`reboot value-check` on the finished run: one row per seed, each from its own agent
+    (the temperature it reports is the one that seed's checkpoint holds)."""
+    import json
+
+    from harness import value_check
+    out, _ = finished
+    report = value_check.check_run(out, episodes=2, horizon=3, log=lambda s: None)
+    assert json.loads((out / "value_check.json").read_text()) == report
+    c = train.compiled(config.build("smoke", "valve_pose_a", SETS), 4)
+    _, carry, _ = checkpoint.restore(out, c.init(jax.vmap(jax.random.PRNGKey)(np.arange(SEEDS))))
+    alphas = np.exp(np.asarray(carry.agent.log_alpha))
+    assert alphas[0] != alphas[1]
+    assert [r["seed"] for r in report["per_seed"]] == [0, 1]
+    for row, alpha in zip(report["per_seed"], alphas):
+        assert row["alpha"] == pytest.approx(float(alpha), rel=1e-6)
+        assert 2 <= row["states"] <= 2 * L and row["env_step"] == 4 * L * E
+        assert np.isfinite([row["q"], row["return"], row["bias"]]).all()
+    assert report["cutoff_weight_max"] == pytest.approx(0.99 ** 4)
+
+
 def test_pixel_vice_iteration_with_auto_reset_traces():
     """Pixels and VICE rewards with auto-reset and two envs a seed: the carried envs hold
     both cameras' frames, the classifier takes its E steps. Traced only (shapes):

@@ -32,7 +32,7 @@ def test_every_stage_runs_a_command_the_cli_accepts(tmp_path):
     assert "rc=127" not in out.stdout and "rc=126" not in out.stdout, out.stdout
     calls = [json.loads(line) for line in log.read_text().splitlines()]
     assert [c[0] for c in calls].count("bench") == 18 and [c[0] for c in calls].count(
-        "train") == 4, calls
+        "train") == 4 and [c[0] for c in calls].count("value-check") == 4, calls
     parser = cli._parser()
     for argv in calls:
         args = parser.parse_args(argv)  # exits (fails the test) on an unknown option

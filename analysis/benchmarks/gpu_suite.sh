@@ -85,12 +85,15 @@ for f in glob.glob(sys.argv[1] + "/render-*.json"):
 print(max(rate, key=rate.get) if rate else "loop")
 PY
 }
-train_run() {  # NAME CAP ARGS... : a `reboot train` whose rows and config come back
+train_run() {  # NAME CAP ARGS... : a `reboot train` whose rows, config and value check come back
   local name=$1 cap=$2; shift 2; local d=/tmp/gpu_suite_runs/$name
   mkdir -p "$OUT/runs/$name"
   step "$cap" rb train --out "$d" "$@" > "$OUT/runs/$name/log.txt" 2>&1
   tr '\r' '\n' < "$OUT/runs/$name/log.txt" | grep -v '^WARNING' | tail -3
   cp "$d/results.jsonl" "$d/config.yaml" "$OUT/runs/$name/" 2>/dev/null
+  # the critics' Q against their policy's soft returns, from the newest checkpoint
+  step 90 rb value-check "$d" --episodes 32 2>&1 | grep -v '^WARNING' | tail -12
+  cp "$d/value_check.json" "$OUT/runs/$name/" 2>/dev/null
 }
 GT="run.pixels=false run.reward=ground_truth env.privileged=true"
 VICE="run.image_size=32 run.total_env_steps=6000 run.eval_every=1500 run.eval_episodes=16
