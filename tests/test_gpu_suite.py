@@ -18,14 +18,20 @@ STAGES = ("render64 render-ab render128 memory loop-memory encoder-ab strides mo
           "vice").split()
 
 
-def test_every_stage_runs_a_command_the_cli_accepts(tmp_path):
+def _fake_reboot(tmp_path, **env):
+    """-> (environment whose `reboot` records its arguments, the file it records them in)."""
     fake = tmp_path / "bin" / "reboot"
     fake.parent.mkdir()
     log = tmp_path / "calls.jsonl"
     fake.write_text("#!/usr/bin/env python3\nimport json, sys\n"
                     f"open({str(log)!r}, 'a').write(json.dumps(sys.argv[1:]) + '\\n')\n")
     fake.chmod(0o755)
-    env = {**os.environ, "PATH": f"{fake.parent}{os.pathsep}{os.environ['PATH']}"}
+    return {**os.environ, "PATH": f"{fake.parent}{os.pathsep}{os.environ['PATH']}",
+            **env}, log
+
+
+def test_every_stage_runs_a_command_the_cli_accepts(tmp_path):
+    env, log = _fake_reboot(tmp_path)
     out = subprocess.run(["bash", str(SUITE), str(tmp_path / "out"), "600", *STAGES],
                          env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
@@ -44,6 +50,23 @@ def test_every_stage_runs_a_command_the_cli_accepts(tmp_path):
     assert vice and all("run.seed_batch=1" in c for c in vice)
     strides = next(c for c in calls if "--encoder-strides" in c)
     assert strides[strides.index("--encoder-strides") + 1:][:2] == ["2,2,1,1", "2,2,2,2"]
+
+
+def test_gt_overrides_reach_the_run_and_name_its_directory(tmp_path):
+    env, log = _fake_reboot(tmp_path, GT_TASKS="valve_pose_a",
+                            GT_SET="agent.init_temperature=0.1")
+    out = subprocess.run(["bash", str(SUITE), str(tmp_path / "out"), "600", "gt-curves"],
+                         env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    train = next(json.loads(line) for line in log.read_text().splitlines()
+                 if json.loads(line)[0] == "train")
+    args = cli._parser().parse_args(train)
+    assert "agent.init_temperature=0.1" in args.set
+    assert args.out.name == "gt_valve_pose_a_agent.init_temperature_0.1"
+    sets = cli._overrides(args.set)
+    sets["run.seeds"] = args.seeds
+    assert config.build(args.preset, args.task, sets).agent.init_temperature == 0.1
+    assert (tmp_path / "out" / "runs" / args.out.name).is_dir()
 
 
 def test_an_unknown_stage_is_refused_before_anything_runs(tmp_path):
