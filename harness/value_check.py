@@ -84,9 +84,9 @@ def seed_report(arrays: dict, episode_length: int, discount: float, absorbing: b
                      absorbing, entropy)
     T, n = g.shape
     # step t is in the episode while no earlier step ended it; an episode with a NaN restart
-    # is left out whole
+    # before it ended is left out whole (one after a drop is past its end)
     alive = np.concatenate([np.ones((1, n), bool), ~np.cumsum(term, 0)[:-1].astype(bool)])
-    alive &= ~np.asarray(arrays["nan"], bool).any(0)[None]
+    alive &= ~(np.asarray(arrays["nan"], bool) & alive).any(0)[None]
     alive[episode_length:] = False
     q = np.asarray(arrays["q"], np.float64)
     qs, gs = q[alive], g[alive]

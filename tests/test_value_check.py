@@ -40,13 +40,14 @@ def test_terminal_and_absorbing_steps():
 
 def test_report_counts_the_steps_an_episode_holds():
     """Three episodes of 4 steps over a training length of 3: one runs through, one drops
-    at step 1, one has a NaN restart (left out whole); Q is the return plus 1."""
+    at step 1 (the physics breaks after that, past the episode's end), one has a NaN
+    restart while it runs (left out whole); Q is the return plus 1."""
     T, n = 4, 3
     reward = np.full((T, n), -1.0)
     terminal = np.zeros((T, n), bool)
     terminal[1, 1] = True
     nan = np.zeros((T, n), bool)
-    nan[2, 2] = True
+    nan[2, 2] = nan[3, 1] = True
     g = value_check.soft_returns(reward, np.zeros((T, n)), terminal, 0.0, G)
     arrays = {"reward": reward, "logp": np.zeros((T, n)), "terminal": terminal, "nan": nan,
               "alpha": np.zeros((T, n)), "q": g + 1.0}
