@@ -396,10 +396,10 @@ def transition(obs, action: jax.Array, nxt, episode_length: int) -> dict:
 
     A drop (`done`) is terminal. A NaN restart (`metrics["nan_reset"]`, also `done`) is
     not an outcome the policy should learn about: as a terminal row it would be an exit
-    worth 0, above any ground-truth episode (all costs), and its next frame is the fresh
-    start the env restarted at. It is stored as a truncation at the frame before it
-    instead: `last`, not terminal, next frame = its own frame (bootstrap from where the
-    physics broke)."""
+    worth 0, above any ground-truth episode that does not hold success for long, and its
+    next frame is the fresh start the env restarted at. It is stored as a truncation at
+    the frame before it instead: `last`, not terminal, next frame = its own frame
+    (bootstrap from where the physics broke)."""
     nan = nxt.metrics["nan_reset"] > 0
     ended = nxt.done > 0
     next_obs = jax.tree.map(
