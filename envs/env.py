@@ -184,9 +184,7 @@ class HandEnv(Env):
             return mjx.step(self._mjx_model, d), None
 
         data, _ = jax.lax.scan(substep, data, None, length=self.config.substeps)
-        meas = self._measure(data)
-        reward, done, metrics, new_info = rewards.evaluate(
-            self.task, self._scales, meas, state.info)
+        reward, done, metrics, new_info = self.score(data, state.info)
         info = {**state.info, **new_info, "t": state.info["t"] + 1, "prev_action": action}
         metrics = {**metrics, "nan_reset": jnp.zeros(())}
 
@@ -206,6 +204,17 @@ class HandEnv(Env):
         done = jnp.where(bad, 1.0, done)
         return state.replace(pipeline_state=data, obs=obs, reward=reward, done=done,
                              metrics=metrics, info=info)
+
+    def score(self, data: mjx.Data, info: dict):
+        """-> (reward, done, metrics, info updates) of the physics state `data` reached by a
+        step of an episode whose info was `info`: what `step` computes from its physics
+        (before a NaN restart). `data` needs its kinematics (positions, frames); planners
+        and checks that run the physics elsewhere (C MuJoCo) score states with it."""
+        return rewards.evaluate(self.task, self._scales, self._measure(data), info)
+
+    def command(self, ctrl: jax.Array, action: jax.Array) -> jax.Array:
+        """The actuator targets `step` applies for `action` from targets `ctrl`."""
+        return self._ctrl(ctrl, jnp.clip(action, -1.0, 1.0))
 
     def _fresh(self, rng: jax.Array):
         """-> (data, info, metrics) of a new episode; `info["rng"]` is the next reset's."""

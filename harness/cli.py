@@ -70,7 +70,9 @@ def _train(args) -> int:
 def _parser() -> argparse.ArgumentParser:
     import envs
     import sweeps
+    from harness.mppi import MPPIConfig
 
+    mppi_defaults = MPPIConfig()
     p = argparse.ArgumentParser(prog="reboot", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
 
@@ -216,6 +218,25 @@ def _parser() -> argparse.ArgumentParser:
     rf.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
                     help=f"env overrides: {', '.join(envs.OVERRIDES)}")
 
+    mp = sub.add_parser("mppi", help="a planner with the simulator as its model (MPPI, C "
+                                     "MuJoCo, ground-truth reward): what the task allows")
+    mp.add_argument("--task", required=True, choices=envs.TASKS)
+    mp.add_argument("--episodes", type=int, default=16)
+    mp.add_argument("--samples", type=int, default=mppi_defaults.samples,
+                    help="action sequences a control step")
+    mp.add_argument("--horizon", type=int, default=mppi_defaults.horizon,
+                    help="control steps a sequence")
+    mp.add_argument("--noise", type=float, default=mppi_defaults.noise,
+                    help="std around the plan, in action units")
+    mp.add_argument("--temperature", type=float, default=mppi_defaults.temperature,
+                    help="of the spread of the sampled returns")
+    mp.add_argument("--seed", type=int, default=0)
+    mp.add_argument("--out", type=pathlib.Path, default=None,
+                    help="JSON file (default: analysis/references/TASK-mppi.json, never "
+                         "overwritten: -2, -3, ... when it exists)")
+    mp.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
+                    help=f"env overrides: {', '.join(envs.OVERRIDES)}")
+
     vc = sub.add_parser("vice-check", help="a VICE run's classifiers vs the ground truth "
                                            "(held-out goals, random states)")
     vc.add_argument("run", type=pathlib.Path, help="RUN_DIR of a run with run.reward=vice")
@@ -299,6 +320,8 @@ def main(argv: list[str] | None = None) -> int:
         return _plot(args)
     if args.cmd == "reference":
         return _reference(args)
+    if args.cmd == "mppi":
+        return _mppi(args)
     if args.cmd == "vice-check":
         from harness import reward_check
         return _run_check(args.cmd, reward_check.check_run, args.run, args.states,
@@ -381,13 +404,39 @@ def _reference(args) -> int:
     except ValueError as e:
         print(f"reboot reference: {e}", file=sys.stderr)
         return 2
-    out = args.out or pathlib.Path("analysis/references") / f"{args.task}.json"
+    out = _write_new(args.out or pathlib.Path("analysis/references") / f"{args.task}.json",
+                     levels)
+    print(reference.format_levels(levels))
+    print(f"wrote {out}")
+    return 0
+
+
+def _write_new(out: pathlib.Path, record: dict) -> pathlib.Path:
+    """Write `record` as JSON to `out`, or to out-2, out-3, ... when it exists (an earlier
+    measurement stays)."""
+    import json
+
+    from harness import atomic
     stem, n = out, 1
-    while out.exists():  # an earlier measurement stays
+    while out.exists():
         n += 1
         out = stem.with_name(f"{stem.stem}-{n}{stem.suffix}")
     out.parent.mkdir(parents=True, exist_ok=True)
-    atomic.write_text(out, json.dumps(levels, indent=2, sort_keys=True) + "\n")
+    atomic.write_text(out, json.dumps(record, indent=2, sort_keys=True) + "\n")
+    return out
+
+
+def _mppi(args) -> int:
+    from harness import mppi, reference
+    try:
+        cfg = mppi.MPPIConfig(args.samples, args.horizon, args.noise, args.temperature)
+        levels = mppi.mppi_levels(args.task, args.episodes, args.seed, cfg,
+                                  **_overrides(args.set))
+    except ValueError as e:
+        print(f"reboot mppi: {e}", file=sys.stderr)
+        return 2
+    out = _write_new(args.out or pathlib.Path("analysis/references") / f"{args.task}-mppi.json",
+                     levels)
     print(reference.format_levels(levels))
     print(f"wrote {out}")
     return 0

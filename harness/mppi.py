@@ -1,0 +1,216 @@
+"""A planner with the simulator as its model: what the task allows, above the learned curves.
+
+The reference levels (`harness.reference`) say what learning nothing scores; this says what
+an agent that knows the dynamics can reach within the same episode, reward and success
+criterion. If it solves the task, flat learning curves are the learner's problem; if it
+does not, the scene, the reward or the criterion is.
+
+MPPI (Williams et al., "Information theoretic MPC", 2017): every control step, `samples`
+action sequences of `horizon` steps are drawn around the current plan (Gaussian noise,
+clipped to the action box; one sample is the plan itself), rolled out from the true state
+in C MuJoCo (`mujoco.rollout`), and scored by the env's own ground-truth reward
+(`Env.score`: the same terms, scales and drop as training). The plan becomes the average
+of the samples weighted by exp(return / (temperature x spread of returns)); its first
+action is applied, and the plan shifts by one step. A sampled sequence's return stops at
+its first drop (the drop's charge included), as the episode would.
+
+Physics runs in C MuJoCo, not MJX: both integrate the same model, but contacts and solver
+details differ, so these numbers describe the task in C MuJoCo. The executed episode is
+scored from its states with kinematics recomputed from qpos (MJX's step scores the
+kinematics of the last substep's start, one 10 ms integration step behind). Success is read
+on the episode's last step and the return summed until the episode ends, as in
+`harness.evaluate`. Starts are the env's oracle resets from `split(fold_in(PRNGKey(seed), 0),
+episodes)`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import mujoco.rollout
+import numpy as np
+from mujoco import mjx
+
+import envs
+from envs import rewards
+from harness.versions import environment
+
+
+@dataclasses.dataclass(frozen=True)
+class MPPIConfig:
+    samples: int = 128  # action sequences a control step
+    horizon: int = 10  # control steps each (1 s at 10 Hz)
+    noise: float = 0.3  # std of the Gaussian around the plan, in action units ([-1, 1])
+    temperature: float = 0.1  # of the spread (max - min) of the sampled returns
+
+    def __post_init__(self):
+        for name, low in (("samples", 2), ("horizon", 1)):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < low:
+                raise ValueError(f"{name}={v!r}; allowed: an integer >= {low}")
+        for name in ("noise", "temperature"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}={v!r}; allowed: a number > 0")
+
+
+def make_scorer(env):
+    """-> jitted score(qpos [..., H, nq], qvel [..., H, nv], info) -> (reward, done,
+    success, info after the last state): reward, done and success [..., H], the
+    ground-truth terms of each state of a sequence, carrying the episode's info (the in-hand
+    progress term's previous angle) along it."""
+    template = mjx.put_data(env.mj_model, mujoco.MjData(env.mj_model))
+    model = env.mjx_model
+
+    def one(qpos, qvel, info):
+        def step(info, x):
+            d = mjx.kinematics(model, template.replace(qpos=x[0], qvel=x[1]))
+            reward, done, metrics, new = env.score(d, info)
+            return {**info, **new}, (reward, done, metrics["success"])
+
+        last, out = jax.lax.scan(step, info, (qpos, qvel))
+        return (*out, last)
+
+    def score(qpos, qvel, info):
+        lead = qpos.shape[:-2]
+        flat = lambda x: x.reshape((-1,) + x.shape[-2:])
+        *out, last = jax.vmap(one, in_axes=(0, 0, None))(flat(qpos), flat(qvel), info)
+        return (*(o.reshape(lead + o.shape[-1:]) for o in out),
+                jax.tree.map(lambda x: x.reshape(lead + x.shape[1:]), last))
+
+    return jax.jit(score)
+
+
+def sequence_returns(reward: np.ndarray, done: np.ndarray) -> np.ndarray:
+    """[K, H] rewards and done flags -> [K] returns up to and including each sequence's first
+    done step (nothing after it counts)."""
+    done = np.asarray(done) > 0
+    before = np.concatenate([np.zeros_like(done[:, :1]), done[:, :-1]], axis=1)
+    alive = ~np.logical_or.accumulate(before, axis=1)
+    return (np.asarray(reward, np.float64) * alive).sum(axis=1)
+
+
+def plan_weights(returns: np.ndarray, temperature: float) -> np.ndarray:
+    """MPPI's weights: softmax of returns over temperature x their spread (sum to 1)."""
+    r = np.asarray(returns, np.float64)
+    spread = max(float(r.max() - r.min()), 1e-9)
+    w = np.exp((r - r.max()) / (temperature * spread))
+    return w / w.sum()
+
+
+class Planner:
+    """MPPI on one C MuJoCo episode of `env`'s task; `run_episode` plays one start."""
+
+    def __init__(self, env, cfg: MPPIConfig = MPPIConfig()):
+        self.env, self.cfg = env, cfg
+        self.model = env.mj_model
+        self.substeps = env.config.substeps
+        self.score = make_scorer(env)
+        self._command = jax.jit(jax.vmap(self._sequence, in_axes=(None, 0)))
+        self._spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self._data = mujoco.MjData(self.model)
+        nq, nv = self.model.nq, self.model.nv
+        self._qpos = slice(1, 1 + nq)  # FULLPHYSICS: time, qpos, qvel, ...
+        self._qvel = slice(1 + nq, 1 + nq + nv)
+
+    def _sequence(self, ctrl, actions):
+        def step(c, a):
+            c = self.env.command(c, a)
+            return c, c
+        return jax.lax.scan(step, ctrl, actions)[1]
+
+    def _rollout(self, data, actions) -> tuple[np.ndarray, np.ndarray]:
+        """[K, H, A] actions from `data` -> qpos [K, H, nq], qvel [K, H, nv] after each
+        control step."""
+        ctrl = np.asarray(self._command(jnp.asarray(data.ctrl, jnp.float32),
+                                        jnp.asarray(actions, jnp.float32)), np.float64)
+        control = np.repeat(ctrl, self.substeps, axis=1)  # one target held for a step
+        state0 = np.empty(mujoco.mj_stateSize(self.model, self._spec))
+        mujoco.mj_getState(self.model, data, state0, self._spec)
+        initial = np.broadcast_to(state0, (len(actions), state0.size)).copy()
+        states, _ = mujoco.rollout.rollout(self.model, self._data, initial, control)
+        ends = states[:, self.substeps - 1::self.substeps]
+        return ends[..., self._qpos], ends[..., self._qvel]
+
+    def run_episode(self, state, rng: np.random.Generator) -> dict:
+        """One episode from the env `state` (an unbatched reset): -> {"success", "return",
+        "steps", "dropped"}."""
+        cfg, env = self.cfg, self.env
+        A, L = env.action_size, env.episode_length
+        d = mujoco.MjData(self.model)
+        ps = state.pipeline_state
+        d.qpos[:], d.qvel[:], d.ctrl[:] = (np.asarray(x) for x in (ps.qpos, ps.qvel, ps.ctrl))
+        mujoco.mj_forward(self.model, d)
+        info = {k: v for k, v in state.info.items() if k == "prev_angle"}
+        plan = np.broadcast_to(env.hold_action(), (cfg.horizon, A)).astype(np.float64)
+        total, success, dropped, t = 0.0, 0.0, False, 0
+        for t in range(L):
+            noise = rng.normal(0.0, cfg.noise, (cfg.samples, cfg.horizon, A))
+            noise[0] = 0.0
+            actions = np.clip(plan[None] + noise, -1.0, 1.0)
+            qpos, qvel = self._rollout(d, actions)
+            r, done, _, _ = self.score(jnp.asarray(qpos, jnp.float32),
+                                    jnp.asarray(qvel, jnp.float32), info)
+            w = plan_weights(sequence_returns(np.asarray(r), np.asarray(done)), cfg.temperature)
+            plan = np.tensordot(w, actions, axes=1)
+            action = plan[0]
+            plan = np.concatenate([plan[1:], plan[-1:]])
+            # apply it to the real episode
+            d.ctrl[:] = np.asarray(self._command(jnp.asarray(d.ctrl, jnp.float32),
+                                                 jnp.asarray(action[None, None], jnp.float32)))[0, 0]
+            for _ in range(self.substeps):
+                mujoco.mj_step(self.model, d)
+            r, done, succ, after = self.score(jnp.asarray(d.qpos[None, None], jnp.float32),
+                                              jnp.asarray(d.qvel[None, None], jnp.float32),
+                                              info)
+            info = jax.tree.map(lambda x: x[0], after)
+            total += float(r[0, 0])
+            success = float(succ[0, 0])
+            if float(done[0, 0]) > 0:
+                dropped, success = True, 0.0
+                break
+        return {"success": success, "return": total, "steps": t + 1, "dropped": dropped}
+
+
+def mppi_levels(task: str, episodes: int = 16, seed: int = 0, cfg: MPPIConfig = MPPIConfig(),
+                log=print, **overrides) -> dict:
+    """-> the `reboot reference` file layout with one policy, "mppi", plus "planner"
+    (its settings), "simulator" and the per-episode results."""
+    if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
+        raise ValueError(f"episodes={episodes!r}; allowed: an integer >= 1")
+    env = envs.make(task, **overrides)
+    planner = Planner(env, cfg)
+    keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 0), episodes)
+    starts = jax.jit(jax.vmap(env.reset))(keys)
+    rng = np.random.default_rng(seed)
+    results, t0 = [], time.perf_counter()
+    for i in range(episodes):
+        start = jax.tree.map(lambda x: x[i], starts)
+        res = planner.run_episode(start, rng)
+        results.append(res)
+        log(f"episode {i + 1}/{episodes}: success {res['success']:.0f}  return "
+            f"{res['return']:.1f}  steps {res['steps']}  ({time.perf_counter() - t0:.0f} s)")
+    s = np.array([r["success"] for r in results])
+    ret = np.array([r["return"] for r in results])
+    n = len(results)
+    level = {"success": float(s.mean()),
+             "success_stderr": math.sqrt(s.mean() * (1 - s.mean()) / n),
+             "return": float(ret.mean()),
+             "return_stderr": float(ret.std(ddof=1) / math.sqrt(n)) if n > 1 else None,
+             "dropped": float(np.mean([r["dropped"] for r in results]))}
+    return {"task": task, "episodes": n, "episode_length": env.episode_length,
+            "seed": int(seed), "env_config": dataclasses.asdict(env.config),
+            "reward_scales": rewards.scales(env.task, env.config.reward_scales),
+            "env": environment(), "simulator": f"C MuJoCo {mujoco.__version__}",
+            "planner": {"method": "mppi", **dataclasses.asdict(cfg)},
+            "seconds": time.perf_counter() - t0,
+            "policies": {"mppi": level}, "per_episode": results}
+
+
+__all__ = ["MPPIConfig", "Planner", "make_scorer", "mppi_levels", "plan_weights",
+           "sequence_returns"]

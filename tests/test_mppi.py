@@ -1,0 +1,103 @@
+"""The MPPI planner (harness/mppi.py): its scorer gives the env's ground-truth reward on
+states built by hand, its returns stop at a drop, its weights are MPPI's, and `reboot mppi`
+plays whole episodes in C MuJoCo and refuses bad settings."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+import envs
+from harness import cli, mppi
+from harness.mppi import MPPIConfig, plan_weights, sequence_returns
+
+
+@pytest.fixture(scope="module")
+def world():
+    env = envs.make("valve_pose_a", episode_length=6)
+    start = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    return env, start, mppi.make_scorer(env)
+
+
+def _object_qpos(env):
+    return env.mj_model.jnt_qposadr[env.mj_model.joint("object").id]
+
+
+def test_scorer_on_hand_made_states(world):
+    """Three states of one sequence: the start (no progress), the valve turned to the goal
+    and at rest (success, progress = the degrees gained), the valve 30 cm off the palm
+    (dropped: the -100 charge)."""
+    env, start, score = world
+    ps = start.pipeline_state
+    q0, v0 = np.asarray(ps.qpos), np.zeros(env.mj_model.nv)
+    o = _object_qpos(env)
+    angle0 = float(envs.angle_error_deg("valve_pose_a", q0[o + 3:o + 7]))
+    at_goal = q0.copy()
+    at_goal[o + 3:o + 7] = [1.0, 0.0, 0.0, 0.0]  # a leg along +x: 0 deg
+    off = at_goal.copy()
+    off[o:o + 3] += [0.3, 0.0, 0.0]
+    qpos = np.stack([q0, at_goal, off])[None]
+    qvel = np.stack([v0, v0, v0])[None]
+    reward, done, success, after = score(qpos, qvel, {"prev_angle": np.float32(angle0)})
+    reward, done, success = (np.asarray(x)[0] for x in (reward, done, success))
+    assert done.tolist() == [0.0, 0.0, 1.0]
+    assert success.tolist() == [0.0, 1.0, 0.0]
+    np.testing.assert_allclose(reward[0], -angle0 / 180.0, atol=2e-3)
+    np.testing.assert_allclose(reward[1], 0.1 * angle0 + 1.0, atol=2e-3)
+    np.testing.assert_allclose(reward[2], -100.0, atol=2e-3)  # 0 deg, no progress, dropped
+    assert float(after["prev_angle"][0]) == pytest.approx(0.0, abs=1e-3)
+
+
+def test_returns_stop_at_the_first_drop():
+    reward = np.array([[1.0, 2.0, 4.0], [1.0, -100.0, 5.0], [-1.0, 1.0, -100.0]])
+    done = np.array([[0, 0, 0], [0, 1, 0], [0, 0, 1]], np.float32)
+    np.testing.assert_allclose(sequence_returns(reward, done), [7.0, -99.0, -100.0])
+
+
+def test_weights_are_a_softmax_over_the_spread():
+    w = plan_weights(np.array([0.0, 1.0, 2.0]), temperature=0.5)
+    z = np.exp(np.array([-2.0, -1.0, 0.0]))  # (r - max) / (temperature x spread of 2)
+    np.testing.assert_allclose(w, z / z.sum())
+    assert plan_weights(np.full(4, 3.0), 0.1).tolist() == [0.25] * 4  # equal returns
+
+
+def test_planner_plays_episodes_and_the_cli_writes_them(world, tmp_path, capsys):
+    """Two 6-step episodes with 8 samples of 2 steps: whole episodes, in the reference
+    file's layout (so `reboot plot --reference` draws it)."""
+    out = tmp_path / "mppi.json"
+    rc = cli.main(["mppi", "--task", "valve_pose_a", "--episodes", "2", "--samples", "8",
+                   "--horizon", "2", "--out", str(out), "--set", "episode_length=6"])
+    assert rc == 0, capsys.readouterr().err
+    rec = json.loads(out.read_text())
+    assert rec["episodes"] == 2 and rec["episode_length"] == 6
+    assert rec["planner"] == {"method": "mppi", "samples": 8, "horizon": 2, "noise": 0.3,
+                              "temperature": 0.1}
+    assert rec["simulator"].startswith("C MuJoCo")
+    eps = rec["per_episode"]
+    assert len(eps) == 2 and all(e["steps"] == 6 or e["dropped"] for e in eps)
+    level = rec["policies"]["mppi"]
+    assert level["success"] == pytest.approx(np.mean([e["success"] for e in eps]))
+    assert level["return"] == pytest.approx(np.mean([e["return"] for e in eps]))
+    assert all(np.isfinite(e["return"]) for e in eps)
+    # an existing file stays: the next measurement goes next to it
+    assert cli.main(["mppi", "--task", "valve_pose_a", "--episodes", "1", "--samples", "2",
+                     "--horizon", "1", "--out", str(out), "--set", "episode_length=1"]) == 0
+    assert json.loads(out.read_text()) == rec and (tmp_path / "mppi-2.json").exists()
+
+
+@pytest.mark.parametrize("field,value", [("samples", 1), ("horizon", 0), ("noise", 0.0),
+                                         ("temperature", -1.0)])
+def test_bad_settings_name_the_field(field, value):
+    with pytest.raises(ValueError, match=f"{field}="):
+        MPPIConfig(**{field: value})
+
+
+def test_cli_refuses_bad_settings_in_one_line(tmp_path, capsys):
+    out = tmp_path / "x.json"
+    assert cli.main(["mppi", "--task", "valve_pose_a", "--samples", "1",
+                     "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "samples=1" in err and not out.exists()
