@@ -395,9 +395,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _reference(args) -> int:
-    import json
-
-    from harness import atomic, reference
+    from harness import reference
     try:
         levels = reference.reference_levels(args.task, args.episodes, args.seed,
                                             **_overrides(args.set))
