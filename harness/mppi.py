@@ -139,7 +139,8 @@ class Planner:
 
     def run_episode(self, state, rng: np.random.Generator) -> dict:
         """One episode from the env `state` (an unbatched reset): -> {"success", "return",
-        "steps", "dropped"}."""
+        "steps", "dropped", "success_steps"}; success_steps counts the steps whose state
+        met the success criterion (success is read on the last one only)."""
         cfg, env = self.cfg, self.env
         A, L = env.action_size, env.episode_length
         d = mujoco.MjData(self.model)
@@ -148,7 +149,7 @@ class Planner:
         mujoco.mj_forward(self.model, d)
         info = {k: v for k, v in state.info.items() if k == "prev_angle"}
         plan = np.broadcast_to(env.hold_action(), (cfg.horizon, A)).astype(np.float64)
-        total, success, dropped, t = 0.0, 0.0, False, 0
+        total, success, dropped, t, held = 0.0, 0.0, False, 0, 0
         for t in range(L):
             noise = rng.normal(0.0, cfg.noise, (cfg.samples, cfg.horizon, A))
             noise[0] = 0.0
@@ -171,10 +172,12 @@ class Planner:
             info = jax.tree.map(lambda x: x[0], after)
             total += float(r[0, 0])
             success = float(succ[0, 0])
+            held += int(success > 0)
             if float(done[0, 0]) > 0:
                 dropped, success = True, 0.0
                 break
-        return {"success": success, "return": total, "steps": t + 1, "dropped": dropped}
+        return {"success": success, "return": total, "steps": t + 1, "dropped": dropped,
+                "success_steps": held}
 
 
 def mppi_levels(task: str, episodes: int = 16, seed: int = 0, cfg: MPPIConfig = MPPIConfig(),

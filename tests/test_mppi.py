@@ -82,6 +82,8 @@ def test_planner_plays_episodes_and_the_cli_writes_them(world, tmp_path, capsys)
     assert level["success"] == pytest.approx(np.mean([e["success"] for e in eps]))
     assert level["return"] == pytest.approx(np.mean([e["return"] for e in eps]))
     assert all(np.isfinite(e["return"]) for e in eps)
+    assert all(0 <= e["success_steps"] <= e["steps"] and e["success_steps"] >= e["success"]
+               for e in eps)
     # an existing file stays: the next measurement goes next to it
     assert cli.main(["mppi", "--task", "valve_pose_a", "--episodes", "1", "--samples", "2",
                      "--horizon", "1", "--out", str(out), "--set", "episode_length=1"]) == 0
