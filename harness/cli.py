@@ -231,6 +231,9 @@ def _parser() -> argparse.ArgumentParser:
     mp.add_argument("--temperature", type=float, default=mppi_defaults.temperature,
                     help="of the spread of the sampled returns")
     mp.add_argument("--seed", type=int, default=0)
+    mp.add_argument("--check-mjx", type=int, default=0, metavar="N",
+                    help="step N of the episodes' states once in MJX too and report how far "
+                         "the object lands from C MuJoCo's step")
     mp.add_argument("--out", type=pathlib.Path, default=None,
                     help="JSON file (default: analysis/references/TASK-mppi.json, never "
                          "overwritten: -2, -3, ... when it exists)")
@@ -429,13 +432,19 @@ def _mppi(args) -> int:
     try:
         cfg = mppi.MPPIConfig(args.samples, args.horizon, args.noise, args.temperature)
         levels = mppi.mppi_levels(args.task, args.episodes, args.seed, cfg,
-                                  **_overrides(args.set))
+                                  check_mjx=args.check_mjx, **_overrides(args.set))
     except ValueError as e:
         print(f"reboot mppi: {e}", file=sys.stderr)
         return 2
     out = _write_new(args.out or pathlib.Path("analysis/references") / f"{args.task}-mppi.json",
                      levels)
     print(reference.format_levels(levels))
+    if "mjx_gap" in levels:
+        g = levels["mjx_gap"]
+        print(f"  MJX vs C MuJoCo over one step ({g['steps']} states): object angle "
+              f"{g['angle_gap_deg']['mean']:.2f} deg (it moved "
+              f"{g['angle_change_deg']['mean']:.2f}), position {g['position_gap_mm']['mean']:.2f}"
+              f" mm (moved {g['position_change_mm']['mean']:.2f})")
     print(f"wrote {out}")
     return 0
 

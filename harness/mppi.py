@@ -37,7 +37,7 @@ import numpy as np
 from mujoco import mjx
 
 import envs
-from envs import rewards
+from envs import batching, rewards
 from harness.versions import environment
 
 
@@ -133,14 +133,28 @@ class Planner:
         state0 = np.empty(mujoco.mj_stateSize(self.model, self._spec))
         mujoco.mj_getState(self.model, data, state0, self._spec)
         initial = np.broadcast_to(state0, (len(actions), state0.size)).copy()
-        states, _ = mujoco.rollout.rollout(self.model, self._data, initial, control)
+        # the solver's warm start too: at a few solver iterations it shapes the step
+        warm = np.broadcast_to(data.qacc_warmstart, (len(actions), self.model.nv)).copy()
+        states, _ = mujoco.rollout.rollout(self.model, self._data, initial, control,
+                                           initial_warmstart=warm)
         ends = states[:, self.substeps - 1::self.substeps]
         return ends[..., self._qpos], ends[..., self._qvel]
 
-    def run_episode(self, state, rng: np.random.Generator) -> dict:
+    def _apply(self, d, action) -> np.ndarray:
+        """One control step of the real episode, in place: -> the targets applied."""
+        ctrl = self._command(jnp.asarray(d.ctrl, jnp.float32),
+                             jnp.asarray(action[None, None], jnp.float32))
+        d.ctrl[:] = np.asarray(ctrl)[0, 0]
+        for _ in range(self.substeps):
+            mujoco.mj_step(self.model, d)
+        return d.ctrl.copy()
+
+    def run_episode(self, state, rng: np.random.Generator, record: list | None = None) -> dict:
         """One episode from the env `state` (an unbatched reset): -> {"success", "return",
         "steps", "dropped", "success_steps"}; success_steps counts the steps whose state
-        met the success criterion (success is read on the last one only)."""
+        met the success criterion (success is read on the last one only). With a `record`
+        list, each step appends (qpos, qvel, warm start, targets applied, qpos after) for
+        `mjx_gap`."""
         cfg, env = self.cfg, self.env
         A, L = env.action_size, env.episode_length
         d = mujoco.MjData(self.model)
@@ -161,11 +175,10 @@ class Planner:
             plan = np.tensordot(w, actions, axes=1)
             action = plan[0]
             plan = np.concatenate([plan[1:], plan[-1:]])
-            # apply it to the real episode
-            d.ctrl[:] = np.asarray(self._command(jnp.asarray(d.ctrl, jnp.float32),
-                                                 jnp.asarray(action[None, None], jnp.float32)))[0, 0]
-            for _ in range(self.substeps):
-                mujoco.mj_step(self.model, d)
+            before = (d.qpos.copy(), d.qvel.copy(), d.qacc_warmstart.copy())
+            ctrl = self._apply(d, action)
+            if record is not None:
+                record.append((*before, ctrl, d.qpos.copy()))
             r, done, succ, after = self.score(jnp.asarray(d.qpos[None, None], jnp.float32),
                                               jnp.asarray(d.qvel[None, None], jnp.float32),
                                               info)
@@ -180,21 +193,64 @@ class Planner:
                 "success_steps": held}
 
 
+def mjx_gap(env, record: list) -> dict:
+    """How far MJX's step lands from C MuJoCo's on the planner's own states: each recorded
+    (qpos, qvel, solver warm start, targets, C MuJoCo's next qpos) is stepped once in MJX
+    (`substeps` x `mjx.step` with the same targets and warm start), and the object's pose
+    compared.
+    -> {"steps", "angle_gap_deg" / "position_gap_mm": mean and p95 of the difference between
+    the two next poses, "angle_change_deg" / "position_change_mm": the same statistics of
+    how far C MuJoCo moved the object in that step, for scale}."""
+    m = env.mj_model
+    o = m.jnt_qposadr[m.joint("object").id]
+    q, v, w, c, nxt = (np.stack(x) for x in zip(*record))
+    template = mjx.put_data(m, mujoco.MjData(m))
+
+    def step(qpos, qvel, warm, ctrl):
+        d = template.replace(qpos=qpos, qvel=qvel, qacc_warmstart=warm, ctrl=ctrl)
+        d = jax.lax.fori_loop(0, env.config.substeps, lambda _, d: mjx.step(env.mjx_model, d), d)
+        return d.qpos
+
+    run = jax.jit(jax.vmap(step))
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    rows = np.arange(len(record))
+    at = lambda x, i: f32(x[np.asarray(i)])
+    got = np.asarray(batching.map_chunks(lambda i: run(at(q, i), at(v, i), at(w, i), at(c, i)),
+                                         rows, batching.max_batch(len(rows))), np.float64)
+
+    def angle(a, b):  # degrees between unit quaternions
+        dot = np.abs(np.sum(a * b, -1)) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
+        return np.degrees(2.0 * np.arccos(np.clip(dot, 0.0, 1.0)))
+
+    def stats(x):
+        return {"mean": float(np.mean(x)), "p95": float(np.percentile(x, 95))}
+
+    quat = slice(o + 3, o + 7)
+    pos = slice(o, o + 3)
+    return {"steps": len(record),
+            "angle_gap_deg": stats(angle(got[:, quat], nxt[:, quat])),
+            "position_gap_mm": stats(1e3 * np.linalg.norm(got[:, pos] - nxt[:, pos], axis=-1)),
+            "angle_change_deg": stats(angle(q[:, quat], nxt[:, quat])),
+            "position_change_mm": stats(1e3 * np.linalg.norm(q[:, pos] - nxt[:, pos], axis=-1))}
+
+
 def mppi_levels(task: str, episodes: int = 16, seed: int = 0, cfg: MPPIConfig = MPPIConfig(),
-                log=print, **overrides) -> dict:
+                log=print, check_mjx: int = 0, **overrides) -> dict:
     """-> the `reboot reference` file layout with one policy, "mppi", plus "planner"
-    (its settings), "simulator" and the per-episode results."""
-    if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
-        raise ValueError(f"episodes={episodes!r}; allowed: an integer >= 1")
+    (its settings), "simulator" and the per-episode results; with check_mjx > 0 also
+    "mjx_gap" (`mjx_gap` on that many of the episodes' steps, evenly spaced)."""
+    for name, v, low in (("episodes", episodes, 1), ("check_mjx", check_mjx, 0)):
+        if not isinstance(v, int) or isinstance(v, bool) or v < low:
+            raise ValueError(f"{name}={v!r}; allowed: an integer >= {low}")
     env = envs.make(task, **overrides)
     planner = Planner(env, cfg)
     keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 0), episodes)
     starts = jax.jit(jax.vmap(env.reset))(keys)
     rng = np.random.default_rng(seed)
-    results, t0 = [], time.perf_counter()
+    results, record, t0 = [], [], time.perf_counter()
     for i in range(episodes):
         start = jax.tree.map(lambda x: x[i], starts)
-        res = planner.run_episode(start, rng)
+        res = planner.run_episode(start, rng, record if check_mjx else None)
         results.append(res)
         log(f"episode {i + 1}/{episodes}: success {res['success']:.0f}  return "
             f"{res['return']:.1f}  steps {res['steps']}  ({time.perf_counter() - t0:.0f} s)")
@@ -206,14 +262,18 @@ def mppi_levels(task: str, episodes: int = 16, seed: int = 0, cfg: MPPIConfig = 
              "return": float(ret.mean()),
              "return_stderr": float(ret.std(ddof=1) / math.sqrt(n)) if n > 1 else None,
              "dropped": float(np.mean([r["dropped"] for r in results]))}
+    extra = {}
+    if check_mjx:
+        pick = np.unique(np.linspace(0, len(record) - 1, min(check_mjx, len(record))).astype(int))
+        extra["mjx_gap"] = mjx_gap(env, [record[i] for i in pick])
     return {"task": task, "episodes": n, "episode_length": env.episode_length,
             "seed": int(seed), "env_config": dataclasses.asdict(env.config),
             "reward_scales": rewards.scales(env.task, env.config.reward_scales),
             "env": environment(), "simulator": f"C MuJoCo {mujoco.__version__}",
             "planner": {"method": "mppi", **dataclasses.asdict(cfg)},
             "seconds": time.perf_counter() - t0,
-            "policies": {"mppi": level}, "per_episode": results}
+            "policies": {"mppi": level}, "per_episode": results, **extra}
 
 
-__all__ = ["MPPIConfig", "Planner", "make_scorer", "mppi_levels", "plan_weights",
+__all__ = ["MPPIConfig", "Planner", "make_scorer", "mjx_gap", "mppi_levels", "plan_weights",
            "sequence_returns"]

@@ -69,7 +69,8 @@ def test_planner_plays_episodes_and_the_cli_writes_them(world, tmp_path, capsys)
     file's layout (so `reboot plot --reference` draws it)."""
     out = tmp_path / "mppi.json"
     rc = cli.main(["mppi", "--task", "valve_pose_a", "--episodes", "2", "--samples", "8",
-                   "--horizon", "2", "--out", str(out), "--set", "episode_length=6"])
+                   "--horizon", "2", "--out", str(out), "--check-mjx", "5",
+                   "--set", "episode_length=6"])
     assert rc == 0, capsys.readouterr().err
     rec = json.loads(out.read_text())
     assert rec["episodes"] == 2 and rec["episode_length"] == 6
@@ -84,6 +85,13 @@ def test_planner_plays_episodes_and_the_cli_writes_them(world, tmp_path, capsys)
     assert all(np.isfinite(e["return"]) for e in eps)
     assert all(0 <= e["success_steps"] <= e["steps"] and e["success_steps"] >= e["success"]
                for e in eps)
+    # the same model in both simulators: one control step from the planner's states lands
+    # the object, on average, within half a degree and half a millimetre of C MuJoCo's
+    # (0.21 deg and 0.23 mm here, while the settling valve moved 1.2 deg and 1.5 mm a step)
+    gap = rec["mjx_gap"]
+    assert gap["steps"] == 5
+    assert gap["angle_gap_deg"]["mean"] < 0.5 and gap["position_gap_mm"]["mean"] < 0.5, gap
+    assert gap["angle_change_deg"]["mean"] > 0.0
     # an existing file stays: the next measurement goes next to it
     assert cli.main(["mppi", "--task", "valve_pose_a", "--episodes", "1", "--samples", "2",
                      "--horizon", "1", "--out", str(out), "--set", "episode_length=1"]) == 0
