@@ -26,6 +26,7 @@ episodes)`.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 
@@ -59,11 +60,13 @@ class MPPIConfig:
                 raise ValueError(f"{name}={v!r}; allowed: a number > 0")
 
 
+@functools.lru_cache(maxsize=None)
 def make_scorer(env):
     """-> jitted score(qpos [..., H, nq], qvel [..., H, nv], info) -> (reward, done,
     success, info after the last state): reward, done and success [..., H], the
     ground-truth terms of each state of a sequence, carrying the episode's info (the in-hand
-    progress term's previous angle) along it."""
+    progress term's previous angle) along it. One per env object (`envs.make` shares
+    them), so planners of one env share its compiled programs."""
     template = mjx.put_data(env.mj_model, mujoco.MjData(env.mj_model))
     model = env.mjx_model
 
@@ -103,6 +106,18 @@ def plan_weights(returns: np.ndarray, temperature: float) -> np.ndarray:
     return w / w.sum()
 
 
+@functools.lru_cache(maxsize=None)
+def _commands(env):
+    """-> jitted (targets [nu], actions [K, H, A]) -> the targets of each step [K, H, nu]."""
+    def sequence(ctrl, actions):
+        def step(c, a):
+            c = env.command(c, a)
+            return c, c
+        return jax.lax.scan(step, ctrl, actions)[1]
+
+    return jax.jit(jax.vmap(sequence, in_axes=(None, 0)))
+
+
 class Planner:
     """MPPI on one C MuJoCo episode of `env`'s task; `run_episode` plays one start."""
 
@@ -111,18 +126,12 @@ class Planner:
         self.model = env.mj_model
         self.substeps = env.config.substeps
         self.score = make_scorer(env)
-        self._command = jax.jit(jax.vmap(self._sequence, in_axes=(None, 0)))
+        self._command = _commands(env)
         self._spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         self._data = mujoco.MjData(self.model)
         nq, nv = self.model.nq, self.model.nv
         self._qpos = slice(1, 1 + nq)  # FULLPHYSICS: time, qpos, qvel, ...
         self._qvel = slice(1 + nq, 1 + nq + nv)
-
-    def _sequence(self, ctrl, actions):
-        def step(c, a):
-            c = self.env.command(c, a)
-            return c, c
-        return jax.lax.scan(step, ctrl, actions)[1]
 
     def _rollout(self, data, actions) -> tuple[np.ndarray, np.ndarray]:
         """[K, H, A] actions from `data` -> qpos [K, H, nq], qvel [K, H, nv] after each

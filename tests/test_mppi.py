@@ -93,8 +93,8 @@ def test_planner_plays_episodes_and_the_cli_writes_them(world, tmp_path, capsys)
     assert gap["angle_gap_deg"]["mean"] < 0.5 and gap["position_gap_mm"]["mean"] < 0.5, gap
     assert gap["angle_change_deg"]["mean"] > 0.0
     # an existing file stays: the next measurement goes next to it
-    assert cli.main(["mppi", "--task", "valve_pose_a", "--episodes", "1", "--samples", "2",
-                     "--horizon", "1", "--out", str(out), "--set", "episode_length=1"]) == 0
+    assert cli.main(["mppi", "--task", "valve_pose_a", "--episodes", "1", "--samples", "8",
+                     "--horizon", "2", "--out", str(out), "--set", "episode_length=6"]) == 0
     assert json.loads(out.read_text()) == rec and (tmp_path / "mppi-2.json").exists()
 
 
