@@ -69,8 +69,7 @@ def test_planner_plays_episodes_and_the_cli_writes_them(world, tmp_path, capsys)
     file's layout (so `reboot plot --reference` draws it)."""
     out = tmp_path / "mppi.json"
     rc = cli.main(["mppi", "--task", "valve_pose_a", "--episodes", "2", "--samples", "8",
-                   "--horizon", "2", "--out", str(out), "--check-mjx", "5",
-                   "--set", "episode_length=6"])
+                   "--horizon", "2", "--out", str(out), "--set", "episode_length=6"])
     assert rc == 0, capsys.readouterr().err
     rec = json.loads(out.read_text())
     assert rec["episodes"] == 2 and rec["episode_length"] == 6
@@ -85,17 +84,23 @@ def test_planner_plays_episodes_and_the_cli_writes_them(world, tmp_path, capsys)
     assert all(np.isfinite(e["return"]) for e in eps)
     assert all(0 <= e["success_steps"] <= e["steps"] and e["success_steps"] >= e["success"]
                for e in eps)
-    # the same model in both simulators: one control step from the planner's states lands
-    # the object, on average, within half a degree and half a millimetre of C MuJoCo's
-    # (0.21 deg and 0.23 mm here, while the settling valve moved 1.2 deg and 1.5 mm a step)
+    assert "mjx_gap" not in rec
+    # an existing file stays: the next measurement goes next to it
+    assert cli.main(["mppi", "--task", "valve_pose_a", "--episodes", "2", "--samples", "8",
+                     "--horizon", "2", "--out", str(out), "--set", "episode_length=6"]) == 0
+    assert json.loads(out.read_text()) == rec and (tmp_path / "mppi-2.json").exists()
+
+
+def test_mjx_lands_where_c_mujoco_does(world):
+    """The same model in both simulators: one control step from the planner's states lands
+    the object, on average, within half a degree and half a millimetre of C MuJoCo's (0.21
+    deg and 0.23 mm on these, while the settling valve moved 1.2 deg and 1.5 mm a step)."""
+    rec = mppi.mppi_levels("valve_pose_a", 2, 0, MPPIConfig(samples=8, horizon=2),
+                           log=lambda *_: None, check_mjx=5, episode_length=6)
     gap = rec["mjx_gap"]
     assert gap["steps"] == 5
     assert gap["angle_gap_deg"]["mean"] < 0.5 and gap["position_gap_mm"]["mean"] < 0.5, gap
     assert gap["angle_change_deg"]["mean"] > 0.0
-    # an existing file stays: the next measurement goes next to it
-    assert cli.main(["mppi", "--task", "valve_pose_a", "--episodes", "1", "--samples", "8",
-                     "--horizon", "2", "--out", str(out), "--set", "episode_length=6"]) == 0
-    assert json.loads(out.read_text()) == rec and (tmp_path / "mppi-2.json").exists()
 
 
 @pytest.mark.parametrize("field,value", [("samples", 1), ("horizon", 0), ("noise", 0.0),
