@@ -142,7 +142,8 @@ class Planner:
         state0 = np.empty(mujoco.mj_stateSize(self.model, self._spec))
         mujoco.mj_getState(self.model, data, state0, self._spec)
         initial = np.broadcast_to(state0, (len(actions), state0.size)).copy()
-        # the solver's warm start too: at a few solver iterations it shapes the step
+        # the solver's warm start too, as the real episode's next step has it (measured on
+        # valve_pose_a: no difference with Newton's 3 iterations, but not every model is that)
         warm = np.broadcast_to(data.qacc_warmstart, (len(actions), self.model.nv)).copy()
         states, _ = mujoco.rollout.rollout(self.model, self._data, initial, control,
                                            initial_warmstart=warm)
