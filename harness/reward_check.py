@@ -18,17 +18,22 @@ import numpy as np
 
 import envs
 from analysis.reward_quality import seed_report
-from envs import batching
+from envs import batching, render
+from envs.config import EnvConfig
 from envs.env import CAMERAS
 from harness import atomic
 
 HELDOUT_SEED = 10_000  # goal images of a check come from seeds a run never uses
 
 
-def random_states(task: str, n: int, image_size: int, seed: int, steps: int = 10) -> dict:
+def random_states(task: str, n: int, image_size: int, seed: int, steps: int = 10,
+                  render_method: str = EnvConfig.render_method) -> dict:
     """-> {camera images, "success", "angle_error", "in_palm"} after `steps` random-action
-    control steps from `n` oracle resets."""
-    env = envs.make(task, pixels=True, image_size=image_size)
+    control steps from `n` oracle resets. The physics runs without cameras and the last
+    state is rendered once, as the pixel env renders its observation (the same call on the
+    same model): a pixel env in the scan would render every step and compile the cameras
+    into its body."""
+    env = envs.make(task)
 
     def one(key):
         k0, k1 = jax.random.split(key)
@@ -38,8 +43,10 @@ def random_states(task: str, n: int, image_size: int, seed: int, steps: int = 10
             return env.step(s, a), None
 
         s, _ = jax.lax.scan(step, env.reset(k0), jax.random.split(k1, steps))
-        return ({c: s.obs[c] for c in CAMERAS}, s.metrics["success"], s.metrics["angle_error"],
-                s.metrics["in_palm"])
+        images = {c: render.render_camera(env.mjx_model, s.pipeline_state, c, image_size,
+                                          image_size, method=render_method)[0]
+                  for c in CAMERAS}
+        return images, s.metrics["success"], s.metrics["angle_error"], s.metrics["in_palm"]
 
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
     images, success, angle, in_palm = batching.map_chunks(jax.jit(jax.vmap(one)), keys,
@@ -82,7 +89,8 @@ def check_run(run_dir, states: int = 256, goals: int = 100, seed: int = 1,
     size = cfg.run.image_size
     held = goals_lib.collect(cfg.task, goals, size, seed=HELDOUT_SEED + seed,
                              render_method=cfg.env_config.render_method)
-    rs = random_states(cfg.task, states, size, seed=HELDOUT_SEED + seed)
+    rs = random_states(cfg.task, states, size, seed=HELDOUT_SEED + seed,
+                       render_method=cfg.env_config.render_method)
     logits_fn = jax.jit(c.programs.vice.logits)
     rows = []
     for s in range(n_seeds):

@@ -57,9 +57,12 @@ def get_compiled():
     return compiled
 
 
-# Files whose tests share `compiled` envs: under pytest-xdist (`make test` runs two workers
-# with --dist loadgroup) they go to one worker, so each task's step compiles once.
-_SHARES_COMPILED = {"test_env_smoke", "test_physics", "test_render"}
+# Files that share compiled programs within a process go to one xdist worker (`make test`
+# runs two with --dist loadgroup): the `compiled` envs, so each task's step compiles once;
+# the state loop with two envs a seed (train.compiled's cache), whose iteration both the
+# envs-per-seed tests and the seed-group comparison run.
+_SHARED_GROUPS = {"test_env_smoke": "envs", "test_physics": "envs", "test_render": "envs",
+                  "test_envs_per_seed": "loop_two_envs", "test_seed_groups": "loop_two_envs"}
 
 
 # The longest groups, longest first (seconds of one worker, `make test`, 2026-12-17, after
@@ -68,12 +71,12 @@ _SHARES_COMPILED = {"test_env_smoke", "test_physics", "test_render"}
 # orders them by test count), so these start first and the short ones fill in behind: in
 # collection order the two workers ended 94 s apart (544 vs 450 s of tests).
 _LONGEST_FIRST = ("test_train", "envs", "test_bc_reset_loop", "test_auto_reset",
-                  "test_envs_per_seed", "test_expert", "test_seed_groups", "test_bc")
+                  "loop_two_envs", "test_expert", "test_bc")
 
 
 def _group(item) -> str:
     name = item.module.__name__.rsplit(".", 1)[-1]
-    return "envs" if name in _SHARES_COMPILED else name
+    return _SHARED_GROUPS.get(name, name)
 
 
 def pytest_collection_modifyitems(config, items):

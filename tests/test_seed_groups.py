@@ -62,12 +62,15 @@ def test_seed_batch_validated_and_kept_out_of_old_run_ids():
 
 
 def test_loop_with_seed_groups_learns_what_the_vmap_learns():
-    """Two seeds, a warm-up and two learning episodes: the same parameters, counters and
-    ring whether the updates run vmapped together or one seed after the other."""
+    """Two seeds of two envs each, a warm-up and two learning episodes: the same
+    parameters, counters and ring whether the updates run vmapped together or one seed
+    after the other. The vmapped config is test_envs_per_seed's (one xdist group with this
+    file, so its compiled iteration serves both)."""
     never = jnp.full((2,), 2**30, jnp.int32)
 
     def run(seed_batch):
         cfg = config.build("smoke", "valve_pose_a", {**STATE_GT, "run.seeds": 2,
+                                                     "run.envs_per_seed": 2,
                                                      "run.seed_batch": seed_batch})
         c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
         prior = c.programs.prior.init()
@@ -80,7 +83,7 @@ def test_loop_with_seed_groups_learns_what_the_vmap_learns():
 
     _, vmapped = run(0)
     start, grouped = run(1)
-    assert np.asarray(grouped.episodes).tolist() == [3, 3]
+    assert np.asarray(grouped.episodes).tolist() == [6, 6]  # 3 iterations x 2 envs
     for a, b in zip(jax.tree.leaves(vmapped), jax.tree.leaves(grouped)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
     # and the updates did move the parameters
@@ -119,17 +122,19 @@ def test_loop_benchmark_times_the_training_iteration(tmp_path):
     with pytest.raises(ValueError, match="iterations=0"):
         bench_loop.run(seeds=(2,), iterations=0)
     path = bench.loop("valve_pose_a", (2,), (1,), False, 32, 2, "smoke", out_dir=tmp_path,
-                      log=lambda *_: None)
+                      log=lambda *_: None, envs_per_seed=(2,))
     rec = json.loads(path.read_text())
     (e,) = rec["entries"]
     L = config.preset("smoke").run.episode_length
     assert e["seeds"] == 2 and e["seed_batch"] == 1 and not e["pixels"] and rec["complete"]
-    assert 0 < e["env_steps"] <= 2 * 2 * L and e["env_steps"] / 2 <= e["loop_steps"] <= 2 * L
+    assert e["envs_per_seed"] == 2
+    # 2 iterations of <= L trips; a trip steps each seed's 2 envs that are still running
+    assert 0 < e["env_steps"] <= 2 * 2 * 2 * L and e["env_steps"] / 4 <= e["loop_steps"] <= 2 * L
     assert e["env_steps_per_s"] == pytest.approx(e["env_steps"] / e["seconds"])
     assert e["critic_updates_per_s"] == pytest.approx(e["env_steps_per_s"] * e["utd"])
     (row,) = [r for r in benchmarks.table(tmp_path).splitlines() if "training loop" in r]
     assert "(state, ground-truth reward, `smoke`)" in row
-    assert "2 seeds (updates 1 at a time), UTD 2, batch 8" in row
+    assert "2 seeds (updates 1 at a time), 2 envs a seed, UTD 2, batch 8" in row
 
 
 def test_run_dir_written_before_the_new_fields_still_resumes(tmp_path):
