@@ -65,8 +65,8 @@ _SHARED_GROUPS = {"test_env_smoke": "envs", "test_physics": "envs", "test_render
                   "test_envs_per_seed": "loop_two_envs", "test_seed_groups": "loop_two_envs"}
 
 
-# The longest groups, longest first (seconds of one worker, `make test`, 2026-12-17, after
-# envs.make shared env objects: 184, ~173, 125, 92, 79, 71, 57, 51; the rest under 35). xdist
+# The longest groups, longest first (seconds of one worker, `make test`, 2026-12-18: 180,
+# 173, 112, 112, 106, 72, 56; the rest under 30). xdist
 # hands groups out in item order (`make test` passes --no-loadscope-reorder; its default
 # orders them by test count), so these start first and the short ones fill in behind: in
 # collection order the two workers ended 94 s apart (544 vs 450 s of tests).
