@@ -15,6 +15,7 @@ import pytest
 
 from harness import config, train
 from harness.seed_groups import in_groups
+from tests.test_envs_per_seed import SETS as TWO_ENVS  # 2 seeds x 2 envs: one compile for both
 
 STATE_GT = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged": True}
 
@@ -69,9 +70,7 @@ def test_loop_with_seed_groups_learns_what_the_vmap_learns():
     never = jnp.full((2,), 2**30, jnp.int32)
 
     def run(seed_batch):
-        cfg = config.build("smoke", "valve_pose_a", {**STATE_GT, "run.seeds": 2,
-                                                     "run.envs_per_seed": 2,
-                                                     "run.seed_batch": seed_batch})
+        cfg = config.build("smoke", "valve_pose_a", {**TWO_ENVS, "run.seed_batch": seed_batch})
         c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
         prior = c.programs.prior.init()
         carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(2)))
