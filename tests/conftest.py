@@ -59,10 +59,12 @@ def get_compiled():
 
 # Files that share compiled programs within a process go to one xdist worker (`make test`
 # runs two with --dist loadgroup): the `compiled` envs, so each task's step compiles once;
-# the state loop with two envs a seed (train.compiled's cache), whose iteration both the
-# envs-per-seed tests and the seed-group comparison run.
+# the state loop with two envs a seed, whose iteration the envs-per-seed tests and the
+# seed-group comparison share (train.compiled's cache) and the scratch-lane tests load
+# (same HLO, another config: the persistent cache).
 _SHARED_GROUPS = {"test_env_smoke": "envs", "test_physics": "envs", "test_render": "envs",
-                  "test_envs_per_seed": "loop_two_envs", "test_seed_groups": "loop_two_envs"}
+                  "test_envs_per_seed": "loop_two_envs", "test_seed_groups": "loop_two_envs",
+                  "test_scratch_arm": "loop_two_envs"}
 
 
 # The longest groups, longest first (seconds of one worker, `make test`, 2026-12-18: 180,

@@ -1,7 +1,8 @@
 """run.scratch_seeds: from-scratch lanes in a --prior run's vmapped program, and the seeds'
 shared episode loop. State-based with the ground-truth reward (cheap compiles on a CPU), a
-synthetic prior, no training run; its own file so pytest-xdist runs it beside
-tests/test_train.py, and one compiled program for all its tests."""
+synthetic prior, no training run. One prior lane and one scratch lane with two envs each:
+the same program as tests/test_envs_per_seed.py's two seeds (checked: identical HLO), so in
+its xdist group the iteration comes from the compilation cache."""
 
 from __future__ import annotations
 
@@ -11,16 +12,19 @@ import numpy as np
 import pytest
 
 from harness import config, train
+from tests.test_envs_per_seed import SETS as TWO_ENVS
 
 STATE_GT = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged": True}
+# a prior lane and a scratch lane (the lanes of TWO_ENVS' two seeds), two envs each
+LANES = {**TWO_ENVS, "run.seeds": 1, "run.scratch_seeds": 1}
+E = TWO_ENVS["run.envs_per_seed"]
 NEVER = jnp.full((2,), 2**30, jnp.int32)  # `until` per lane: no lane sits out
 
 
 def test_scratch_lane_ignores_the_prior():
     """With the same compiled program, a scratch lane's parameters do not depend on what the
     prior holds, while a prior lane's do."""
-    cfg = config.build("smoke", "valve_pose_a", {**STATE_GT, "run.seeds": 1,
-                                                 "run.scratch_seeds": 1})
+    cfg = config.build("smoke", "valve_pose_a", LANES)
     c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
     empty = c.programs.prior.init()
     leaves, tree = jax.tree.flatten(empty.data)
@@ -50,31 +54,31 @@ def test_a_seed_that_ends_first_is_unchanged_while_the_others_run():
     ended first idles, and its results must be those it gets when it never waits: nothing
     stored, counted or updated meanwhile. (The scratch test's program, two lanes, reused:
     with an empty prior both lanes run the same algorithm.)"""
-    cfg = config.build("smoke", "valve_pose_a", {**STATE_GT, "run.seeds": 1,
-                                                 "run.scratch_seeds": 1})
+    cfg = config.build("smoke", "valve_pose_a", LANES)
     c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
     prior = c.programs.prior.init()
 
     def run(seeds):
         carry = c.init(jax.vmap(jax.random.PRNGKey)(np.asarray(seeds)))
-        steps = []
+        steps, ticks = [], []
         for i in range(3):  # a warm-up episode, then two learning episodes
             carry, m = c.iteration(carry, prior, {}, jnp.asarray(i > 0), {},
                                    jnp.ones((len(seeds),), bool), NEVER)
-            steps.append(np.asarray(m["episode_steps"]))
-        return carry, np.stack(steps, 1)
+            steps.append(np.asarray(m["episode_steps"]))  # env steps of the seed's envs
+            ticks.append(np.asarray(m["loop_steps"]))  # loop trips a seed was alive for
+        return carry, np.stack(steps, 1), np.stack(ticks, 1)
 
-    # seed 1's warm-up episode ends at step 5 and seed 0's second episode at step 8, the
-    # others run all 10: paired, each seed idles while the other runs; paired with itself,
-    # neither ever idles (the loop stops when both are done)
-    mixed, steps = run([1, 0])
-    L = cfg.run.episode_length
-    assert (steps < L).any() and (steps[0] != steps[1]).any(), steps
+    # a seed is alive until its longer episode ends: paired, the seed whose envs end first
+    # idles while the other runs on; paired with itself, neither ever idles (the loop stops
+    # when both are done)
+    mixed, steps, ticks = run([1, 0])
+    assert (ticks[0] != ticks[1]).any(), ticks  # in some iteration one seed idled
     np.testing.assert_array_equal(np.asarray(mixed.env_steps), steps.sum(1))
     for lane, seed in enumerate([1, 0]):
-        alone, alone_steps = run([seed, seed])
-        assert (alone_steps[0] == alone_steps[1]).all()
+        alone, alone_steps, alone_ticks = run([seed, seed])
+        assert (alone_ticks[0] == alone_ticks[1]).all()
         np.testing.assert_array_equal(alone_steps[lane], steps[lane])
+        np.testing.assert_array_equal(alone_ticks[lane], ticks[lane])
         # the same compiled program, lane by lane: bit for bit
         for x, y in zip(jax.tree.leaves(alone), jax.tree.leaves(mixed)):
             np.testing.assert_array_equal(np.asarray(x)[lane], np.asarray(y)[lane])
@@ -83,8 +87,7 @@ def test_a_seed_that_ends_first_is_unchanged_while_the_others_run():
 def test_a_seed_at_its_mark_sits_the_iteration_out():
     """`until`: a lane that has taken its steps comes back bit for bit unchanged (keys,
     agent, ring, counters), while the other lane runs its episode (and learns)."""
-    cfg = config.build("smoke", "valve_pose_a", {**STATE_GT, "run.seeds": 1,
-                                                 "run.scratch_seeds": 1})
+    cfg = config.build("smoke", "valve_pose_a", LANES)
     c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
     prior = c.programs.prior.init()
     both = jnp.ones((2,), bool)
@@ -100,7 +103,7 @@ def test_a_seed_at_its_mark_sits_the_iteration_out():
     for x, y in zip(before, jax.tree.leaves(after)):
         np.testing.assert_array_equal(x[0], np.asarray(y)[0])
         moved |= not np.array_equal(x[1], np.asarray(y)[1])
-    assert moved and np.asarray(after.episodes).tolist() == [1, 2]
+    assert moved and np.asarray(after.episodes).tolist() == [E, 2 * E]
     assert np.asarray(after.env_steps)[1] > steps[1]
 
 
