@@ -118,6 +118,12 @@ def _commands(env):
     return jax.jit(jax.vmap(sequence, in_axes=(None, 0)))
 
 
+@functools.lru_cache(maxsize=None)
+def _starts(env):
+    """-> jitted keys [N, 2] -> N reset states: one program per env object, as above."""
+    return jax.jit(jax.vmap(env.reset))
+
+
 class Planner:
     """MPPI on one C MuJoCo episode of `env`'s task; `run_episode` plays one start."""
 
@@ -255,7 +261,7 @@ def mppi_levels(task: str, episodes: int = 16, seed: int = 0, cfg: MPPIConfig = 
     env = envs.make(task, **overrides)
     planner = Planner(env, cfg)
     keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 0), episodes)
-    starts = jax.jit(jax.vmap(env.reset))(keys)
+    starts = _starts(env)(keys)
     rng = np.random.default_rng(seed)
     results, record, t0 = [], [], time.perf_counter()
     for i in range(episodes):
