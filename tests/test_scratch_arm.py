@@ -1,8 +1,9 @@
 """run.scratch_seeds: from-scratch lanes in a --prior run's vmapped program, and the seeds'
 shared episode loop. State-based with the ground-truth reward (cheap compiles on a CPU), a
 synthetic prior, no training run. One prior lane and one scratch lane with two envs each:
-the same program as tests/test_envs_per_seed.py's two seeds (checked: identical HLO), so in
-its xdist group the iteration comes from the compilation cache."""
+the same program as tests/test_envs_per_seed.py's two seeds (identical lowered HLO, checked
+2026-12-18), so in its xdist group the iteration loads from the persistent compilation cache
+(a speed-up only: nothing here depends on it)."""
 
 from __future__ import annotations
 
