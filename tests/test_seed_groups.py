@@ -63,10 +63,17 @@ def test_seed_batch_validated_and_kept_out_of_old_run_ids():
 
 
 def test_loop_with_seed_groups_learns_what_the_vmap_learns():
-    """Two seeds of two envs each, a warm-up and two learning episodes: the same
-    parameters, counters and ring whether the updates run vmapped together or one seed
-    after the other. The vmapped config is test_envs_per_seed's (one xdist group with this
-    file, so its compiled iteration serves both)."""
+    """Two seeds of two envs each, a warm-up and a learning episode: the same parameters,
+    counters and ring whether the updates run vmapped together or one seed after the other.
+    The vmapped config is test_envs_per_seed's (one xdist group with this file, so its
+    compiled iteration serves both).
+
+    Only parameters are compared in floats, after one learning episode. Grouped and
+    vmapped matmuls may round differently (on an AVX2-only CPU they do, by ~1e-7); the
+    actions that differ by that much drive contact-rich physics apart (obs by ~2e-3 in ten
+    steps), and Adam's moments follow the data. The parameters stay within 1e-6, against a
+    0.005-0.011 move over the episode, so a wrongly wired group (another seed's key, batch
+    or slot) still fails by orders of magnitude."""
     never = jnp.full((2,), 2**30, jnp.int32)
 
     def run(seed_batch):
@@ -74,20 +81,31 @@ def test_loop_with_seed_groups_learns_what_the_vmap_learns():
         c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
         prior = c.programs.prior.init()
         carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(2)))
-        start = [np.asarray(x) for x in jax.tree.leaves(carry.agent.critic_params)]
-        for i in range(3):  # the iteration donates its carry
+        carries = []
+        for i in range(2):  # the iteration donates its carry: keep host copies
             carry, _ = c.iteration(carry, prior, {}, jnp.asarray(i > 0), {},
                                    jnp.ones((2,), bool), never)
-        return start, carry
+            carries.append(jax.tree.map(np.asarray, carry))
+        return carries
 
-    _, vmapped = run(0)
-    start, grouped = run(1)
-    assert np.asarray(grouped.episodes).tolist() == [6, 6]  # 3 iterations x 2 envs
+    (warm, vmapped), (_, grouped) = run(0), run(1)
+    assert grouped.episodes.tolist() == [4, 4]  # 2 iterations x 2 envs
+    close = lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+    for name in ("critic_params", "target_critic_params", "actor_params", "log_alpha"):
+        jax.tree.map(close, getattr(vmapped.agent, name), getattr(grouped.agent, name))
+    # counters, ring slots and every integer or boolean leaf: exactly
     for a, b in zip(jax.tree.leaves(vmapped), jax.tree.leaves(grouped)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
+        if not np.issubdtype(a.dtype, np.floating):
+            np.testing.assert_array_equal(a, b)
+    # the warm-up rows, written before any update, are the same transitions
+    rows = int(warm.online.ptr.max())
+    assert rows > 0 and (warm.online.ptr == rows).all()
+    jax.tree.map(lambda a, b: close(a[:, :, :rows], b[:, :, :rows]),
+                 vmapped.online.data, grouped.online.data)
     # and the updates did move the parameters
-    assert max(np.abs(a - np.asarray(b)).max() for a, b in zip(
-        start, jax.tree.leaves(grouped.agent.critic_params))) > 1e-3
+    assert max(np.abs(a - b).max() for a, b in zip(
+        jax.tree.leaves(warm.agent.critic_params),
+        jax.tree.leaves(grouped.agent.critic_params))) > 1e-3
 
 
 def test_pixel_vice_iteration_groups_both_learners(monkeypatch):
