@@ -67,13 +67,14 @@ _SHARED_GROUPS = {"test_env_smoke": "envs", "test_physics": "envs", "test_render
                   "test_scratch_arm": "loop_two_envs"}
 
 
-# The longest groups, longest first (seconds of one worker, `make test`, 2026-12-18: 180,
-# 173, 112, 112, 106, 72, 56; the rest under 30). xdist
+# The longest groups, longest first (seconds of one worker, `make test`, 2026-12-18 on an
+# AVX2-only VM: 222, 221, 150, 143, 136, 89, 61; the rest under 40). xdist
 # hands groups out in item order (`make test` passes --no-loadscope-reorder; its default
-# orders them by test count), so these start first and the short ones fill in behind: in
-# collection order the two workers ended 94 s apart (544 vs 450 s of tests).
-_LONGEST_FIRST = ("test_train", "envs", "test_bc_reset_loop", "test_auto_reset",
-                  "loop_two_envs", "test_expert", "test_bc")
+# orders them by test count), so these start first and the short ones fill in behind: the
+# two workers' test time came out 675 and 640 s (in collection order they once ended 94 s
+# apart).
+_LONGEST_FIRST = ("test_train", "envs", "loop_two_envs", "test_bc_reset_loop",
+                  "test_auto_reset", "test_expert", "test_bc")
 
 
 def _group(item) -> str:
