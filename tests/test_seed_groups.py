@@ -68,12 +68,14 @@ def test_loop_with_seed_groups_learns_what_the_vmap_learns():
     The vmapped config is test_envs_per_seed's (one xdist group with this file, so its
     compiled iteration serves both).
 
-    Only parameters are compared in floats, after one learning episode. Grouped and
-    vmapped matmuls may round differently (on an AVX2-only CPU they do, by ~1e-7); the
-    actions that differ by that much drive contact-rich physics apart (obs by ~2e-3 in ten
-    steps), and Adam's moments follow the data. The parameters stay within 1e-6, against a
-    0.005-0.011 move over the episode, so a wrongly wired group (another seed's key, batch
-    or slot) still fails by orders of magnitude."""
+    Of the floats, only the parameters after one learning episode (and the warm-up rows,
+    written before any update) are compared. Grouped and vmapped matmuls may round
+    differently (on an AVX2-only CPU they do); actions that differ by a rounding drive the
+    contact physics apart (observations by ~2e-3 in ten steps), and Adam's moments follow
+    the data. The parameters stay within 1e-6, against a 0.005-0.011 move over the
+    episode, so a wrongly wired group (another seed's key, batch or slot) still fails by
+    orders of magnitude. A drop that moves by a step between the two would fail it too
+    (counters, update counts); none did (2026-12-18)."""
     never = jnp.full((2,), 2**30, jnp.int32)
 
     def run(seed_batch):
@@ -98,8 +100,8 @@ def test_loop_with_seed_groups_learns_what_the_vmap_learns():
         if not np.issubdtype(a.dtype, np.floating):
             np.testing.assert_array_equal(a, b)
     # the warm-up rows, written before any update, are the same transitions
-    rows = int(warm.online.ptr.max())
-    assert rows > 0 and (warm.online.ptr == rows).all()
+    rows = int(warm.online.ptr.min())  # each env's warm-up rows (a drop ends one early)
+    assert rows > 0
     jax.tree.map(lambda a, b: close(a[:, :, :rows], b[:, :, :rows]),
                  vmapped.online.data, grouped.online.data)
     # and the updates did move the parameters
