@@ -10,10 +10,17 @@ Why each piece (paper section 4, appendix B):
 With cameras, DrQ applies: shifts on obs/next_obs, the critic trains the shared encoder, the
 actor reads its features through stop-gradient.
 
-`make_rlpd(config, obs_spec, action_size) -> RLPD(init, update, act, losses, values)`, all
-pure: init(key) -> RLPDState;  update(state, batch, key) -> (state, metrics), batch leaves
-`[utd, batch_size, ...]`;  act(state, obs, key, deterministic=False) -> action;
-values(state, obs, key) -> the sampled action, its log-prob and every critic's Q of it.
+`make_rlpd(config, obs_spec, action_size) -> RLPD(init, update, act, losses, values,
+hparams)`, all pure: init(key, hp=None) -> RLPDState;  update(state, batch, key, hp=None) ->
+(state, metrics), batch leaves `[utd, batch_size, ...]`;  act(state, obs, key,
+deterministic=False) -> action;  values(state, obs, key) -> the sampled action, its log-prob
+and every critic's Q of it.
+
+Configs that differ only in the scalars of `LANE_FIELDS` (learning rates, discount, tau,
+initial temperature, target entropy) give the same shapes and the same program: `hp`, a
+dict of those fields (`hparams(overrides)` builds and validates one), is an array argument,
+so `jax.vmap(update)` over stacked `hp`s runs such configs side by side, one lane each.
+Without `hp` the config's values are compile-time constants, as before.
 """
 
 from __future__ import annotations
@@ -97,12 +104,18 @@ class RLPD(NamedTuple):
     act: Callable
     losses: "Losses"
     values: Callable  # (state, obs, key) -> (action, log pi, Q of every critic, alpha)
+    hparams: Callable  # (overrides=None) -> {LANE_FIELDS name: float32 array}
 
 
 class Losses(NamedTuple):
     critic: Callable
     actor: Callable
     temperature: Callable
+
+
+# RLPDConfig fields that are plain scalars in the update: no shape depends on them
+LANE_FIELDS = ("actor_lr", "critic_lr", "temp_lr", "discount", "tau", "init_temperature",
+               "target_entropy")
 
 
 def redq_subset(key: jax.Array, num: int, k: int) -> jax.Array:
@@ -112,7 +125,7 @@ def redq_subset(key: jax.Array, num: int, k: int) -> jax.Array:
 
 def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
     """Bind the static layout; `obs_spec` maps names to objects with `.shape`/`.dtype`
-    (unbatched). Returns RLPD(init, update, act, losses, values), a named tuple."""
+    (unbatched). Returns RLPD(init, update, act, losses, values, hparams)."""
     cfg = config
     if action_size < 1:
         raise ValueError(f"action_size must be >= 1; got {action_size}")
@@ -122,9 +135,33 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
     actor = TanhGaussianActor(tuple(cfg.hidden), action_size, cfg.actor_layer_norm)
     target_entropy = (-action_size / 2.0 if cfg.target_entropy is None
                       else float(cfg.target_entropy))
-    critic_tx, actor_tx, temp_tx = (optax.adam(cfg.critic_lr), optax.adam(cfg.actor_lr),
-                                    optax.adam(cfg.temp_lr))
+    # Adam at step size 1, scaled by the lane's learning rate after: the same optimiser
+    # state and, for a constant rate, the same numbers as optax.adam(rate)
+    critic_tx = actor_tx = temp_tx = optax.adam(1.0)
     N, M, A, B = cfg.num_critics, cfg.num_min, action_size, cfg.batch_size
+    defaults = {**{f: getattr(cfg, f) for f in LANE_FIELDS}, "target_entropy": target_entropy}
+
+    def hp_of(hp) -> dict:
+        """The lane's scalars: `hp`'s entries (arrays, traced under a vmap over lanes),
+        the config's values (Python constants) for the rest."""
+        unknown = sorted(set(hp or {}) - set(LANE_FIELDS))
+        if unknown:
+            raise ValueError(f"hp: unknown field(s) {unknown}; allowed {list(LANE_FIELDS)}")
+        return {**defaults, **(hp or {})}
+
+    def hparams(overrides: dict | None = None) -> dict:
+        """-> {field: float32 scalar} for every LANE_FIELDS entry: the config's values with
+        `overrides` (plain numbers), validated as the config would validate them."""
+        overrides = dict(overrides or {})
+        hp_of(overrides)  # unknown names
+        checked = dataclasses.replace(cfg, **overrides)  # ranges: ValueError names the field
+        out = {f: getattr(checked, f) for f in LANE_FIELDS}
+        if out["target_entropy"] is None:
+            out["target_entropy"] = target_entropy
+        return {k: jnp.asarray(v, jnp.float32) for k, v in out.items()}
+
+    def scaled(updates, rate):
+        return jax.tree.map(lambda u: u * rate, updates)
 
     def encode(params, obs):
         return critic.apply({"params": params}, obs, method=Critic.encode)
@@ -145,13 +182,13 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
         mean, log_std = actor.apply({"params": actor_params}, feats)
         return tanh_gaussian_sample(mean, log_std, eps)
 
-    def init(key) -> RLPDState:
+    def init(key, hp: dict | None = None) -> RLPDState:
         k1, k2 = jax.random.split(key)
         obs = {k: jnp.zeros((1,) + tuple(v.shape), v.dtype) for k, v in obs_spec.items()}
         cp = critic.init(k1, obs, jnp.zeros((1, A)))["params"]
         feats = encode(cp, obs)
         ap = actor.init(k2, feats)["params"]
-        log_alpha = jnp.log(jnp.asarray(cfg.init_temperature, jnp.float32))
+        log_alpha = jnp.log(jnp.asarray(hp_of(hp)["init_temperature"], jnp.float32))
         # a copy, so donating the state never donates one buffer twice
         tp = jax.tree.map(jnp.copy, cp)
         return RLPDState(critic_params=cp, target_critic_params=tp, actor_params=ap,
@@ -160,23 +197,25 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
                          step=jnp.zeros((), jnp.int32))
 
     # ------------------------------------------------------------------ losses (pure)
-    def critic_loss(cp, tp, ap, log_alpha, batch, next_eps, subset):
+    def critic_loss(cp, tp, ap, log_alpha, batch, next_eps, subset, hp=None):
         """mean_{i,b} (Q_i(s,a) - y)^2, y = r + gamma m (min_{j in subset} Q'_j(s',a')
         - alpha log pi(a'|s')), a' = tanh(mu + sigma eps) from the current actor.
 
         Rows flagged `batch["absorbing"]` (optional, 0/1; terminal, m = 0) lead to a state
         the episode never leaves: y = r + gamma (r - alpha log pi(a'|s')) / (1 - gamma), its
         reward r (the reward of reaching s') and the entropy bonus there at every later
-        step, the soft value of a self-loop (DAC's absorbing states)."""
+        step, the soft value of a self-loop (DAC's absorbing states). `hp`: the lane's
+        scalars (gamma), the config's by default."""
+        gamma = hp_of(hp)["discount"]
         next_feats = jax.lax.stop_gradient(encode(cp, batch["next_obs"]))
         next_a, next_logp = policy(ap, next_feats, next_eps)
         next_qs = q_subset(tp, encode(tp, batch["next_obs"]), next_a, subset)  # [M, B]
         next_q = jnp.min(next_qs, axis=0)
         bonus = -jnp.exp(log_alpha) * next_logp if cfg.backup_entropy else 0.0
-        y = batch["reward"] + cfg.discount * batch["discount_mask"] * (next_q + bonus)
+        y = batch["reward"] + gamma * batch["discount_mask"] * (next_q + bonus)
         if "absorbing" in batch:
-            stay = (batch["reward"] + bonus) / (1.0 - cfg.discount)
-            y = y + cfg.discount * batch["absorbing"] * stay
+            stay = (batch["reward"] + bonus) / (1.0 - gamma)
+            y = y + gamma * batch["absorbing"] * stay
         y = jax.lax.stop_gradient(y)
         qs = q(cp, encode(cp, batch["obs"]), batch["action"])
         loss = jnp.mean((qs - y[None]) ** 2)
@@ -190,9 +229,9 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
         loss = jnp.mean(jnp.exp(log_alpha) * logp - qv)
         return loss, {"actor_loss": loss, "entropy": -jnp.mean(logp)}
 
-    def temperature_loss(log_alpha, entropy):
+    def temperature_loss(log_alpha, entropy, hp=None):
         """alpha * (H - H_target): alpha grows when entropy falls below the target."""
-        loss = jnp.exp(log_alpha) * (entropy - target_entropy)
+        loss = jnp.exp(log_alpha) * (entropy - hp_of(hp)["target_entropy"])
         return loss, {"temperature_loss": loss, "alpha": jnp.exp(log_alpha)}
 
     # ------------------------------------------------------------------ update
@@ -201,40 +240,43 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
         with jax.named_scope("drq_shift"):
             return drq.augment_batch(key, batch, cams) if (cfg.augment and cams) else batch
 
-    def critic_step(state: RLPDState, inp):
+    def critic_step(state: RLPDState, inp, hp):
         mb, key = inp
+        h = hp_of(hp)
         k_aug, k_eps, k_sub = jax.random.split(key, 3)
         mb = augment(k_aug, mb)
         eps = jax.random.normal(k_eps, (B, A))
         subset = redq_subset(k_sub, N, M)
         grads, info = jax.grad(critic_loss, has_aux=True)(
             state.critic_params, state.target_critic_params, state.actor_params,
-            state.log_alpha, mb, eps, subset)
+            state.log_alpha, mb, eps, subset, hp)
         with jax.named_scope("critic_adam"):
             upd, opt = critic_tx.update(grads, state.critic_opt, state.critic_params)
-            cp = optax.apply_updates(state.critic_params, upd)
+            cp = optax.apply_updates(state.critic_params, scaled(upd, h["critic_lr"]))
         with jax.named_scope("target_update"):
-            tp = optax.incremental_update(cp, state.target_critic_params, cfg.tau)
+            tp = optax.incremental_update(cp, state.target_critic_params, h["tau"])
         return state.replace(critic_params=cp, target_critic_params=tp, critic_opt=opt), info
 
-    def update(state: RLPDState, batch: dict, key: jax.Array):
+    def update(state: RLPDState, batch: dict, key: jax.Array, hp: dict | None = None):
+        h = hp_of(hp)
         lead = jax.tree.leaves(batch)[0].shape[:2]
         assert lead == (cfg.utd, B), \
             f"batch leaves must lead with (utd, batch)={(cfg.utd, B)}, got {lead}"
         assert batch["action"].shape[-1] == A, batch["action"].shape
         keys = jax.random.split(key, cfg.utd + 2)
-        state, cinfo = jax.lax.scan(critic_step, state, (batch, keys[: cfg.utd]))
+        state, cinfo = jax.lax.scan(lambda s, x: critic_step(s, x, hp), state,
+                                    (batch, keys[: cfg.utd]))
         mb = augment(keys[-2], jax.tree.map(lambda x: x[-1], batch))
         eps = jax.random.normal(keys[-1], (B, A))
         agrads, ainfo = jax.grad(actor_loss, has_aux=True)(
             state.actor_params, state.critic_params, state.log_alpha, mb["obs"], eps)
         with jax.named_scope("actor_adam"):
             upd, aopt = actor_tx.update(agrads, state.actor_opt, state.actor_params)
-            ap = optax.apply_updates(state.actor_params, upd)
+            ap = optax.apply_updates(state.actor_params, scaled(upd, h["actor_lr"]))
         tgrad, tinfo = jax.grad(temperature_loss, has_aux=True)(state.log_alpha,
-                                                                ainfo["entropy"])
+                                                                ainfo["entropy"], hp)
         upd, topt = temp_tx.update(tgrad, state.temp_opt, state.log_alpha)
-        log_alpha = optax.apply_updates(state.log_alpha, upd)
+        log_alpha = optax.apply_updates(state.log_alpha, scaled(upd, h["temp_lr"]))
         state = state.replace(actor_params=ap, actor_opt=aopt, log_alpha=log_alpha,
                               temp_opt=topt, step=state.step + 1)
         metrics = {**jax.tree.map(jnp.mean, cinfo), **ainfo, **tinfo}
@@ -257,4 +299,5 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
         a, logp = tanh_gaussian_sample(mean, log_std, jax.random.normal(key, mean.shape))
         return a, logp, q(state.critic_params, feats, a), jnp.exp(state.log_alpha)
 
-    return RLPD(init, update, act, Losses(critic_loss, actor_loss, temperature_loss), values)
+    return RLPD(init, update, act, Losses(critic_loss, actor_loss, temperature_loss), values,
+                hparams)

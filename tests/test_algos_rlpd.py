@@ -1,5 +1,5 @@
 """RLPD losses against hand-derived numpy values on tiny networks; REDQ subset; config
-validation; one update; vmap over seeds."""
+validation; one update; vmap over seeds and over configs that differ only in scalars."""
 
 from __future__ import annotations
 
@@ -170,6 +170,44 @@ def test_vmap_over_seeds():
     s, m = update(s, batch, jax.random.split(jax.random.key(2), 2))
     assert m["critic_loss"].shape == (2,) and np.isfinite(np.asarray(m["critic_loss"])).all()
     assert float(m["critic_loss"][0]) != float(m["critic_loss"][1])
+
+
+def test_vmap_over_configs_equals_each_config_alone():
+    """Two configs that differ in every LANE_FIELDS scalar, as two lanes of one vmapped
+    program (`hp` stacked), give what each config's own agent gives unvmapped: the init's
+    temperature, and one update's parameters, temperature and metrics."""
+    import dataclasses
+    base = rlpd.RLPDConfig(hidden=(4,), num_critics=3, batch_size=B, utd=UTD)
+    other = dict(actor_lr=1e-3, critic_lr=2e-3, temp_lr=5e-3, discount=0.9, tau=0.05,
+                 init_temperature=0.1, target_entropy=-0.3)
+    assert set(other) == set(rlpd.LANE_FIELDS)
+    agents = [rlpd.make_rlpd(c, SPEC, A) for c in (base, dataclasses.replace(base, **other))]
+    lanes = agents[0]
+    hp = jax.tree.map(lambda *v: jnp.stack(v), lanes.hparams(), lanes.hparams(other))
+    keys = jax.random.split(jax.random.key(0), 2)
+    batch = jax.vmap(lambda k: make_batch(k, (UTD,)))(jax.random.split(jax.random.key(1), 2))
+    ukeys = jax.random.split(jax.random.key(2), 2)
+    s0 = jax.jit(jax.vmap(lanes.init))(keys, hp)
+    s1, m1 = jax.jit(jax.vmap(lanes.update))(s0, batch, ukeys, hp)
+    for i, ag in enumerate(agents):
+        lane = lambda t: jax.tree.map(lambda x: x[i], t)
+        alone = jax.jit(ag.init)(keys[i])
+        np.testing.assert_allclose(float(s0.log_alpha[i]), float(alone.log_alpha), rtol=1e-6)
+        ref, m_ref = jax.jit(ag.update)(alone, lane(batch), ukeys[i])
+        for a, b in zip(jax.tree.leaves((lane(s1), lane(m1))), jax.tree.leaves((ref, m_ref))):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-5, atol=1e-6)
+    # the two lanes really ran different configs
+    assert abs(float(m1["alpha"][0]) - float(m1["alpha"][1])) > 0.5
+    assert float(m1["target_q"][0]) != pytest.approx(float(m1["target_q"][1]), rel=1e-3)
+
+
+def test_lane_hparams_are_validated(agent):
+    assert float(agent.hparams()["target_entropy"]) == -A / 2
+    assert float(agent.hparams({"discount": 0.5})["discount"]) == 0.5
+    with pytest.raises(ValueError, match="discount"):
+        agent.hparams({"discount": 1.0})
+    with pytest.raises(ValueError, match="hidden"):
+        agent.hparams({"hidden": (4,)})
 
 
 def test_broadcast_ensemble_input_is_the_same_agent(agent, states):
