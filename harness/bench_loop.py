@@ -48,7 +48,8 @@ def measure(cfg: config_lib.TrainConfig, iterations: int) -> dict:
     s = r.image_size
     goals = ({cam: jnp.zeros((r.goal_images, s, s, 3), jnp.uint8) for cam in ("overhead", "palm")}
              if r.reward == "vice" else {})
-    carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(n) + r.seed))
+    carry = train.initial_carry(c, cfg)
+    n = int(carry.key.shape[0])
     use_prior, until = jnp.ones((n,), bool), jnp.full((n,), 2**30, jnp.int32)
 
     def step(carry, learn):
@@ -92,7 +93,7 @@ def memory(cfg: config_lib.TrainConfig) -> dict:
     from harness.bench_update import program_bytes
 
     r = cfg.run
-    n = r.seeds + r.scratch_seeds
+    n = config_lib.lane_count(cfg)
     c = train.compiled(cfg, max(r.prior_capacity, 4))
     args = train.iteration_inputs(c.programs, cfg)
     carry, prior = args[:2]

@@ -62,25 +62,35 @@ def save(run_dir, chunk: int, carry, rows: list[dict], keep: int = 2) -> pathlib
     return path
 
 
-# carry fields added after checkpoints were already on disk, and the placeholder value an
-# older run holds in them (a run that uses the field for more was written after it existed)
-ADDED_FIELDS = {"envs": ()}
+# carry fields added after checkpoints were already on disk, in the order they were added,
+# and the placeholder value an older run holds in them (a run that uses the field for more
+# was written after it existed): envs (run.auto_reset), hp (run.lanes, 2026-12-18)
+ADDED_FIELDS = {"envs": (), "hp": ()}
 
 
 def _restore_older(path, target, like):
-    """A checkpoint without the added fields, restored into `like` with their placeholders;
-    None when `like` has no such field at its placeholder (the caller re-raises)."""
+    """A checkpoint written before some of the added fields existed (the newest ones, as
+    they were added in order), restored into `like` with their placeholders; None when no
+    such reading fits (the caller re-raises)."""
     if not dataclasses.is_dataclass(like):
         return None
     fields = {f.name: getattr(target, f.name) for f in dataclasses.fields(target)}
-    added = {k: getattr(like, k) for k, shape in ADDED_FIELDS.items() if k in fields and
-             getattr(getattr(like, k), "shape", None) == like.key.shape[:1] + shape}
-    if not added:
-        return None
-    for k in added:
-        del fields[k]
-    return target.replace(**ocp.StandardCheckpointer().restore(path, fields),
-                          **{k: np.zeros(v.shape, v.dtype) for k, v in added.items()})
+    added = [k for k, shape in ADDED_FIELDS.items() if k in fields and
+             getattr(getattr(like, k), "shape", None) == like.key.shape[:1] + shape]
+    # a field's placeholder only stands in for it if every later field is missing too
+    for first in range(len(added) - 1, -1, -1):
+        missing = added[first:]
+        if missing != list(ADDED_FIELDS)[len(ADDED_FIELDS) - len(missing):]:
+            continue
+        kept = {k: v for k, v in fields.items() if k not in missing}
+        try:
+            restored = ocp.StandardCheckpointer().restore(path, kept)
+        except ValueError:
+            continue
+        return target.replace(**restored, **{k: np.zeros(getattr(like, k).shape,
+                                                         getattr(like, k).dtype)
+                                             for k in missing})
+    return None
 
 
 def restore(run_dir, like):

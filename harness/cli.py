@@ -41,6 +41,19 @@ def _int_tuple(text: str) -> tuple[int, ...]:
                                          "e.g. 2,1,1,1") from None
 
 
+def _lanes(pairs: list[str]) -> dict:
+    """['agent.init_temperature=1.0,0.1', ...] -> {'agent.init_temperature': [1.0, 0.1]}."""
+    out = {}
+    for pair in pairs or []:
+        key, _, values = pair.partition("=")
+        try:
+            out[key] = [float(v) for v in values.split(",")]
+        except ValueError:
+            raise ValueError(f"--lanes {pair!r}: expected agent.FIELD=NUMBER[,NUMBER...], "
+                             "e.g. agent.init_temperature=1.0,0.1") from None
+    return out
+
+
 def _train(args) -> int:
     from harness import config as hconfig
     from harness import train
@@ -49,6 +62,8 @@ def _train(args) -> int:
         sets = _overrides(args.set)
         if args.seeds is not None:
             sets["run.seeds"] = args.seeds
+        if args.lanes:
+            sets["run.lanes"] = _lanes(args.lanes)
         if args.finetune_from and args.prior:
             raise ValueError("--finetune-from and --prior are separate baselines; give one")
         cfg = hconfig.build(args.preset, args.task, sets)
@@ -178,6 +193,10 @@ def _parser() -> argparse.ArgumentParser:
                     help="finished RUN_DIR: start from its actor and critics, no prior data")
     tr.add_argument("--set", nargs="*", metavar="SECTION.KEY=VALUE", default=[],
                     help="config overrides, e.g. run.total_env_steps=24000 agent.utd=1")
+    tr.add_argument("--lanes", nargs="*", metavar="agent.FIELD=V1,V2", default=[],
+                    help="configs side by side in one program (run.lanes): every "
+                    "combination of these agent scalars gets its own --seeds lanes, e.g. "
+                    "agent.init_temperature=1.0,0.1")
 
     sw = sub.add_parser("sweep", help="one of the paper's experiments (sweeps.SPECS), resumable")
     sw.add_argument("name", choices=list(sweeps.SPECS))

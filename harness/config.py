@@ -15,7 +15,7 @@ import json
 from typing import Any
 
 from algos.bc import BCConfig
-from algos.rlpd import RLPDConfig
+from algos.rlpd import LANE_FIELDS, RLPDConfig
 from algos.vice import VICEConfig
 
 REWARDS = ("vice", "ground_truth")
@@ -25,6 +25,28 @@ VICE_TERMINALS = ("absorbing", "zero")
 def _need(ok: bool, where: str, field: str, value, allowed: str):
     if not ok:
         raise ValueError(f"{where}.{field}={value!r}: allowed {allowed}")
+
+
+_LANES_ALLOWED = ("((agent.FIELD, (value, ...)), ...) or {agent.FIELD: [value, ...]} with FIELD "
+                  f"one of {', '.join(LANE_FIELDS)}, each at most once, 1+ numbers each")
+
+
+def _lanes_tuple(lanes) -> tuple:
+    """run.lanes as given (a dict from YAML/--set, or pairs) -> ((key, (floats)), ...);
+    raises naming run.lanes and the allowed form."""
+    pairs = list(lanes.items()) if isinstance(lanes, dict) else list(lanes or ())
+    out = []
+    for pair in pairs:
+        ok = isinstance(pair, (list, tuple)) and len(pair) == 2
+        key, values = pair if ok else (None, None)
+        values = values if isinstance(values, (list, tuple)) else [values]
+        ok = (ok and isinstance(key, str) and key.startswith("agent.")
+              and key.partition(".")[2] in LANE_FIELDS and len(values) >= 1
+              and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values))
+        _need(ok, "run", "lanes", lanes, _LANES_ALLOWED)
+        out.append((key, tuple(float(v) for v in values)))
+    _need(len({k for k, _ in out}) == len(out), "run", "lanes", lanes, _LANES_ALLOWED)
+    return tuple(out)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,9 +130,16 @@ class RunConfig:
     # lowest. "zero": the usual terminal, worth nothing after it. Ground-truth rewards
     # charge a drop through the env's `drop` term instead.
     vice_terminal: str = "absorbing"
+    # configs as lanes of the run's one program, beyond the paper: ((agent.FIELD, (v1, v2,
+    # ...)), ...) over agent scalars that change no shape (algos.rlpd.LANE_FIELDS). The run
+    # holds every combination (the grid, first field slowest), each an `arm` of seeds +
+    # scratch_seeds lanes, e.g. {agent.init_temperature: [1.0, 0.1]}: both temperatures
+    # for the price of one compile, side by side on the device. () = one config.
+    lanes: tuple = ()
 
     def __post_init__(self):
         w = "run"
+        object.__setattr__(self, "lanes", _lanes_tuple(self.lanes))
         _need(self.total_env_steps >= self.episode_length, w, "total_env_steps",
               self.total_env_steps, f">= episode_length ({self.episode_length})")
         _need(self.eval_every >= self.episode_length and self.eval_every % self.episode_length
@@ -166,6 +195,11 @@ class TrainConfig:
             _need(self.run.reward == "ground_truth" and self.reset.oracle, "train", "task",
                   self.task, "an in-hand task unless run.reward='ground_truth' with the "
                   "env's own reset (reset.oracle=True)")
+        for arm in lane_arms(self):  # every lane's agent config is a valid RLPDConfig
+            try:
+                dataclasses.replace(self.agent, **arm)
+            except ValueError as e:
+                raise ValueError(f"run.lanes: {e}") from None
         _need(self.reset.oracle or not self.run.auto_reset, "run", "auto_reset",
               self.run.auto_reset, "False with BC pick-up resets (reset.oracle=False): an "
               "env is reset inside the step loop only by the oracle")
@@ -199,8 +233,27 @@ class TrainConfig:
 # run.vice_terminal is not among them: its default changed what VICE runs compute (and the
 # drop charge what ground-truth in-hand runs do), so every id changed with it, 2026-12-17.
 _ID_DEFAULTS = {("run", "seed_batch"): 0, ("run", "envs_per_seed"): 1,
-                ("run", "auto_reset"): False,
+                ("run", "auto_reset"): False, ("run", "lanes"): [],
                 ("agent", "ensemble_input"): "shared"}
+
+
+def lane_arms(cfg: TrainConfig) -> list[dict]:
+    """The run's configs: one {RLPDConfig field: value} per arm, the grid of run.lanes
+    (first field slowest); [{}] when the run has one config."""
+    import itertools
+    keys = [k.partition(".")[2] for k, _ in cfg.run.lanes]
+    return [dict(zip(keys, combo))
+            for combo in itertools.product(*(values for _, values in cfg.run.lanes))]
+
+
+def arm_label(arm: dict) -> str:
+    """'init_temperature=0.1,discount=0.95' for a lane arm ('' for the one config)."""
+    return ",".join(f"{k}={v:g}" for k, v in arm.items())
+
+
+def lane_count(cfg: TrainConfig) -> int:
+    """Vmapped lanes of the run's program: (seeds + scratch_seeds) per arm."""
+    return len(lane_arms(cfg)) * (cfg.run.seeds + cfg.run.scratch_seeds)
 
 
 def trainable_tasks() -> list[str]:

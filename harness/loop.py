@@ -82,10 +82,13 @@ class Carry:
     # run.auto_reset: the E envs' unfinished episodes (env state, return so far), carried
     # from one iteration to the next; a placeholder scalar otherwise
     envs: Any
+    # run.lanes: this lane's agent scalars (`algos.rlpd.LANE_FIELDS`, float32), fixed for
+    # the run; a placeholder scalar when the run has one config
+    hp: Any
 
 
 class Programs(NamedTuple):
-    init: Callable  # key -> Carry (one seed)
+    init: Callable  # (key, hp=None) -> Carry (one lane)
     iteration: Callable  # (carry, prior, goals, learn, resets, use_prior, until) -> (carry, m)
     evaluate: Callable
     env: Any
@@ -150,7 +153,13 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
     reset_envs = over_envs(reset_env, E, in_axes=(0, None))
     step_envs = over_envs(env.step, E)
 
-    def init(key) -> Carry:
+    has_lanes = bool(r.lanes)
+
+    def init(key, hp=None) -> Carry:
+        """One lane's carry; `hp`: its agent scalars (run.lanes), None for the config's."""
+        if has_lanes != (hp is not None):
+            raise ValueError(f"run.lanes={r.lanes!r}: init needs a lane's hp exactly when "
+                             "the run has lanes (harness.train.lane_hparams)")
         if not r.auto_reset:
             k_agent, k_vice, k_run = jax.random.split(key, 3)
             lanes = jnp.zeros(())
@@ -158,17 +167,17 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
             k_agent, k_vice, k_run, k_envs = jax.random.split(key, 4)
             lanes = {"state": reset_envs(env_keys(k_envs, E), {}),
                      "return": jnp.zeros((E,), jnp.float32)}
-        return Carry(agent=agent.init(k_agent),
+        return Carry(agent=agent.init(k_agent, hp),
                      vice=vice.init(k_vice) if use_vice else jnp.zeros(()),
                      online=online.init(), key=k_run, env_steps=jnp.zeros((), jnp.int32),
                      robot_steps=jnp.zeros((), jnp.int32), episodes=jnp.zeros((), jnp.int32),
-                     envs=lanes)
+                     envs=lanes, hp=hp if has_lanes else jnp.zeros(()))
 
     absorbing = use_vice and r.vice_terminal == "absorbing"
 
-    def learn_from(agent_state, vice_state, batch, key):
+    def learn_from(agent_state, vice_state, batch, key, hp):
         batch, mean_reward = vice_rewards(vice, vice_state, batch, live_ids, absorbing)
-        new_agent, m = agent.update(agent_state, batch, key)
+        new_agent, m = agent.update(agent_state, batch, key, hp)
         return new_agent, (m["critic_loss"], m["q"], mean_reward)
 
     grouped_learn = in_groups(learn_from, r.seed_batch)
@@ -273,7 +282,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
             # sampled under the seed vmap (a gather from each seed's ring); relabelled and
             # learned from in groups of run.seed_batch seeds
             return grouped_learn(agent_state, carry.vice, sampler(buf, prior_state, k_samp),
-                                 k_upd)
+                                 k_upd, carry.hp if has_lanes else None)
 
         def learn_steps(agent_state, buf, k_samp, k_upd, alive):
             """One agent update (UTD critic steps + actor) per transition stored: with E

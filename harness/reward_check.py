@@ -83,8 +83,9 @@ def check_run(run_dir, states: int = 256, goals: int = 100, seed: int = 1,
     # the carry holds no prior ring, so any capacity restores it; the run's own shares the
     # compiled programs within a process
     c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
-    n_seeds = cfg.run.seeds + cfg.run.scratch_seeds
-    like = c.init(jax.vmap(jax.random.PRNGKey)(jnp.arange(n_seeds)))
+    like = train.initial_carry(c, cfg)
+    ln = train.lanes(cfg, c.programs)  # every arm's seeds with run.lanes
+    n_seeds = len(ln.seeds)
     chunk, carry, _ = checkpoint.restore(run_dir, like)
     size = cfg.run.image_size
     held = goals_lib.collect(cfg.task, goals, size, seed=HELDOUT_SEED + seed,
@@ -95,7 +96,7 @@ def check_run(run_dir, states: int = 256, goals: int = 100, seed: int = 1,
     rows = []
     for s in range(n_seeds):
         vs = jax.tree.map(lambda x: jnp.asarray(x[s]), carry.vice)
-        row = {"seed": int(cfg.run.seed + s), "chunk": int(chunk),
+        row = {"seed": int(ln.seeds[s]), "lane": ln.label[s], "chunk": int(chunk),
                **seed_report(_scores(logits_fn, vs, {k: rs[k] for k in CAMERAS}),
                              _scores(logits_fn, vs, {k: held[k] for k in CAMERAS}), rs)}
         rows.append(row)

@@ -35,10 +35,10 @@ import yaml
 
 from envs import TASK_SPECS, batching
 from harness import atomic, checkpoint, prior as prior_lib
-from harness.config import TrainConfig, from_dict
+from harness.config import TrainConfig, arm_label, from_dict, lane_arms, lane_count
 from harness.loop import TASK_IDS, Carry, make_programs
 
-RESULT_COLUMNS = ("run_id", "seed", "arm", "env_step", "robot_hours", "success", "return",
+RESULT_COLUMNS = ("run_id", "seed", "arm", "lane", "env_step", "robot_hours", "success", "return",
                   "vice_accuracy", "vice_reward", "episodes", "wall_s")
 ROBOT_STEPS_PER_HOUR = 36_000  # 10 Hz
 SEED_AXIS = "seeds"  # the vmap axis of the run's seeds (the episode loops reduce over it)
@@ -119,12 +119,46 @@ class Compiled(NamedTuple):
 ITERATION_AXES = (0, None, None, None, None, 0, 0)
 
 
+class Lanes(NamedTuple):
+    """The run's vmapped lanes, in order: per arm of run.lanes (first field slowest), its
+    `seeds` lanes then its `scratch_seeds` lanes. Arms share seed numbers, so each arm's
+    seed k starts from the same networks and env starts (a paired comparison)."""
+    seeds: np.ndarray  # seed number of each lane
+    keys: jax.Array  # PRNGKey(seed) of each lane
+    use_prior: jax.Array  # bool: the lane samples the prior data (False: scratch lanes)
+    label: list  # each lane's arm of run.lanes ('' without lanes)
+    hp: dict | None  # each lane's agent scalars (stacked), None without run.lanes
+
+
+def lanes(cfg: TrainConfig, programs=None) -> Lanes:
+    r = cfg.run
+    per = r.seeds + r.scratch_seeds
+    arms = lane_arms(cfg)
+    idx = np.arange(per * len(arms))
+    seeds = (idx % per + r.seed).astype(np.int64)
+    hp = None
+    if r.lanes:
+        agent = (programs or compiled(cfg, max(r.prior_capacity, 4)).programs).agent
+        per_arm = [agent.hparams(a) for a in arms]
+        hp = jax.tree.map(lambda *v: jnp.repeat(jnp.stack(v), per, axis=0), *per_arm)
+    return Lanes(seeds, jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)),
+                 jnp.asarray(idx % per < r.seeds), [arm_label(arms[i // per]) for i in idx], hp)
+
+
+def initial_carry(c: "Compiled", cfg: TrainConfig):
+    """Every lane's fresh carry (what a checkpoint of the run restores into)."""
+    ln = lanes(cfg, c.programs)
+    return c.init(ln.keys) if ln.hp is None else c.init(ln.keys, ln.hp)
+
+
 def iteration_inputs(programs, cfg: TrainConfig, resets=None) -> tuple:
     """Shapes of the seed-vmapped iteration's arguments (carry, prior, goals, learn, resets,
     use_prior, until), for tracing or compiling it without allocating anything."""
     r, S = cfg.run, jax.ShapeDtypeStruct
-    n = r.seeds + r.scratch_seeds
-    carry = jax.eval_shape(jax.vmap(programs.init), S((n, 2), jnp.uint32))
+    n = lane_count(cfg)
+    hp = lanes(cfg, programs).hp
+    carry = jax.eval_shape(jax.vmap(programs.init), S((n, 2), jnp.uint32),
+                           *(() if hp is None else (hp,)))
     s = r.image_size
     goals = ({cam: S((r.goal_images, s, s, 3), jnp.uint8)
               for cam in programs.obs_spec if cam != "state"} if r.reward == "vice" else {})
@@ -217,13 +251,16 @@ def _finetune(carry: Carry, source: pathlib.Path) -> Carry:
     The source's carry is read in its own config's shapes (its buffers, envs a seed or
     auto-reset may differ from this run's); the networks must match."""
     src_cfg = load_config(source)
-    n_src = src_cfg.run.seeds + src_cfg.run.scratch_seeds
+    n_src = lane_count(src_cfg)
     n = int(carry.key.shape[0])
     if n_src != n:
         raise RunError(f"--finetune-from {source}: it has {n_src} seeds, this run {n}; "
                        "fine-tuning loads each seed's networks, so the counts must match")
-    src_init = make_programs(src_cfg, 4, seed_axis=SEED_AXIS).init
-    src_like = jax.eval_shape(jax.vmap(src_init), jax.ShapeDtypeStruct((n, 2), jnp.uint32))
+    src_programs = make_programs(src_cfg, 4, seed_axis=SEED_AXIS)
+    src_hp = lanes(src_cfg, src_programs).hp
+    src_like = jax.eval_shape(jax.vmap(src_programs.init),
+                              jax.ShapeDtypeStruct((n, 2), jnp.uint32),
+                              *(() if src_hp is None else (src_hp,)))
     chunk, src, _ = checkpoint.restore(source, src_like)
     shapes = lambda t: jax.tree.map(lambda x: (tuple(x.shape), str(x.dtype)), t)
     for name in ("critic_params", "actor_params"):
@@ -237,11 +274,20 @@ def _finetune(carry: Carry, source: pathlib.Path) -> Carry:
     return carry.replace(agent=agent)
 
 
-def arm_names(seeds: int, scratch_seeds: int, has_prior: bool, finetune: bool) -> list[str]:
+def arm_names(seeds: int, scratch_seeds: int, has_prior: bool, finetune: bool,
+              labels=None) -> list[str]:
     """The `arm` of each vmapped lane: the first `seeds` lanes read the prior data (or start
-    from the fine-tuning source), the last `scratch_seeds` never see the prior."""
+    from the fine-tuning source), the last `scratch_seeds` never see the prior; repeated per
+    arm of run.lanes, whose `labels` (one per lane) are appended: 'scratch[tau=0.01]'."""
     first = "prior" if has_prior else "finetune" if finetune else "scratch"
-    return [first] * seeds + ["scratch"] * scratch_seeds
+    base = [first] * seeds + ["scratch"] * scratch_seeds
+    labels = labels or [""] * len(base)
+    return [base[i % len(base)] + (f"[{lab}]" if lab else "") for i, lab in enumerate(labels)]
+
+
+def arm_base(arm: str) -> str:
+    """'scratch[tau=0.01]' -> 'scratch': the arm without its run.lanes label."""
+    return arm.split("[", 1)[0]
 
 
 def write_results(out: pathlib.Path, rows: list[dict], columns=RESULT_COLUMNS) -> None:
@@ -317,16 +363,16 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     goals = {k: jnp.asarray(v) for k, v in goals.items()}
     resets = _resets(cfg, out, log)
 
-    n_seeds = r.seeds + r.scratch_seeds
+    ln = lanes(cfg, programs)
+    n_seeds = len(ln.seeds)  # lanes: seeds (+ scratch seeds) of every run.lanes arm
     if batching.max_batch(n_seeds * r.eval_episodes) < n_seeds * r.eval_episodes:
         log(f"warning: {n_seeds} seeds x {r.eval_episodes} evaluation episodes vmap more "
             f"than {batching.CPU_MAX_BATCH} envs on the CPU, where jaxlib 0.10 can hang "
             "(envs/batching.py); lower run.seeds or run.eval_episodes if it stalls")
-    seeds = jnp.arange(n_seeds) + r.seed
-    keys = jax.vmap(jax.random.PRNGKey)(seeds)
-    use_prior = jnp.arange(n_seeds) < r.seeds  # the last scratch_seeds never see the prior
-    arms = arm_names(r.seeds, r.scratch_seeds, bool(priors), finetune_from is not None)
-    like = c.init(keys)
+    seeds, keys, use_prior = ln.seeds, ln.keys, ln.use_prior
+    arms = arm_names(r.seeds, r.scratch_seeds, bool(priors), finetune_from is not None,
+                     ln.label)
+    like = initial_carry(c, cfg)
     iteration, evaluate = c.iteration, c.evaluate
 
     L = r.episode_length
@@ -375,7 +421,8 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
         robot = np.asarray(carry.robot_steps) / ROBOT_STEPS_PER_HOUR
         for i in range(n_seeds):
             rows.append({
-                "run_id": cfg.run_id, "seed": int(seeds[i]), "arm": arms[i], "chunk": chunk,
+                "run_id": cfg.run_id, "seed": int(seeds[i]), "arm": arms[i],
+                "lane": ln.label[i], "chunk": chunk,
                 "env_step": int(env_steps[i]), "robot_hours": float(robot[i]),
                 "success": float(ev["success"][i]), "return": float(ev["return"][i]),
                 "vice_accuracy": float(np.asarray(metrics["vice_accuracy"])[i])

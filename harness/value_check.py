@@ -120,8 +120,9 @@ def check_run(run_dir, episodes: int = 16, horizon: int = 300, seed: int = 0,
         raise FileNotFoundError(f"{run_dir}: no checkpoint yet (nothing to check)")
     cfg = train.load_config(run_dir)
     c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
-    n_seeds = cfg.run.seeds + cfg.run.scratch_seeds
-    like = c.init(jax.vmap(jax.random.PRNGKey)(jnp.arange(n_seeds)))
+    like = train.initial_carry(c, cfg)
+    ln = train.lanes(cfg, c.programs)  # every arm's seeds with run.lanes
+    n_seeds = len(ln.seeds)
     chunk, carry, _ = checkpoint.restore(run_dir, like)
     L = cfg.run.episode_length
     episodes = batching.max_batch(episodes)
@@ -134,12 +135,14 @@ def check_run(run_dir, episodes: int = 16, horizon: int = 300, seed: int = 0,
         arrays = program(pick(carry.agent), pick(carry.vice) if vice else None,
                          jax.random.PRNGKey(seed))
         arrays = jax.tree.map(np.asarray, arrays)
-        row = {"seed": int(cfg.run.seed + s), "chunk": int(chunk),
+        discount = cfg.agent.discount if ln.hp is None else float(ln.hp["discount"][s])
+        row = {"seed": int(ln.seeds[s]), "lane": ln.label[s], "chunk": int(chunk),
                "env_step": int(np.asarray(carry.env_steps)[s]),
-               **seed_report(arrays, L, cfg.agent.discount, absorbing,
+               **seed_report(arrays, L, discount, absorbing,
                              cfg.agent.backup_entropy)}
         out_rows.append(row)
-        log(f"seed {row['seed']}: Q {row['q']:.2f} vs return {row['return']:.2f} "
+        lane = f" [{row['lane']}]" if row["lane"] else ""
+        log(f"seed {row['seed']}{lane}: Q {row['q']:.2f} vs return {row['return']:.2f} "
             f"(normalized bias {row['normalized_bias']:+.2f} +- "
             f"{row['normalized_bias_std']:.2f}, correlation {row['correlation']}), "
             f"alpha {row['alpha']:.3g}, {row['dropped']:.0%} of episodes dropped")

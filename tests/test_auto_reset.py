@@ -147,9 +147,13 @@ def test_the_carried_episodes_survive_a_checkpoint(run, tmp_path):
     assert all(jax.tree.leaves(same))
 
 
-def test_checkpoint_from_before_the_envs_field_restores(tmp_path):
-    """A run checkpointed before `Carry.envs` existed resumes: the field gets its
-    placeholder; any other mismatch still raises."""
+@pytest.mark.parametrize("missing", [("envs", "hp"), ("hp",)])
+def test_checkpoint_from_before_an_added_field_restores(tmp_path, missing):
+    """A run checkpointed before `Carry.envs` (and `Carry.hp`) existed, or after envs but
+    before hp, resumes: the missing fields get their placeholders; any other mismatch still
+    raises."""
+    import dataclasses
+
     import orbax.checkpoint as ocp
 
     cfg = config.build("smoke", "valve_pose_a", {k: v for k, v in SETS.items()
@@ -158,8 +162,8 @@ def test_checkpoint_from_before_the_envs_field_restores(tmp_path):
     like = jax.eval_shape(c.init, jax.ShapeDtypeStruct((SEEDS, 2), jnp.uint32))
     carry = jax.tree.map(lambda s: np.ones(s.shape, s.dtype), like)
     path = (tmp_path / "ckpt" / "000003").resolve()
-    old = {f: getattr(carry, f) for f in ("agent", "vice", "online", "key", "env_steps",
-                                         "robot_steps", "episodes")}
+    old = {f.name: getattr(carry, f.name) for f in dataclasses.fields(carry)
+           if f.name not in missing}
     ckptr = ocp.StandardCheckpointer()
     ckptr.save(path, old)
     ckptr.wait_until_finished()
@@ -169,7 +173,9 @@ def test_checkpoint_from_before_the_envs_field_restores(tmp_path):
         lambda s: np.zeros(s.shape, s.dtype), like))
     assert chunk == 3 and rows == []
     np.testing.assert_array_equal(np.asarray(back.env_steps), 1)
-    assert np.asarray(back.envs).shape == (SEEDS,)
+    for f in ("envs", "hp"):  # stored ones, or placeholders of zeros
+        np.testing.assert_array_equal(np.asarray(getattr(back, f)), 0 if f in missing else 1)
+        assert np.asarray(getattr(back, f)).shape == (SEEDS,)
     auto = jax.eval_shape(train.compiled(config.build("smoke", "valve_pose_a", SETS), 4).init,
                           jax.ShapeDtypeStruct((SEEDS, 2), jnp.uint32))
     with pytest.raises(ValueError):  # an auto-reset run cannot take it (envs differ)
