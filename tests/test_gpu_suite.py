@@ -69,6 +69,22 @@ def test_gt_overrides_reach_the_run_and_name_its_directory(tmp_path):
     assert (tmp_path / "out" / "runs" / args.out.name).is_dir()
 
 
+def test_gt_lanes_reach_the_run(tmp_path):
+    env, log = _fake_reboot(tmp_path, GT_TASKS="valve_pose_a",
+                            GT_LANES="agent.init_temperature=1.0,0.1")
+    out = subprocess.run(["bash", str(SUITE), str(tmp_path / "out"), "600", "gt-curves"],
+                         env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    train = next(json.loads(line) for line in log.read_text().splitlines()
+                 if json.loads(line)[0] == "train")
+    args = cli._parser().parse_args(train)
+    assert args.out.name == "gt_valve_pose_a__lanes_agent.init_temperature_1.0_0.1"
+    sets = {**cli._overrides(args.set), "run.seeds": args.seeds,
+            "run.lanes": cli._lanes(args.lanes)}
+    cfg = config.build(args.preset, args.task, sets)
+    assert config.lane_count(cfg) == 16 and cfg.run.envs_per_seed == 8
+
+
 def test_an_unknown_stage_is_refused_before_anything_runs(tmp_path):
     out = subprocess.run(["bash", str(SUITE), str(tmp_path), "60", "render64", "nope"],
                          capture_output=True, text=True, timeout=60)

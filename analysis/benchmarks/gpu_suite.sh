@@ -42,7 +42,11 @@
 #                2026-12-17, ~20K of the 96K steps a call; run the stage again on the warm
 #                machine to resume);
 #                GT_TASKS=valve_pose_a runs one; GT_SET="agent.init_temperature=0.1" adds
-#                overrides (its own run directory, named after them)
+#                overrides (its own run directory, named after them);
+#                GT_LANES="agent.init_temperature=1.0,0.1" runs those configs as lanes of
+#                the same program (`train --lanes`: an A/B in one compile; at 8 x 8 envs a
+#                lane the update is far from filling an H100, so each arm should lose
+#                little speed: not yet measured)
 #   sac          Brax SAC vs our RLPD at UTD 1 and 4, same env and budget
 #   vice         pixel VICE at 32x32: valve_pose_a from scratch, then valve_pose_b with its
 #                buffers as prior data plus from-scratch lanes in the same program; agent
@@ -152,10 +156,11 @@ for stage in "$@"; do
         --envs-per-seed 1 4 --steps 2 --out "$B" ;;
     gt-curves)
       for t in ${GT_TASKS:-valve_pose_a reposition_valve}; do
-        train_run "gt_$t${GT_SET:+_$(printf %s "$GT_SET" | tr -c 'A-Za-z0-9.' _)}" 280 \
+        extra="${GT_SET:-}${GT_LANES:+ lanes $GT_LANES}"
+        train_run "gt_$t${extra:+_$(printf %s "$extra" | tr -c 'A-Za-z0-9.' _)}" 280 \
           --task "$t" --preset small --seeds 8 \
           --set $GT run.envs_per_seed=8 run.auto_reset=true run.total_env_steps=96000 \
-          run.eval_every=8000 ${GT_SET:-}
+          run.eval_every=8000 ${GT_SET:-} ${GT_LANES:+--lanes $GT_LANES}
       done ;;
     sac)
       step 450 rb bench sac --steps 20000 --eval-every 2000 --seeds 2 --out "$B" ;;
