@@ -52,15 +52,19 @@ def test_every_stage_runs_a_command_the_cli_accepts(tmp_path):
     assert strides[strides.index("--encoder-strides") + 1:][:2] == ["2,2,1,1", "2,2,2,2"]
 
 
-def test_gt_overrides_reach_the_run_and_name_its_directory(tmp_path):
-    env, log = _fake_reboot(tmp_path, GT_TASKS="valve_pose_a",
-                            GT_SET="agent.init_temperature=0.1")
+def _gt_train_args(tmp_path, **env):
+    """The `reboot train` arguments the gt-curves stage gives under `env`, parsed."""
+    env, log = _fake_reboot(tmp_path, GT_TASKS="valve_pose_a", **env)
     out = subprocess.run(["bash", str(SUITE), str(tmp_path / "out"), "600", "gt-curves"],
                          env=env, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     train = next(json.loads(line) for line in log.read_text().splitlines()
                  if json.loads(line)[0] == "train")
-    args = cli._parser().parse_args(train)
+    return cli._parser().parse_args(train)
+
+
+def test_gt_overrides_reach_the_run_and_name_its_directory(tmp_path):
+    args = _gt_train_args(tmp_path, GT_SET="agent.init_temperature=0.1")
     assert "agent.init_temperature=0.1" in args.set
     assert args.out.name == "gt_valve_pose_a_agent.init_temperature_0.1"
     sets = cli._overrides(args.set)
@@ -70,14 +74,7 @@ def test_gt_overrides_reach_the_run_and_name_its_directory(tmp_path):
 
 
 def test_gt_lanes_reach_the_run(tmp_path):
-    env, log = _fake_reboot(tmp_path, GT_TASKS="valve_pose_a",
-                            GT_LANES="agent.init_temperature=1.0,0.1")
-    out = subprocess.run(["bash", str(SUITE), str(tmp_path / "out"), "600", "gt-curves"],
-                         env=env, capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stderr
-    train = next(json.loads(line) for line in log.read_text().splitlines()
-                 if json.loads(line)[0] == "train")
-    args = cli._parser().parse_args(train)
+    args = _gt_train_args(tmp_path, GT_LANES="agent.init_temperature=1.0,0.1")
     assert args.out.name == "gt_valve_pose_a__lanes_agent.init_temperature_1.0_0.1"
     sets = {**cli._overrides(args.set), "run.seeds": args.seeds,
             "run.lanes": cli._lanes(args.lanes)}
