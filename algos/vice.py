@@ -39,9 +39,11 @@ in [0, 1] (so FloatConvEncoder(x / 255) == ConvEncoder(x) for the same parameter
 Likewise `FloatMobileNetEncoder` for "mobilenet" (the paper's classifier backbone). Encoders
 are looked up by the same names as `networks.ENCODERS`, in `VICE_ENCODERS`.
 
-`make_vice(config, obs_spec) -> VICE(init, update, reward, logits)`, all pure and vmappable:
-  init(key) -> VICEState;  update(state, goal_obs, neg_obs, key) -> (state, metrics);
-  reward(state, obs) -> [n] log p(goal | obs);  logits(state, obs) -> [n].
+`make_vice(config, obs_spec) -> VICE(init, update, reward, logits, hparams)`, all pure and
+vmappable: init(key) -> VICEState;  update(state, goal_obs, neg_obs, key, hp=None) ->
+(state, metrics);  reward(state, obs) -> [n] log p(goal | obs);  logits(state, obs) -> [n].
+As in `algos.rlpd`, `hp` (a dict of `LANE_FIELDS`, built by `hparams`) makes those scalars
+array inputs, so classifiers of configs that differ only in them vmap as lanes.
 """
 
 from __future__ import annotations
@@ -61,6 +63,9 @@ from algos.networks import ConvEncoder, SpatialLearnedEmbeddings, check_encoder_
 from algos.validate import checker
 
 _NORM_EPS = 1e-12  # inside the sqrt of the gradient norm: d sqrt(s)/ds is inf at s = 0
+# VICEConfig fields that are plain scalars in the update (mixup's alpha and the dropout
+# rates pick code paths, so they are not among them)
+LANE_FIELDS = ("lr", "label_smoothing", "grad_penalty")
 
 
 # ----------------------------------------------------------------------------- networks
@@ -219,6 +224,7 @@ class VICE(NamedTuple):
     update: Callable
     reward: Callable
     logits: Callable
+    hparams: Callable  # (overrides=None) -> {LANE_FIELDS name: float32 array}
 
 
 def sample_goals(goals: dict, key: jax.Array, batch_size: int) -> dict:
@@ -248,8 +254,23 @@ def make_vice(config: VICEConfig, obs_spec: dict) -> VICE:
     shapes = {c: tuple(obs_spec[c].shape) for c in cams}
     clf = VICEClassifier(cams, tuple(cfg.hidden), cfg.feature_dropout, cfg.head_dropout,
                          cfg.encoder, tuple(cfg.encoder_kwargs))
-    tx = optax.adam(cfg.lr)
+    tx = optax.adam(1.0)  # scaled by the lane's rate after (= optax.adam(rate))
     B = cfg.batch_size
+    defaults = {f: getattr(cfg, f) for f in LANE_FIELDS}
+
+    def hp_of(hp) -> dict:
+        unknown = sorted(set(hp or {}) - set(LANE_FIELDS))
+        if unknown:
+            raise ValueError(f"hp: unknown field(s) {unknown}; allowed {list(LANE_FIELDS)}")
+        return {**defaults, **(hp or {})}
+
+    def hparams(overrides: dict | None = None) -> dict:
+        """-> {field: float32 scalar} for LANE_FIELDS: the config's values with `overrides`,
+        validated as the config would validate them."""
+        overrides = dict(overrides or {})
+        hp_of(overrides)
+        checked = dataclasses.replace(cfg, **overrides)
+        return {f: jnp.asarray(getattr(checked, f), jnp.float32) for f in LANE_FIELDS}
 
     def to_float(obs):
         for c in cams:
@@ -270,21 +291,23 @@ def make_vice(config: VICEConfig, obs_spec: dict) -> VICE:
         """log p(goal | obs) = log_sigmoid(logit) <= 0: the RL reward."""
         return jax.nn.log_sigmoid(logits(state, obs))
 
-    def loss_fn(params, x, targets, dropout_key):
+    def loss_fn(params, x, targets, dropout_key, hp=None):
         """bce(mixed, smoothed targets) + w * penalty, both on the one training forward pass
-        (dropout on); grad_norm is reported as 0 when the penalty is off."""
+        (dropout on); grad_norm is reported as 0 when the penalty is off (a zero weight in
+        the config, and none given per lane)."""
         def fn(inp):
             return clf.apply({"params": params}, inp, train=True, rngs={"dropout": dropout_key})
-        if cfg.grad_penalty > 0:
+        if cfg.grad_penalty > 0 or "grad_penalty" in (hp or {}):
             out, gp, norms = gradient_penalty(fn, x)
         else:
             out, gp, norms = fn(x), jnp.zeros(()), jnp.zeros(())
         bce = bce_with_logits(out, targets)
-        loss = bce + cfg.grad_penalty * gp
+        loss = bce + hp_of(hp)["grad_penalty"] * gp
         return loss, {"loss": loss, "bce": bce, "grad_penalty": gp,
                       "grad_norm": jnp.mean(norms)}
 
-    def update(state: VICEState, goal_obs: dict, neg_obs: dict, key: jax.Array):
+    def update(state: VICEState, goal_obs: dict, neg_obs: dict, key: jax.Array,
+               hp: dict | None = None):
         """One classifier step on B goals (y = 1) + B replay observations (y = 0).
 
         Metrics: the training loss pieces, and accuracy / mean p(goal) of the state going in
@@ -302,14 +325,15 @@ def make_vice(config: VICEConfig, obs_spec: dict) -> VICE:
         if cfg.mixup_alpha > 0:
             x, y = mixup(sample_mixup_lambda(k_lam, cfg.mixup_alpha, 2 * B),
                          jax.random.permutation(k_perm, 2 * B), x, y)
-        targets = smooth_labels(y, cfg.label_smoothing)
-        grads, info = jax.grad(loss_fn, has_aux=True)(state.params, x, targets, k_drop)
+        h = hp_of(hp)
+        targets = smooth_labels(y, h["label_smoothing"])
+        grads, info = jax.grad(loss_fn, has_aux=True)(state.params, x, targets, k_drop, hp)
         upd, opt = tx.update(grads, state.opt_state, state.params)
-        params = optax.apply_updates(state.params, upd)
+        params = optax.apply_updates(state.params, jax.tree.map(lambda u: u * h["lr"], upd))
         p = jax.nn.sigmoid(det)
         correct = jnp.concatenate([det[:B] > 0, det[B:] <= 0])
         metrics = {**info, "accuracy": jnp.mean(correct.astype(jnp.float32)),
                    "p_goal_pos": jnp.mean(p[:B]), "p_goal_neg": jnp.mean(p[B:])}
         return state.replace(params=params, opt_state=opt, step=state.step + 1), metrics
 
-    return VICE(init, update, reward, logits)
+    return VICE(init, update, reward, logits, hparams)

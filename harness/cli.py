@@ -42,14 +42,15 @@ def _int_tuple(text: str) -> tuple[int, ...]:
 
 
 def _lanes(pairs: list[str]) -> dict:
-    """['agent.init_temperature=1.0,0.1', ...] -> {'agent.init_temperature': [1.0, 0.1]}."""
+    """['agent.init_temperature=1.0,0.1', ...] -> {'agent.init_temperature': [1.0, 0.1]}
+    (names and values are checked by the config: run.lanes)."""
     out = {}
     for pair in pairs or []:
         key, _, values = pair.partition("=")
         try:
             out[key] = [float(v) for v in values.split(",")]
         except ValueError:
-            raise ValueError(f"--lanes {pair!r}: expected agent.FIELD=NUMBER[,NUMBER...], "
+            raise ValueError(f"--lanes {pair!r}: expected SECTION.FIELD=NUMBER[,NUMBER...], "
                              "e.g. agent.init_temperature=1.0,0.1") from None
     return out
 
@@ -193,10 +194,10 @@ def _parser() -> argparse.ArgumentParser:
                     help="finished RUN_DIR: start from its actor and critics, no prior data")
     tr.add_argument("--set", nargs="*", metavar="SECTION.KEY=VALUE", default=[],
                     help="config overrides, e.g. run.total_env_steps=24000 agent.utd=1")
-    tr.add_argument("--lanes", nargs="*", metavar="agent.FIELD=V1,V2", default=[],
+    tr.add_argument("--lanes", nargs="*", metavar="SECTION.FIELD=V1,V2", default=[],
                     help="configs side by side in one program (run.lanes): every "
-                    "combination of these agent scalars gets its own --seeds lanes, e.g. "
-                    "agent.init_temperature=1.0,0.1")
+                    "combination of these agent/vice scalars gets its own --seeds lanes, "
+                    "e.g. agent.init_temperature=1.0,0.1 vice.lr=3e-4,1e-4")
 
     sw = sub.add_parser("sweep", help="one of the paper's experiments (sweeps.SPECS), resumable")
     sw.add_argument("name", choices=list(sweeps.SPECS))

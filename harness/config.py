@@ -15,7 +15,8 @@ import json
 from typing import Any
 
 from algos.bc import BCConfig
-from algos.rlpd import LANE_FIELDS, RLPDConfig
+from algos import rlpd, vice
+from algos.rlpd import RLPDConfig
 from algos.vice import VICEConfig
 
 REWARDS = ("vice", "ground_truth")
@@ -27,8 +28,11 @@ def _need(ok: bool, where: str, field: str, value, allowed: str):
         raise ValueError(f"{where}.{field}={value!r}: allowed {allowed}")
 
 
-_LANES_ALLOWED = ("((agent.FIELD, (value, ...)), ...) or {agent.FIELD: [value, ...]} with FIELD "
-                  f"one of {', '.join(LANE_FIELDS)}, each at most once, 1+ numbers each")
+# run.lanes: the config fields that change no shape, per section
+LANE_FIELDS = {"agent": rlpd.LANE_FIELDS, "vice": vice.LANE_FIELDS}
+_LANES_ALLOWED = ("((SECTION.FIELD, (value, ...)), ...) or {SECTION.FIELD: [value, ...]}, each "
+                  "key at most once with 1+ numbers, from "
+                  + "; ".join(f"{s}.{{{', '.join(f)}}}" for s, f in LANE_FIELDS.items()))
 
 
 def _lanes_tuple(lanes) -> tuple:
@@ -40,8 +44,8 @@ def _lanes_tuple(lanes) -> tuple:
         ok = isinstance(pair, (list, tuple)) and len(pair) == 2
         key, values = pair if ok else (None, None)
         values = values if isinstance(values, (list, tuple)) else [values]
-        ok = (ok and isinstance(key, str) and key.startswith("agent.")
-              and key.partition(".")[2] in LANE_FIELDS and len(values) >= 1
+        section, _, field = key.partition(".") if isinstance(key, str) else ("", "", "")
+        ok = (ok and field in LANE_FIELDS.get(section, ()) and len(values) >= 1
               and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values))
         _need(ok, "run", "lanes", lanes, _LANES_ALLOWED)
         out.append((key, tuple(float(v) for v in values)))
@@ -140,6 +144,9 @@ class RunConfig:
     def __post_init__(self):
         w = "run"
         object.__setattr__(self, "lanes", _lanes_tuple(self.lanes))
+        _need(self.reward == "vice" or not any(k.startswith("vice.") for k, _ in self.lanes),
+              w, "lanes", self.lanes, "agent.* keys only when reward='ground_truth' (no "
+              "classifier to vary)")
         _need(self.total_env_steps >= self.episode_length, w, "total_env_steps",
               self.total_env_steps, f">= episode_length ({self.episode_length})")
         _need(self.eval_every >= self.episode_length and self.eval_every % self.episode_length
@@ -195,11 +202,12 @@ class TrainConfig:
             _need(self.run.reward == "ground_truth" and self.reset.oracle, "train", "task",
                   self.task, "an in-hand task unless run.reward='ground_truth' with the "
                   "env's own reset (reset.oracle=True)")
-        for arm in lane_arms(self):  # every lane's agent config is a valid RLPDConfig
-            try:
-                dataclasses.replace(self.agent, **arm)
-            except ValueError as e:
-                raise ValueError(f"run.lanes: {e}") from None
+        for arm in lane_arms(self):  # every lane's agent/classifier config is valid
+            for section, over in arm.items():
+                try:
+                    dataclasses.replace(getattr(self, section), **over)
+                except ValueError as e:
+                    raise ValueError(f"run.lanes: {e}") from None
         _need(self.reset.oracle or not self.run.auto_reset, "run", "auto_reset",
               self.run.auto_reset, "False with BC pick-up resets (reset.oracle=False): an "
               "env is reset inside the step loop only by the oracle")
@@ -238,17 +246,24 @@ _ID_DEFAULTS = {("run", "seed_batch"): 0, ("run", "envs_per_seed"): 1,
 
 
 def lane_arms(cfg: TrainConfig) -> list[dict]:
-    """The run's configs: one {RLPDConfig field: value} per arm, the grid of run.lanes
-    (first field slowest); [{}] when the run has one config."""
+    """The run's configs: one {section: {field: value}} per arm (sections agent, vice, only
+    those run.lanes names), the grid of run.lanes (first key slowest); [{}] when the run
+    has one config."""
     import itertools
-    keys = [k.partition(".")[2] for k, _ in cfg.run.lanes]
-    return [dict(zip(keys, combo))
-            for combo in itertools.product(*(values for _, values in cfg.run.lanes))]
+    keys = [k.partition(".") for k, _ in cfg.run.lanes]
+    arms = []
+    for combo in itertools.product(*(values for _, values in cfg.run.lanes)):
+        arm: dict = {}
+        for (section, _, field), v in zip(keys, combo):
+            arm.setdefault(section, {})[field] = v
+        arms.append(arm)
+    return arms
 
 
 def arm_label(arm: dict) -> str:
-    """'init_temperature=0.1,discount=0.95' for a lane arm ('' for the one config)."""
-    return ",".join(f"{k}={v:g}" for k, v in arm.items())
+    """'init_temperature=0.1,lr=0.001' for a lane arm ('' for the one config); every lane
+    field name is unique across the sections."""
+    return ",".join(f"{k}={v:g}" for over in arm.values() for k, v in over.items())
 
 
 def lane_count(cfg: TrainConfig) -> int:

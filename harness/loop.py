@@ -82,8 +82,9 @@ class Carry:
     # run.auto_reset: the E envs' unfinished episodes (env state, return so far), carried
     # from one iteration to the next; a placeholder scalar otherwise
     envs: Any
-    # run.lanes: this lane's agent scalars (`algos.rlpd.LANE_FIELDS`, float32), fixed for
-    # the run; a placeholder scalar when the run has one config
+    # run.lanes: this lane's scalars, fixed for the run: {"agent": {...}, "vice": {...}}
+    # (`LANE_FIELDS` of algos.rlpd / algos.vice, float32; a section where run.lanes names
+    # one of its fields); a placeholder scalar when the run has one config
     hp: Any
 
 
@@ -167,13 +168,17 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
             k_agent, k_vice, k_run, k_envs = jax.random.split(key, 4)
             lanes = {"state": reset_envs(env_keys(k_envs, E), {}),
                      "return": jnp.zeros((E,), jnp.float32)}
-        return Carry(agent=agent.init(k_agent, hp),
+        return Carry(agent=agent.init(k_agent, (hp or {}).get("agent")),
                      vice=vice.init(k_vice) if use_vice else jnp.zeros(()),
                      online=online.init(), key=k_run, env_steps=jnp.zeros((), jnp.int32),
                      robot_steps=jnp.zeros((), jnp.int32), episodes=jnp.zeros((), jnp.int32),
                      envs=lanes, hp=hp if has_lanes else jnp.zeros(()))
 
     absorbing = use_vice and r.vice_terminal == "absorbing"
+
+    def lane_hp(carry: Carry, section: str):
+        """The lane's scalars of `section` (run.lanes), None for the config's own."""
+        return carry.hp.get(section) if has_lanes else None
 
     def learn_from(agent_state, vice_state, batch, key, hp):
         batch, mean_reward = vice_rewards(vice, vice_state, batch, live_ids, absorbing)
@@ -282,7 +287,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
             # sampled under the seed vmap (a gather from each seed's ring); relabelled and
             # learned from in groups of run.seed_batch seeds
             return grouped_learn(agent_state, carry.vice, sampler(buf, prior_state, k_samp),
-                                 k_upd, carry.hp if has_lanes else None)
+                                 k_upd, lane_hp(carry, "agent"))
 
         def learn_steps(agent_state, buf, k_samp, k_upd, alive):
             """One agent update (UTD critic steps + actor) per transition stored: with E
@@ -362,7 +367,8 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         def one(vstate, ks):
             goal = sample_goals(goals, ks[0], cfg.vice.batch_size)
             neg = online.sample(carry.online, ks[1], cfg.vice.batch_size)["obs"]
-            vstate, m = vice_update(vstate, goal, {c: neg[c] for c in goal}, ks[2])
+            vstate, m = vice_update(vstate, goal, {c: neg[c] for c in goal}, ks[2],
+                                    lane_hp(carry, "vice"))
             return vstate, (m["accuracy"], m["loss"])
 
         def do(vstate):

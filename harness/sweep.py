@@ -145,8 +145,9 @@ def run(name: str, out, preset: str = "small", seeds: int | None = None,
         log(f"sweep {name}: run {i + 1}/{len(steps)} {s.name}{both} ({s.cfg.task}) -> {s.out}")
         got = train_fn(s.cfg, s.out, priors=s.priors, init_transitions=s.init_transitions,
                        finetune_from=s.finetune_from, log=log)
-        rows += [{"run": s.scratch_run if s.scratch_run and train_lib.arm_base(
-                      r.get("arm", "")) == "scratch" else s.name, "task": s.cfg.task, **r} for r in got]
+        fused = lambda r: s.scratch_run and train_lib.arm_base(r.get("arm", "")) == "scratch"
+        rows += [{"run": s.scratch_run if fused(r) else s.name, "task": s.cfg.task, **r}
+                 for r in got]
         train_lib.write_results(out, rows, columns=None)
     return rows
 

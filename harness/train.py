@@ -127,7 +127,9 @@ class Lanes(NamedTuple):
     keys: jax.Array  # PRNGKey(seed) of each lane
     use_prior: jax.Array  # bool: the lane samples the prior data (False: scratch lanes)
     label: list  # each lane's arm of run.lanes ('' without lanes)
-    hp: dict | None  # each lane's agent scalars (stacked), None without run.lanes
+    # each lane's scalars, stacked: {"agent": {...}, "vice": {...}}, a section where
+    # run.lanes names one of its fields; None without run.lanes
+    hp: dict | None
 
 
 def lanes(cfg: TrainConfig, programs=None) -> Lanes:
@@ -138,8 +140,9 @@ def lanes(cfg: TrainConfig, programs=None) -> Lanes:
     seeds = (idx % per + r.seed).astype(np.int64)
     hp = None
     if r.lanes:
-        agent = (programs or compiled(cfg, max(r.prior_capacity, 4)).programs).agent
-        per_arm = [agent.hparams(a) for a in arms]
+        p = programs or compiled(cfg, max(r.prior_capacity, 4)).programs
+        sections = {k.partition(".")[0] for k, _ in r.lanes}
+        per_arm = [{s: getattr(p, s).hparams(a.get(s, {})) for s in sections} for a in arms]
         hp = jax.tree.map(lambda *v: jnp.repeat(jnp.stack(v), per, axis=0), *per_arm)
     return Lanes(seeds, jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)),
                  jnp.asarray(idx % per < r.seeds), [arm_label(arms[i // per]) for i in idx], hp)

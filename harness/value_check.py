@@ -135,7 +135,8 @@ def check_run(run_dir, episodes: int = 16, horizon: int = 300, seed: int = 0,
         arrays = program(pick(carry.agent), pick(carry.vice) if vice else None,
                          jax.random.PRNGKey(seed))
         arrays = jax.tree.map(np.asarray, arrays)
-        discount = cfg.agent.discount if ln.hp is None else float(ln.hp["discount"][s])
+        discount = (float(ln.hp["agent"]["discount"][s]) if ln.hp and "agent" in ln.hp
+                    else cfg.agent.discount)
         row = {"seed": int(ln.seeds[s]), "lane": ln.label[s], "chunk": int(chunk),
                "env_step": int(np.asarray(carry.env_steps)[s]),
                **seed_report(arrays, L, discount, absorbing,

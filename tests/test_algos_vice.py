@@ -276,6 +276,34 @@ def test_vmap_over_seeds(vm, runs):
     assert not np.allclose(out2.params["Dense_0"]["kernel"][1], k[1])
 
 
+def test_vmap_over_configs_equals_each_config_alone():
+    """Classifiers of two configs that differ in every LANE_FIELDS scalar, as two lanes of
+    one vmapped update (`hp` stacked), give what each config's own update gives (small
+    tower, one 16x16 camera: three compiles of the double-backprop update)."""
+    spec = {"overhead": jax.ShapeDtypeStruct((16, 16, 3), jnp.uint8)}
+    base = vice.VICEConfig(batch_size=4, hidden=(8,), lr=1e-3,
+                           encoder_kwargs=(("features", (4,)), ("strides", (2,)),
+                                           ("num_spatial", 2), ("latent", 8)))
+    other = {"lr": 3e-2, "label_smoothing": 0.0, "grad_penalty": 1.0}
+    assert set(other) == set(vice.LANE_FIELDS)
+    clfs = [vice.make_vice(c, spec) for c in (base, dataclasses.replace(base, **other))]
+    hp = lanes(clfs[0].hparams(), clfs[0].hparams(other))
+    rng = np.random.default_rng(0)
+    g = {"overhead": rng.integers(0, 255, (2, 4, 16, 16, 3), dtype=np.uint8)}
+    n = {"overhead": rng.integers(0, 255, (2, 4, 16, 16, 3), dtype=np.uint8)}
+    keys = jax.random.split(jax.random.key(4), 2)
+    s0 = jax.jit(jax.vmap(clfs[0].init))(SEEDS)
+    s1, m1 = jax.jit(jax.vmap(clfs[0].update))(s0, g, n, keys, hp)
+    for i, clf in enumerate(clfs):
+        lane = lambda t: jax.tree.map(lambda x: x[i], t)
+        ref, m_ref = jax.jit(clf.update)(lane(s0), lane(g), lane(n), keys[i])
+        for a, b in zip(jax.tree.leaves((lane(s1), lane(m1))), jax.tree.leaves((ref, m_ref))):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-5, atol=1e-6)
+    assert float(m1["loss"][0]) != pytest.approx(float(m1["loss"][1]), rel=1e-3)
+    with pytest.raises(ValueError, match="label_smoothing"):
+        clfs[0].hparams({"label_smoothing": 1.0})
+
+
 def test_sample_goals_shares_index_across_cameras():
     pool = {c: jnp.broadcast_to(jnp.arange(10, dtype=jnp.uint8)[:, None, None, None] + i,
                                 (10, H, W, 3)) for i, c in enumerate(CAMS)}

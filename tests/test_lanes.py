@@ -29,17 +29,17 @@ def test_lanes_are_the_grid_with_shared_seeds():
         **SETS, "run.seeds": 2, "run.lanes": {"agent.init_temperature": [1.0, 0.1],
                                               "agent.tau": [0.005, 0.01, 0.02]}})
     arms = config.lane_arms(cfg)
-    assert arms[:2] == [{"init_temperature": 1.0, "tau": 0.005},
-                        {"init_temperature": 1.0, "tau": 0.01}] and len(arms) == 6
+    assert arms[:2] == [{"agent": {"init_temperature": 1.0, "tau": 0.005}},
+                        {"agent": {"init_temperature": 1.0, "tau": 0.01}}] and len(arms) == 6
     assert config.lane_count(cfg) == 12
     ln = train.lanes(cfg)
     assert list(ln.seeds) == [0, 1] * 6  # every arm runs the same seeds (paired)
     np.testing.assert_array_equal(np.asarray(ln.keys[0]), np.asarray(ln.keys[2]))
-    np.testing.assert_allclose(np.asarray(ln.hp["tau"]), np.repeat([0.005, 0.01, 0.02] * 2, 2),
-                               rtol=1e-6)
-    np.testing.assert_allclose(np.asarray(ln.hp["init_temperature"]), [1.0] * 6 + [0.1] * 6,
-                               rtol=1e-6)
-    np.testing.assert_allclose(np.asarray(ln.hp["discount"]), 0.99, rtol=1e-6)  # the config's
+    hp = jax.tree.map(np.asarray, ln.hp["agent"])
+    np.testing.assert_allclose(hp["tau"], np.repeat([0.005, 0.01, 0.02] * 2, 2), rtol=1e-6)
+    np.testing.assert_allclose(hp["init_temperature"], [1.0] * 6 + [0.1] * 6, rtol=1e-6)
+    np.testing.assert_allclose(hp["discount"], 0.99, rtol=1e-6)  # the config's own
+    assert "vice" not in ln.hp  # run.lanes names no classifier field
     assert ln.label[2] == "init_temperature=1,tau=0.01"
     names = train.arm_names(2, 0, True, False, ln.label)
     assert names[2] == "prior[init_temperature=1,tau=0.01]"
@@ -56,7 +56,8 @@ def test_lanes_config_round_trips(cfg):
 @pytest.mark.parametrize("lanes,match", [
     ({"agent.hidden": [8]}, "run.lanes"), ({"agent.discount": [1.5]}, "discount"),
     ({"agent.tau": []}, "run.lanes"), ({"run.seeds": [2]}, "run.lanes"),
-    ({"agent.tau": ["x"]}, "run.lanes")])
+    ({"agent.tau": ["x"]}, "run.lanes"), ({"vice.lr": [0.1]}, "ground_truth"),
+    ({"vice.mixup_alpha": [0.5]}, "run.lanes")])
 def test_bad_lanes_are_refused(lanes, match):
     with pytest.raises(ValueError, match=match):
         config.build("smoke", "valve_pose_a", {**SETS, "run.lanes": lanes})
@@ -90,7 +91,8 @@ def run(cfg):
 
 def test_each_lane_learns_with_its_own_scalars(run):
     carry0, warm, learnt, _ = run
-    np.testing.assert_allclose(np.asarray(carry0.hp["discount"]), [0.5, 0.5, 0.99], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(carry0.hp["agent"]["discount"]), [0.5, 0.5, 0.99],
+                               rtol=1e-6)
     # same seed: the same networks and the same warm-up data in every lane
     leaves = lambda t: [np.asarray(x) for x in jax.tree.leaves(t)]
     for tree in (carry0.agent, warm.online):
@@ -110,7 +112,7 @@ def test_lanes_carry_survives_a_checkpoint(run, tmp_path):
     _, _, learnt, _ = run
     checkpoint.save(tmp_path, 0, learnt, [])
     _, back, _ = checkpoint.restore(tmp_path, learnt)
-    np.testing.assert_array_equal(np.asarray(back.hp["discount"]),
-                                  np.asarray(learnt.hp["discount"]))
+    np.testing.assert_array_equal(np.asarray(back.hp["agent"]["discount"]),
+                                  np.asarray(learnt.hp["agent"]["discount"]))
     same = jax.tree.map(lambda a, b: np.array_equal(np.asarray(a), np.asarray(b)), learnt, back)
     assert all(jax.tree.leaves(same))
