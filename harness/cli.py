@@ -212,6 +212,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="run a from-scratch twin of a prior-data run as its own program")
     sw.add_argument("--set", nargs="*", metavar="SECTION.KEY=VALUE", default=[],
                     help="overrides for every run")
+    sw.add_argument("--lanes", nargs="*", metavar="SECTION.FIELD=V1,V2", default=[],
+                    help="every run as these configs' lanes (train --lanes)")
 
     pl = sub.add_parser("plot", help="learning curves of run directories -> PNG "
                                      "(+ time to a target)")
@@ -330,9 +332,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "sweep":
         from harness import sweep
         try:
-            rows = sweep.run(args.name, args.out, args.preset, args.seeds,
-                             _overrides(args.set), args.only, args.init_transitions,
-                             fuse=not args.no_fuse)
+            sets = _overrides(args.set)
+            if args.lanes:
+                sets["run.lanes"] = _lanes(args.lanes)
+            rows = sweep.run(args.name, args.out, args.preset, args.seeds, sets, args.only,
+                             args.init_transitions, fuse=not args.no_fuse)
         except (ValueError, FileNotFoundError) as e:
             print(f"reboot sweep: {e}", file=sys.stderr)
             return 2

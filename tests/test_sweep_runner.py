@@ -11,7 +11,7 @@ import pathlib
 import pytest
 
 import sweeps
-from harness import config, sweep
+from harness import config, sweep, train
 
 
 class FakeTrain:
@@ -30,8 +30,11 @@ class FakeTrain:
         out.mkdir(parents=True, exist_ok=True)
         (out / "DONE").write_text("x")
         n = cfg.run.seeds + cfg.run.scratch_seeds
-        return [{"seed": s, "arm": "prior" if priors and s < cfg.run.seeds else "scratch",
-                 "env_step": 100, "success": 0.5} for s in range(n)]
+        labels = [config.arm_label(a) for a in config.lane_arms(cfg) for _ in range(n)]
+        arms = train.arm_names(cfg.run.seeds, cfg.run.scratch_seeds, bool(priors),
+                               finetune_from is not None, labels)
+        return [{"seed": i % n, "arm": arm, "env_step": 100, "success": 0.5}
+                for i, arm in enumerate(arms)]
 
 
 def test_runs_in_dependency_order_with_paths(tmp_path):
@@ -71,6 +74,19 @@ def test_scratch_run_fused_into_its_prior_twin(tmp_path):
     sweep.run("fig5_pose_b", tmp_path / "unfused", preset="smoke", seeds=2,
               init_transitions=10, fuse=False, train_fn=fake, log=lambda *_: None)
     assert len(fake.calls) == 4 and all(c["scratch"] == 0 for c in fake.calls)
+
+
+def test_fused_scratch_lanes_keep_their_run_name_with_config_lanes(tmp_path):
+    """With run.lanes every arm holds the scratch twin's lanes too; each is relabelled."""
+    fake = FakeTrain()
+    rows = sweep.run("fig5_pose_b", tmp_path, preset="smoke", seeds=1, init_transitions=10,
+                     sets={"run.lanes": {"agent.tau": [0.005, 0.01]}}, train_fn=fake,
+                     log=lambda *_: None)
+    reboot = sorted((r["run"], r["arm"]) for r in rows if r["task"] == "valve_pose_b"
+                    and r["run"] in ("pose_b_reboot", "pose_b_scratch"))
+    assert reboot == [("pose_b_reboot", "prior[tau=0.005]"), ("pose_b_reboot", "prior[tau=0.01]"),
+                      ("pose_b_scratch", "scratch[tau=0.005]"),
+                      ("pose_b_scratch", "scratch[tau=0.01]")]
 
 
 def test_only_keeps_dependencies(tmp_path):
