@@ -157,10 +157,11 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
     has_lanes = bool(r.lanes)
 
     def init(key, hp=None) -> Carry:
-        """One lane's carry; `hp`: its agent scalars (run.lanes), None for the config's."""
+        """One lane's carry; `hp`: its scalars by section (run.lanes), None for the
+        config's own."""
         if has_lanes != (hp is not None):
             raise ValueError(f"run.lanes={r.lanes!r}: init needs a lane's hp exactly when "
-                             "the run has lanes (harness.train.lane_hparams)")
+                             "the run has lanes (harness.train.lanes(cfg).hp)")
         if not r.auto_reset:
             k_agent, k_vice, k_run = jax.random.split(key, 3)
             lanes = jnp.zeros(())

@@ -133,6 +133,8 @@ class Lanes(NamedTuple):
 
 
 def lanes(cfg: TrainConfig, programs=None) -> Lanes:
+    """The run's lanes (see `Lanes`); `programs` (the run's, for the lane scalars' checked
+    values) is built when not given and run.lanes needs it."""
     r = cfg.run
     per = r.seeds + r.scratch_seeds
     arms = lane_arms(cfg)
