@@ -14,8 +14,8 @@ import hashlib
 import json
 from typing import Any
 
-from algos.bc import BCConfig
 from algos import rlpd, vice
+from algos.bc import BCConfig
 from algos.rlpd import RLPDConfig
 from algos.vice import VICEConfig
 
@@ -134,11 +134,12 @@ class RunConfig:
     # lowest. "zero": the usual terminal, worth nothing after it. Ground-truth rewards
     # charge a drop through the env's `drop` term instead.
     vice_terminal: str = "absorbing"
-    # configs as lanes of the run's one program, beyond the paper: ((agent.FIELD, (v1, v2,
-    # ...)), ...) over agent scalars that change no shape (algos.rlpd.LANE_FIELDS). The run
-    # holds every combination (the grid, first field slowest), each an `arm` of seeds +
-    # scratch_seeds lanes, e.g. {agent.init_temperature: [1.0, 0.1]}: both temperatures
-    # for the price of one compile, side by side on the device. () = one config.
+    # configs as lanes of the run's one program, beyond the paper: ((SECTION.FIELD, (v1,
+    # v2, ...)), ...) over agent and classifier scalars that change no shape (LANE_FIELDS
+    # below: algos.rlpd's and algos.vice's). The run holds every combination (the grid,
+    # first key slowest), each an `arm` of seeds + scratch_seeds lanes, e.g.
+    # {agent.init_temperature: [1.0, 0.1]}: both temperatures for the price of one
+    # compile, side by side on the device. () = one config.
     lanes: tuple = ()
 
     def __post_init__(self):
