@@ -1,4 +1,5 @@
-"""run.lanes: configs that differ only in agent scalars, as lanes of one training program.
+"""run.lanes: configs that differ only in agent (or classifier) scalars, as lanes of one
+training program.
 
 CPU budget: one compiled training iteration (state, ground truth, smoke sizes); the rest is
 config and bookkeeping. That each lane's update is its own config's update, number for
