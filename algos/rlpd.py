@@ -36,7 +36,7 @@ import optax
 from algos import drq
 from algos.networks import (ENCODERS, ENSEMBLE_INPUTS, Critic, Ensemble, TanhGaussianActor,
                             check_encoder_kwargs, pixel_keys, tanh_gaussian_sample)
-from algos.validate import checker
+from algos.validate import checker, lane_scalars
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,26 +139,7 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
     # state and, for a constant rate, the same numbers as optax.adam(rate)
     critic_tx = actor_tx = temp_tx = optax.adam(1.0)
     N, M, A, B = cfg.num_critics, cfg.num_min, action_size, cfg.batch_size
-    defaults = {**{f: getattr(cfg, f) for f in LANE_FIELDS}, "target_entropy": target_entropy}
-
-    def hp_of(hp) -> dict:
-        """The lane's scalars: `hp`'s entries (arrays, traced under a vmap over lanes),
-        the config's values (Python constants) for the rest."""
-        unknown = sorted(set(hp or {}) - set(LANE_FIELDS))
-        if unknown:
-            raise ValueError(f"hp: unknown field(s) {unknown}; allowed {list(LANE_FIELDS)}")
-        return {**defaults, **(hp or {})}
-
-    def hparams(overrides: dict | None = None) -> dict:
-        """-> {field: float32 scalar} for every LANE_FIELDS entry: the config's values with
-        `overrides` (plain numbers), validated as the config would validate them."""
-        overrides = dict(overrides or {})
-        hp_of(overrides)  # unknown names
-        checked = dataclasses.replace(cfg, **overrides)  # ranges: ValueError names the field
-        out = {f: getattr(checked, f) for f in LANE_FIELDS}
-        if out["target_entropy"] is None:
-            out["target_entropy"] = target_entropy
-        return {k: jnp.asarray(v, jnp.float32) for k, v in out.items()}
+    hp_of, hparams = lane_scalars(cfg, LANE_FIELDS, {"target_entropy": target_entropy})
 
     def scaled(updates, rate):
         return jax.tree.map(lambda u: u * rate, updates)

@@ -60,7 +60,7 @@ import optax
 from algos import drq
 from algos import mobilenet as mn
 from algos.networks import ConvEncoder, SpatialLearnedEmbeddings, check_encoder_kwargs, pixel_keys
-from algos.validate import checker
+from algos.validate import checker, lane_scalars
 
 _NORM_EPS = 1e-12  # inside the sqrt of the gradient norm: d sqrt(s)/ds is inf at s = 0
 # VICEConfig fields that are plain scalars in the update (mixup's alpha and the dropout
@@ -256,21 +256,7 @@ def make_vice(config: VICEConfig, obs_spec: dict) -> VICE:
                          cfg.encoder, tuple(cfg.encoder_kwargs))
     tx = optax.adam(1.0)  # scaled by the lane's rate after (= optax.adam(rate))
     B = cfg.batch_size
-    defaults = {f: getattr(cfg, f) for f in LANE_FIELDS}
-
-    def hp_of(hp) -> dict:
-        unknown = sorted(set(hp or {}) - set(LANE_FIELDS))
-        if unknown:
-            raise ValueError(f"hp: unknown field(s) {unknown}; allowed {list(LANE_FIELDS)}")
-        return {**defaults, **(hp or {})}
-
-    def hparams(overrides: dict | None = None) -> dict:
-        """-> {field: float32 scalar} for LANE_FIELDS: the config's values with `overrides`,
-        validated as the config would validate them."""
-        overrides = dict(overrides or {})
-        hp_of(overrides)
-        checked = dataclasses.replace(cfg, **overrides)
-        return {f: jnp.asarray(getattr(checked, f), jnp.float32) for f in LANE_FIELDS}
+    hp_of, hparams = lane_scalars(cfg, LANE_FIELDS)
 
     def to_float(obs):
         for c in cams:

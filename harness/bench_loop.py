@@ -42,7 +42,7 @@ def measure(cfg: config_lib.TrainConfig, iterations: int) -> dict:
     episode and one compiling iteration)."""
     from harness import train
 
-    r, n = cfg.run, cfg.run.seeds
+    r = cfg.run
     c = train.compiled(cfg, max(r.prior_capacity, 4))
     prior = c.programs.prior.init()
     s = r.image_size

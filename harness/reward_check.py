@@ -83,8 +83,8 @@ def check_run(run_dir, states: int = 256, goals: int = 100, seed: int = 1,
     # the carry holds no prior ring, so any capacity restores it; the run's own shares the
     # compiled programs within a process
     c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
-    like = train.initial_carry(c, cfg)
     ln = train.lanes(cfg, c.programs)  # every arm's seeds with run.lanes
+    like = train.initial_carry(c, cfg, ln)
     n_seeds = len(ln.seeds)
     chunk, carry, _ = checkpoint.restore(run_dir, like)
     size = cfg.run.image_size

@@ -150,9 +150,10 @@ def lanes(cfg: TrainConfig, programs=None) -> Lanes:
                  jnp.asarray(idx % per < r.seeds), [arm_label(arms[i // per]) for i in idx], hp)
 
 
-def initial_carry(c: "Compiled", cfg: TrainConfig):
-    """Every lane's fresh carry (what a checkpoint of the run restores into)."""
-    ln = lanes(cfg, c.programs)
+def initial_carry(c: "Compiled", cfg: TrainConfig, ln: Lanes | None = None):
+    """Every lane's fresh carry (what a checkpoint of the run restores into); `ln`: the
+    run's `lanes`, if the caller has them already."""
+    ln = ln or lanes(cfg, c.programs)
     return c.init(ln.keys) if ln.hp is None else c.init(ln.keys, ln.hp)
 
 
@@ -377,7 +378,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     seeds, keys, use_prior = ln.seeds, ln.keys, ln.use_prior
     arms = arm_names(r.seeds, r.scratch_seeds, bool(priors), finetune_from is not None,
                      ln.label)
-    like = initial_carry(c, cfg)
+    like = initial_carry(c, cfg, ln)
     iteration, evaluate = c.iteration, c.evaluate
 
     L = r.episode_length

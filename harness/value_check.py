@@ -120,8 +120,8 @@ def check_run(run_dir, episodes: int = 16, horizon: int = 300, seed: int = 0,
         raise FileNotFoundError(f"{run_dir}: no checkpoint yet (nothing to check)")
     cfg = train.load_config(run_dir)
     c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
-    like = train.initial_carry(c, cfg)
     ln = train.lanes(cfg, c.programs)  # every arm's seeds with run.lanes
+    like = train.initial_carry(c, cfg, ln)
     n_seeds = len(ln.seeds)
     chunk, carry, _ = checkpoint.restore(run_dir, like)
     L = cfg.run.episode_length
