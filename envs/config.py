@@ -9,6 +9,10 @@ from envs.scene import MAX_CONTACTS
 
 
 RENDERERS = ("jax", "warp")
+# How finger actions command the joints: "absolute" maps [-1, 1] onto each joint's range
+# (a new target anywhere in the range every 0.1 s); "delta" moves each current target by at
+# most delta_scale rad a step, clipped to the range, so the zero action holds the pose.
+ACTION_MODES = ("absolute", "delta")
 # nearest-hit searches of the pure-JAX renderer (`envs.render.render_camera(method=...)`)
 RENDER_METHODS = ("reduce", "loop")
 
@@ -32,6 +36,11 @@ class EnvConfig:
     finger_noise: float = 0.05  # in-hand: uniform noise on the initial finger targets (rad)
     table_extent: float = 0.12  # pick-up/reposition: object xy uniform in +-extent (m)
     wrist_step: float = 0.02  # pick-up: wrist target moves at most this per control step
+    # finger actions (ACTION_MODES above). The paper says only "target positions at 10 Hz".
+    # With "delta" the observation's action slot holds the current finger targets (in the
+    # [-1, 1] units of "absolute"), not the last delta, so the state stays Markov.
+    action_mode: str = "absolute"
+    delta_scale: float = 0.1  # "delta": rad a finger target moves at most per control step
     reward_scales: tuple[tuple[str, float], ...] = ()  # overrides of the task's scales
     pixels: bool = False  # add obs["overhead"] and obs["palm"] (uint8 HxWx3); off = free
     image_size: int = 64  # square camera images, 32..256 pixels a side
@@ -66,6 +75,9 @@ class EnvConfig:
         need(0 <= self.finger_noise <= 0.5, "finger_noise", "0..0.5 rad")
         need(0 <= self.table_extent <= 0.18, "table_extent", "0..0.18 m")
         need(0 < self.wrist_step <= 0.05, "wrist_step", "0..0.05 m")
+        need(self.action_mode in ACTION_MODES, "action_mode", ", ".join(ACTION_MODES))
+        need(isinstance(self.delta_scale, (int, float)) and 0 < self.delta_scale <= 0.5,
+             "delta_scale", "0..0.5 rad (exclusive of 0)")
         need(isinstance(self.pixels, bool), "pixels", "True or False")
         need(isinstance(self.image_size, int) and 32 <= self.image_size <= 256, "image_size",
              "an integer 32..256")

@@ -231,8 +231,12 @@ class HandEnv(Env):
     # --- pieces ---------------------------------------------------------------------------
     def _ctrl(self, ctrl: jax.Array, action: jax.Array) -> jax.Array:
         fingers = action[-16:]
-        finger_ctrl = self._finger_lo + (fingers + 1.0) * 0.5 * (self._finger_hi -
-                                                                 self._finger_lo)
+        if self.config.action_mode == "delta":
+            finger_ctrl = jnp.clip(ctrl[self._finger_u] + fingers * self.config.delta_scale,
+                                   self._finger_lo, self._finger_hi)
+        else:
+            finger_ctrl = self._finger_lo + (fingers + 1.0) * 0.5 * (self._finger_hi -
+                                                                     self._finger_lo)
         ctrl = ctrl.at[self._finger_u].set(finger_ctrl)
         if self.task.kind != "inhand":
             wrist = ctrl[self._wrist_u[:3]] + action[:3] * self.config.wrist_step
@@ -247,9 +251,13 @@ class HandEnv(Env):
 
     def hold_action(self) -> np.ndarray:
         """The action that keeps the episode's start pose: in-hand, the neutral cup the
-        fingers start near; pick-up and reposition, the wrist still and the fingers open."""
-        fingers = np.asarray(self.finger_action(
-            self._neutral if self.task.kind == "inhand" else self._open), np.float32)
+        fingers start near (action_mode "delta": the start targets themselves, the zero
+        action); pick-up and reposition, the wrist still and the fingers open."""
+        if self.config.action_mode == "delta":
+            fingers = np.zeros(16, np.float32)
+        else:
+            fingers = np.asarray(self.finger_action(
+                self._neutral if self.task.kind == "inhand" else self._open), np.float32)
         return fingers if self.task.kind == "inhand" else np.concatenate(
             [np.zeros(3, np.float32), fingers])
 
@@ -308,6 +316,8 @@ class HandEnv(Env):
 
     def _obs(self, data: mjx.Data, action: jax.Array) -> dict:
         roll = data.qpos[self._wrist_q[3]]
+        if self.config.action_mode == "delta":  # the targets the next delta moves
+            action = action.at[-16:].set(self.finger_action(data.ctrl[self._finger_u]))
         parts = [data.qpos[self._finger_q], data.qpos[self._wrist_q[:3]],
                  jnp.stack([jnp.sin(roll), jnp.cos(roll)]), action]
         if self.config.privileged:

@@ -3,6 +3,9 @@
 The paper evaluates success at fixed intervals with the success criteria of appendix A; in
 simulation the criterion is exact (`state.metrics["success"]`). An episode that ends early
 (the object left the palm) counts as a failure; success is read on the episode's last step.
+Binary success moves late; the rows also carry what shows progress before it: the share of
+steps inside the criterion, the drop rate and the task's error on the last step (angle error
+in degrees for in-hand tasks, distance to the centre or to the palm in metres otherwise).
 """
 
 from __future__ import annotations
@@ -12,16 +15,21 @@ import jax.numpy as jnp
 
 from envs.batching import per_lane
 
+# the metric whose value on an episode's last step is its row's "final_error", by task kind
+FINAL_ERROR = {"inhand": "angle_error", "reposition": "centre_distance",
+               "pickup": "palm_distance"}
+
 
 def make_evaluate(env, agent, vice, reset_env, episodes: int, episode_length: int,
                   seed_axis: str | None = None):
-    """-> evaluate(agent_state, vice_state, key, resets) -> {"success", "return"[,
-    "vice_reward"]} over `episodes` fresh episodes run side by side, each started by the
+    """-> evaluate(agent_state, vice_state, key, resets) -> {"success", "return",
+    "success_steps", "drop_rate", "final_error"[, "vice_reward"]} (means) over `episodes` fresh episodes run side by side, each started by the
     run's own reset (one seed's agent; vmap the result over seeds, with `axis_name=seed_axis`
     if given). Steps stop once every episode (of every seed, with `seed_axis`) has ended.
     It takes the learners' states, not the training carry, so its program depends on the
     env, the networks and the evaluation settings only, not on the buffers or the env loop."""
     L = episode_length
+    error_key = FINAL_ERROR[env.task.kind]
 
     def evaluate(agent_state, vice_state, key, resets):
         keys = jax.random.split(key, episodes)
@@ -37,7 +45,12 @@ def make_evaluate(env, agent, vice, reset_env, episodes: int, episode_length: in
             on = alive.astype(jnp.float32)
             sums = {**sums, "return": sums["return"] + nxt.reward * on,
                     # success on the episode's step L-1 (0 if it ended before)
-                    "success": nxt.metrics["success"] * on}
+                    "success": nxt.metrics["success"] * on,
+                    "success_steps": sums["success_steps"] + nxt.metrics["success"] * on,
+                    # an episode ends before step L only by its done (a drop)
+                    "drop": jnp.maximum(sums["drop"], (nxt.done > 0) * on),
+                    "final_error": jnp.where(alive, nxt.metrics[error_key],
+                                             sums["final_error"])}
             if vice is not None:
                 # the classifier's view of the same frames: its mean log p(goal | obs)
                 sums["vice_reward"] = sums["vice_reward"] + vice.reward(vice_state, nxt.obs) * on
@@ -52,7 +65,8 @@ def make_evaluate(env, agent, vice, reset_env, episodes: int, episode_length: in
                 alive = jax.lax.pmax(alive, seed_axis)
             return (c[0] < L) & (alive > 0)
 
-        sums0 = {"return": zeros, "success": zeros}
+        sums0 = {"return": zeros, "success": zeros, "success_steps": zeros, "drop": zeros,
+                 "final_error": zeros}
         if vice is not None:
             sums0 = {**sums0, "vice_reward": zeros, "alive": zeros}
         # per seed from the start (the counter stays shared): the body is traced once
@@ -60,7 +74,10 @@ def make_evaluate(env, agent, vice, reset_env, episodes: int, episode_length: in
             (state, jnp.ones((episodes,), bool), sums0), key)))
         # the loop stops early only when every episode has ended: none reached step L-1
         res = {"success": jnp.where(t >= L, jnp.mean(sums["success"]), 0.0),
-               "return": jnp.mean(sums["return"])}
+               "return": jnp.mean(sums["return"]),
+               "success_steps": jnp.mean(sums["success_steps"]) / L,
+               "drop_rate": jnp.mean(sums["drop"]),
+               "final_error": jnp.mean(sums["final_error"])}
         if vice is not None:
             res["vice_reward"] = jnp.sum(sums["vice_reward"]) / jnp.maximum(
                 jnp.sum(sums["alive"]), 1.0)

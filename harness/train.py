@@ -39,7 +39,8 @@ from harness.config import TrainConfig, arm_label, from_dict, lane_arms, lane_co
 from harness.loop import TASK_IDS, Carry, make_programs
 
 RESULT_COLUMNS = ("run_id", "seed", "arm", "lane", "env_step", "robot_hours", "success", "return",
-                  "vice_accuracy", "vice_reward", "episodes", "wall_s")
+                  "success_steps", "drop_rate", "final_error", "vice_accuracy", "vice_reward",
+                  "episodes", "wall_s")
 ROBOT_STEPS_PER_HOUR = 36_000  # 10 Hz
 SEED_AXIS = "seeds"  # the vmap axis of the run's seeds (the episode loops reduce over it)
 
@@ -431,6 +432,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
                 "lane": ln.label[i], "chunk": chunk,
                 "env_step": int(env_steps[i]), "robot_hours": float(robot[i]),
                 "success": float(ev["success"][i]), "return": float(ev["return"][i]),
+                **{k: float(ev[k][i]) for k in ("success_steps", "drop_rate", "final_error")},
                 "vice_accuracy": float(np.asarray(metrics["vice_accuracy"])[i])
                 if "vice_accuracy" in metrics else None,
                 "vice_reward": float(ev["vice_reward"][i]) if "vice_reward" in ev else None,

@@ -49,3 +49,35 @@ def test_hold_action_keeps_the_start_targets(task, get_compiled):
     np.testing.assert_allclose(ctrl1[:, fingers], np.broadcast_to(want, (BATCH, 16)),
                                atol=1e-5)
     np.testing.assert_allclose(ctrl1[:, wrist], ctrl0[:, wrist], atol=1e-6)
+
+
+def test_delta_actions_move_targets_from_where_they_are():
+    """action_mode="delta": the zero action holds the targets, a full action moves each by
+    delta_scale rad, clipped to the joint's range; the observation's action slot carries the
+    targets (in absolute units), so a policy sees where the next delta starts from."""
+    env = envs.make("valve_pose_a", action_mode="delta", delta_scale=0.1)
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    ctrl = state.pipeline_state.ctrl
+    fingers = env._finger_u
+    np.testing.assert_array_equal(np.asarray(env.hold_action()), np.zeros(16))
+    np.testing.assert_allclose(env.command(ctrl, jnp.zeros(16)), ctrl, atol=0)
+    up = np.asarray(env.command(ctrl, jnp.ones(16)))[fingers]
+    want = np.minimum(np.asarray(ctrl)[fingers] + 0.1, env._finger_hi)
+    np.testing.assert_allclose(up, want, atol=1e-6)
+    # from the top of each range a full positive action stays at the top
+    top = jnp.asarray(ctrl).at[fingers].set(env._finger_hi)
+    np.testing.assert_allclose(np.asarray(env.command(top, jnp.ones(16)))[fingers],
+                               env._finger_hi, atol=1e-6)
+    slot = np.asarray(state.obs["state"])[21:37]  # 16 joints, 3 + 2 wrist, then the action
+    np.testing.assert_allclose(slot, np.asarray(env.finger_action(ctrl[fingers])), atol=1e-6)
+    absolute = envs.make("valve_pose_a")
+    np.testing.assert_allclose(  # the same action means a different thing in each mode
+        np.asarray(absolute.command(ctrl, jnp.ones(16)))[fingers], absolute._finger_hi,
+        atol=1e-6)
+
+
+@pytest.mark.parametrize("field,value,allowed", [("action_mode", "relative", "absolute, delta"),
+                                                 ("delta_scale", 0.0, "0..0.5 rad")])
+def test_action_mode_fields_are_validated(field, value, allowed):
+    with pytest.raises(ValueError, match=f"{field}=.*allowed: {allowed}"):
+        envs.make("valve_pose_a", **{field: value})

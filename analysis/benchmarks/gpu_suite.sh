@@ -37,12 +37,14 @@
 #   loop-pixels  the same for pixels 32x32 + VICE at 4 seeds, updates one seed at a time,
 #                1 | 4 envs a seed
 #   gt-curves    ground-truth state RLPD (UTD 4, 8 seeds, 8 envs a seed: the same updates per
-#                transition; run.auto_reset) on valve_pose_a and reposition_valve, cut off by
+#                transition; run.auto_reset; 200K env steps a seed, 64 evaluation episodes
+#                every 8K) on valve_pose_a and reposition_valve, cut off by
 #                the cap (at 99.7 env steps/s a seed without auto-reset, bench loop on an H100
 #                2026-12-17, ~20K of the 96K steps a call; run the stage again on the warm
 #                machine to resume);
 #                GT_TASKS=valve_pose_a runs one; GT_SET="agent.init_temperature=0.1" adds
 #                overrides (its own run directory, named after them);
+#                GT_CAP=470 gives each run that many seconds (default 280);
 #                GT_LANES="agent.init_temperature=1.0,0.1" runs those configs as lanes of
 #                the same program (`train --lanes`: an A/B in one compile; at 8 x 8 envs a
 #                lane the update is far from filling an H100, so each arm should lose
@@ -157,10 +159,10 @@ for stage in "$@"; do
     gt-curves)
       for t in ${GT_TASKS:-valve_pose_a reposition_valve}; do
         extra="${GT_SET:-}${GT_LANES:+ lanes $GT_LANES}"
-        train_run "gt_$t${extra:+_$(printf %s "$extra" | tr -c 'A-Za-z0-9.' _)}" 280 \
-          --task "$t" --preset small --seeds 8 \
-          --set $GT run.envs_per_seed=8 run.auto_reset=true run.total_env_steps=96000 \
-          run.eval_every=8000 ${GT_SET:-} ${GT_LANES:+--lanes $GT_LANES}
+        train_run "gt_$t${extra:+_$(printf %s "$extra" | tr -c 'A-Za-z0-9.' _)}" \
+          "${GT_CAP:-280}" --task "$t" --preset small --seeds 8 \
+          --set $GT run.envs_per_seed=8 run.auto_reset=true run.total_env_steps=200000 \
+          run.eval_every=8000 run.eval_episodes=64 ${GT_SET:-} ${GT_LANES:+--lanes $GT_LANES}
       done ;;
     sac)
       step 450 rb bench sac --steps 20000 --eval-every 2000 --seeds 2 --out "$B" ;;
