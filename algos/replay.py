@@ -170,11 +170,13 @@ def _draw(key: jax.Array, p: jax.Array, n: int) -> jax.Array:
     return jnp.searchsorted(cdf, r, method="scan_unrolled").astype(jnp.int32)
 
 
-def make_prior_buffer(capacity: int, example_transition: dict, num_envs: int = 1) -> Buffer:
+def make_prior_buffer(capacity: int, example_transition: dict, num_envs: int = 1,
+                      extra_fields: tuple[str, ...] = ()) -> Buffer:
     """A ring for earlier tasks' data: adds `task_id` (int32) per step; `reward` is static."""
     ex = dict(example_transition)
     ex.setdefault("task_id", jnp.zeros((), jnp.int32))
-    return make_buffer(capacity, ex, num_envs=num_envs, extra_fields=("task_id",))
+    return make_buffer(capacity, ex, num_envs=num_envs,
+                       extra_fields=tuple(extra_fields) + ("task_id",))
 
 
 def to_prior(state: BufferState, task_id: int) -> BufferState:

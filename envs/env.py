@@ -212,6 +212,15 @@ class HandEnv(Env):
         and checks that run the physics elsewhere (C MuJoCo) score states with it."""
         return rewards.evaluate(self.task, self._scales, self._measure(data), info)
 
+    def object_state(self, data: mjx.Data) -> jax.Array:
+        """(5,) float32: the object's orientation (wxyz) and whether it rests in the palm
+        (`rewards.at_rest_in_palm`, 1/0): what an in-hand reward of any pose needs of a
+        state (`rewards.inhand_reward`). Replay stores it beside each transition, so prior
+        rows of the same object get the new task's ground-truth reward."""
+        meas = self._measure(data)
+        return jnp.concatenate([meas["obj_quat"], rewards.at_rest_in_palm(meas)[None]]
+                               ).astype(jnp.float32)
+
     def command(self, ctrl: jax.Array, action: jax.Array) -> jax.Array:
         """The actuator targets `step` applies for `action` from targets `ctrl`."""
         return self._ctrl(ctrl, jnp.clip(action, -1.0, 1.0))

@@ -54,22 +54,47 @@ def scales(task: Task, overrides: tuple[tuple[str, float], ...]) -> dict[str, fl
     return out
 
 
+def _in_palm(meas: dict):
+    rel = meas["obj_in_palm_frame"]
+    return ((jnp.abs(rel[0]) < IN_PALM_XY[0]) & (jnp.abs(rel[1]) < IN_PALM_XY[1])
+            & (rel[2] > IN_PALM_Z[0]) & (rel[2] < IN_PALM_Z[1]))
+
+
+def at_rest_in_palm(meas: dict):
+    """The goal-independent half of in-hand success: in the palm region and at rest. With
+    the object's orientation it is all an in-hand reward needs of a state, so replay rows
+    that store both can be rewarded for another pose of the same object."""
+    return _in_palm(meas) & (jnp.linalg.norm(meas["obj_vel"]) < REST_SPEED)
+
+
+def _inhand_terms(angle, prev_angle, at_rest, dropped) -> dict:
+    success = (angle <= SUCCESS_DEG) & at_rest
+    return {"orientation": -angle / 180.0, "progress": prev_angle - angle,
+            "success": success.astype(jnp.float32), "drop": dropped.astype(jnp.float32)}
+
+
 def _inhand(task: Task, meas: dict, info: dict):
     rel = meas["obj_in_palm_frame"]
     angle = angle_error_deg(task.name, meas["obj_quat"])
-    in_palm = ((jnp.abs(rel[0]) < IN_PALM_XY[0]) & (jnp.abs(rel[1]) < IN_PALM_XY[1])
-               & (rel[2] > IN_PALM_Z[0]) & (rel[2] < IN_PALM_Z[1]))
     held = ((jnp.abs(rel[0]) < DROP_XY) & (jnp.abs(rel[1]) < DROP_XY)
             & (rel[2] > DROP_Z[0]) & (rel[2] < DROP_Z[1]))
-    resting = jnp.linalg.norm(meas["obj_vel"]) < REST_SPEED
-    success = (angle <= SUCCESS_DEG) & in_palm & resting
     dropped = ~held
-    prev = info.get("prev_angle", angle)
-    terms = {"orientation": -angle / 180.0, "progress": prev - angle,
-             "success": success.astype(jnp.float32), "drop": dropped.astype(jnp.float32)}
-    metrics = {"success": success.astype(jnp.float32), "angle_error": angle,
-               "in_palm": in_palm.astype(jnp.float32)}
+    terms = _inhand_terms(angle, info.get("prev_angle", angle), at_rest_in_palm(meas),
+                          dropped)
+    metrics = {"success": terms["success"], "angle_error": angle,
+               "in_palm": _in_palm(meas).astype(jnp.float32)}
     return terms, metrics, dropped, {"prev_angle": angle}
+
+
+def inhand_reward(task: Task, scale: dict[str, float], prev_quat, quat, at_rest, dropped):
+    """The in-hand reward `evaluate` gives a step from an object at `prev_quat` to one at
+    `quat` (`at_rest`: `at_rest_in_palm` of the new state; `dropped`: the step ended the
+    episode): the same terms, from stored quantities instead of a physics state. Leaves
+    may carry leading batch axes."""
+    angle = angle_error_deg(task.name, quat)
+    terms = _inhand_terms(angle, angle_error_deg(task.name, prev_quat),
+                          jnp.asarray(at_rest) > 0.5, jnp.asarray(dropped) > 0.5)
+    return sum(scale[k] * v for k, v in terms.items())
 
 
 def _pickup(task: Task, meas: dict, info: dict):

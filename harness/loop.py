@@ -50,6 +50,7 @@ Python runs only between chunks of iterations (evaluation, checkpoint, results r
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable, NamedTuple
 
 import flax.struct
@@ -62,12 +63,15 @@ from algos import replay
 from algos.rlpd import make_rlpd
 from algos.vice import make_vice, sample_goals
 from envs import batching
+from envs import rewards as env_rewards
 from harness.config import TrainConfig
 from harness.evaluate import make_evaluate
+from harness.prior import OBJECT_FIELD
 from harness.seed_groups import in_groups
 
 TASK_IDS = {name: i for i, name in enumerate(envs.TASKS)}
 OBJECT_OF = np.array([envs.TASK_SPECS[t].object for t in envs.TASKS])
+KIND_OF = np.array([envs.TASK_SPECS[t].kind for t in envs.TASKS])
 
 
 @flax.struct.dataclass
@@ -111,12 +115,23 @@ def env_overrides(cfg: TrainConfig) -> dict:
 def example_transition(obs_spec: dict, action_size: int) -> dict:
     return {"obs": {k: jnp.zeros(v.shape, v.dtype) for k, v in obs_spec.items()},
             "action": jnp.zeros((action_size,), jnp.float32),
-            "reward": jnp.zeros((), jnp.float32), "terminal": jnp.zeros((), bool)}
+            "reward": jnp.zeros((), jnp.float32), "terminal": jnp.zeros((), bool),
+            OBJECT_FIELD: jnp.zeros((10,), jnp.float32)}
 
 
 def same_object_ids(task: str) -> np.ndarray:
     """Task ids whose prior data is rewarded live by the current classifier."""
     return np.flatnonzero(OBJECT_OF == envs.TASK_SPECS[task].object)
+
+
+def ground_truth_ids(task: str) -> np.ndarray:
+    """Task ids whose prior rows a ground-truth run of `task` rewards for `task`: in-hand
+    tasks of its object (their rows store what an in-hand reward needs); none unless `task`
+    is in-hand. Other rows keep the reward their run gave them, as other objects' rows do
+    under VICE."""
+    if envs.TASK_SPECS[task].kind != "inhand":
+        return np.zeros((0,), np.int64)
+    return np.flatnonzero((OBJECT_OF == envs.TASK_SPECS[task].object) & (KIND_OF == "inhand"))
 
 
 def make_programs(cfg: TrainConfig, prior_capacity: int,
@@ -132,12 +147,25 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
     use_vice = r.reward == "vice"
     vice = make_vice(cfg.vice, spec) if use_vice else None
     ex = example_transition(spec, A)
-    online = replay.make_buffer(r.online_capacity, ex, num_envs=E)
-    prior = replay.make_prior_buffer(max(prior_capacity, 4), ex)
+    online = replay.make_buffer(r.online_capacity, ex, num_envs=E, extra_fields=(OBJECT_FIELD,))
+    prior = replay.make_prior_buffer(max(prior_capacity, 4), ex, extra_fields=(OBJECT_FIELD,))
     sampler = replay.make_mixed_sampler(online, prior, cfg.agent.batch_size,
                                         r.prior_fraction, num_batches=cfg.agent.utd,
                                         online_task_id=TASK_IDS[cfg.task])
     live_ids = jnp.asarray(same_object_ids(cfg.task))
+    absorbing = use_vice and r.vice_terminal == "absorbing"
+    if use_vice:
+        def relabel(vice_state, batch):
+            return vice_rewards(vice, vice_state, batch, live_ids, absorbing)
+    else:
+        task_reward = None
+        if env.task.kind == "inhand":
+            task_reward = functools.partial(env_rewards.inhand_reward, env.task, env_rewards.scales(
+                env.task, env.config.reward_scales))
+        gt_ids = jnp.asarray(ground_truth_ids(cfg.task))
+
+        def relabel(vice_state, batch):
+            return ground_truth_rewards(task_reward, batch, gt_ids)
     if cfg.reset.oracle:
         bc, reset_steps = None, 0
 
@@ -153,6 +181,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
 
     reset_envs = over_envs(reset_env, E, in_axes=(0, None))
     step_envs = over_envs(env.step, E)
+    object_states = over_envs(env.object_state, E)
 
     has_lanes = bool(r.lanes)
 
@@ -175,14 +204,12 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
                      robot_steps=jnp.zeros((), jnp.int32), episodes=jnp.zeros((), jnp.int32),
                      envs=lanes, hp=hp if has_lanes else jnp.zeros(()))
 
-    absorbing = use_vice and r.vice_terminal == "absorbing"
-
     def lane_hp(carry: Carry, section: str):
         """The lane's scalars of `section` (run.lanes), None for the config's own."""
         return carry.hp.get(section) if has_lanes else None
 
     def learn_from(agent_state, vice_state, batch, key, hp):
-        batch, mean_reward = vice_rewards(vice, vice_state, batch, live_ids, absorbing)
+        batch, mean_reward = relabel(vice_state, batch)
         new_agent, m = agent.update(agent_state, batch, key, hp)
         return new_agent, (m["critic_loss"], m["q"], mean_reward)
 
@@ -203,7 +230,8 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         random_a = jax.random.uniform(k_rand, (E, A), minval=-1.0, maxval=1.0)
         action = jnp.where(learn, policy_a, random_a)
         nxt = step_envs(state, action)
-        tr = transition(obs, action, nxt, L)
+        tr = transition(obs, action, nxt, L, (object_states(state.pipeline_state),
+                                               object_states(nxt.pipeline_state)))
         last = tr["last"]
         # an env that is not alive (its episode has ended, or its seed sits out) idles: its
         # ring row is not written
@@ -407,8 +435,9 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
                     reset_steps=reset_steps, bc=bc)
 
 
-def transition(obs, action: jax.Array, nxt, episode_length: int) -> dict:
-    """-> the replay row of one control step of E envs (`nxt`: their states after it).
+def transition(obs, action: jax.Array, nxt, episode_length: int, objects=None) -> dict:
+    """-> the replay row of one control step of E envs (`nxt`: their states after it);
+    `objects`: (before, after) `HandEnv.object_state`s `[E, 5]`, stored as `OBJECT_FIELD`.
 
     A drop (`done`) is terminal. A NaN restart (`metrics["nan_reset"]`, also `done`) is
     not an outcome the policy should learn about: as a terminal row it would be an exit
@@ -421,8 +450,31 @@ def transition(obs, action: jax.Array, nxt, episode_length: int) -> dict:
     next_obs = jax.tree.map(
         lambda before, after: jnp.where(nan.reshape(nan.shape + (1,) * (after.ndim - 1)),
                                         before, after), obs, nxt.obs)
-    return {"obs": obs, "next_obs": next_obs, "action": action, "reward": nxt.reward,
-            "terminal": ended & ~nan, "last": ended | (nxt.info["t"] >= episode_length)}
+    row = {"obs": obs, "next_obs": next_obs, "action": action, "reward": nxt.reward,
+           "terminal": ended & ~nan, "last": ended | (nxt.info["t"] >= episode_length)}
+    if objects is not None:
+        before, after = objects
+        after = jnp.where(nan[:, None], before, after)
+        row[OBJECT_FIELD] = jnp.concatenate([before, after], axis=-1)
+    return row
+
+
+def ground_truth_rewards(task_reward, batch: dict, ids) -> tuple[dict, jax.Array]:
+    """-> (the minibatch with the rewards a ground-truth run learns from, their mean).
+
+    Prior rows of a task in `ids` (`ground_truth_ids`) get `task_reward` (the run's own
+    in-hand reward, `envs.rewards.inhand_reward` bound to its task) of their stored object
+    states, exactly as VICE relabels them with its classifier; rows whose source stored no
+    object state (NaN: prior data saved before it was kept) and other prior rows keep their
+    static reward; online rows keep the env's."""
+    obj = batch.get(OBJECT_FIELD)
+    if task_reward is None or obj is None:
+        return batch, jnp.mean(batch["reward"])
+    new = task_reward(obj[..., 0:4], obj[..., 5:9], obj[..., 9], batch["terminal"])
+    use = (batch["is_prior"] & jnp.isin(batch["task_id"], ids)
+           & jnp.all(jnp.isfinite(obj), axis=-1))
+    out = {**batch, "reward": jnp.where(use, new, batch["reward"])}
+    return out, jnp.mean(out["reward"])
 
 
 def vice_rewards(vice, vice_state, batch: dict, live_ids,

@@ -38,16 +38,21 @@ def load_sources(paths, task_ids) -> list[dict]:
     out = []
     for path, tid in zip(paths, task_ids):
         with np.load(path) as f:
-            if int(f["format_version"]) != FORMAT_VERSION:
-                raise ValueError(f"{path}: prior format {int(f['format_version'])}, "
-                                 f"expected {FORMAT_VERSION}")
+            if int(f["format_version"]) not in READABLE_FORMATS:
+                raise ValueError(f"{path}: prior format {int(f['format_version'])}; allowed: "
+                                 f"{', '.join(map(str, READABLE_FORMATS))}")
             d = {k: f[k] for k in f.files}
         d["task_id"] = np.full(d["valid"].shape, tid, np.int32)
         out.append(d)
     return out
 
 
-FORMAT_VERSION = 1
+# 2: each transition also keeps the object's state before and after it (OBJECT_FIELD)
+FORMAT_VERSION = 2
+READABLE_FORMATS = (1, 2)
+# the replay field of the object's state before and after each step (5 + 5:
+# `HandEnv.object_state`), from which a ground-truth run rewards same-object rows anew
+OBJECT_FIELD = "object"
 
 
 def save_source(path, state: replay.BufferState, seed_index: int, rewards: np.ndarray,
@@ -60,6 +65,8 @@ def save_source(path, state: replay.BufferState, seed_index: int, rewards: np.nd
     arrays.update(action=take(state.data["action"]), terminal=take(state.data["terminal"]),
                   reward=np.asarray(rewards, np.float32), valid=take(state.valid),
                   ptr=np.asarray(state.ptr[seed_index, row]))
+    if OBJECT_FIELD in state.data:
+        arrays[OBJECT_FIELD] = take(state.data[OBJECT_FIELD])
     return atomic.replace_with(path, lambda tmp: np.savez_compressed(
         tmp, format_version=FORMAT_VERSION, task=task, **arrays))
 
@@ -81,6 +88,8 @@ def build_prior(sources: list[dict], num_transitions: int | None, seed: int = 0,
     offsets = np.cumsum([0] + [len(p) for p in pools])
     pieces = {"valid": []}
     for s, pool, lo, hi in zip(sources, pools, offsets[:-1], offsets[1:]):
+        if OBJECT_FIELD not in s:  # format 1: no object states (ground truth keeps its reward)
+            s = {**s, OBJECT_FIELD: np.full(s["valid"].shape + (10,), np.nan, np.float32)}
         pick = chosen[(chosen >= lo) & (chosen < hi)] - lo
         if pick.size == 0:
             continue
@@ -107,6 +116,7 @@ def build_prior(sources: list[dict], num_transitions: int | None, seed: int = 0,
     data = {"obs": obs, "action": jnp.asarray(arrays["action"])[None],
             "reward": jnp.asarray(arrays["reward"], jnp.float32)[None],
             "terminal": jnp.asarray(arrays["terminal"])[None],
+            OBJECT_FIELD: jnp.asarray(arrays[OBJECT_FIELD], jnp.float32)[None],
             "task_id": jnp.asarray(arrays["task_id"], jnp.int32)[None]}
     state = replay.BufferState(data=data, valid=jnp.asarray(arrays["valid"])[None],
                                ptr=jnp.zeros((1,), jnp.int32),

@@ -64,7 +64,7 @@ def get_compiled():
 # (same HLO, another config: the persistent cache).
 _SHARED_GROUPS = {"test_env_smoke": "envs", "test_physics": "envs", "test_render": "envs",
                   "test_envs_per_seed": "loop_two_envs", "test_seed_groups": "loop_two_envs",
-                  "test_scratch_arm": "loop_two_envs"}
+                  "test_scratch_arm": "loop_two_envs", "test_gt_prior_rewards": "envs"}
 
 
 # The longest groups, longest first (seconds of one worker, `make test`, 2026-12-18 on an
