@@ -26,17 +26,18 @@ SPECS: dict[str, dict] = {
                               "init_transitions": 60_000},
         },
     },
-    # Figure 5b/c: new objects bootstrapped from the valve's data.
+    # Figure 5b/c: new objects bootstrapped from earlier data (section 5, "Task transfer"):
+    # the T-pipe from the first 3-prong experiment (pose A), the football from the 3-prong
+    # (pose A) and T-pipe experiments.
     "fig5_new_objects": {
         "figure": "5b-c", "metric": "success", "x": ["env_step", "robot_hours"],
         "runs": {
             "pose_a": {"task": "valve_pose_a"},
             "pose_b": {"task": "valve_pose_b", "prior": ["pose_a"], "init_transitions": 60_000},
             "tpipe_scratch": {"task": "tpipe"},
-            "tpipe_reboot": {"task": "tpipe", "prior": ["pose_a", "pose_b"],
-                             "init_transitions": 60_000},
+            "tpipe_reboot": {"task": "tpipe", "prior": ["pose_a"], "init_transitions": 60_000},
             "football_scratch": {"task": "football"},
-            "football_reboot": {"task": "football", "prior": ["pose_a", "pose_b"],
+            "football_reboot": {"task": "football", "prior": ["pose_a", "tpipe_reboot"],
                                 "init_transitions": 60_000},
         },
     },

@@ -24,3 +24,13 @@ def test_spec_runs_are_valid_configs(name):
 def test_unknown_spec_lists_allowed():
     with pytest.raises(ValueError, match="fig5_pose_b"):
         sweeps.load("nope")
+
+
+def test_new_object_priors_follow_section_5():
+    """Task transfer: the T-pipe learns with pose A's data only; the football with pose A's
+    and the T-pipe run's."""
+    runs = sweeps.load("fig5_new_objects")["runs"]
+    assert runs["tpipe_reboot"]["prior"] == ["pose_a"]
+    assert sorted(runs["football_reboot"]["prior"]) == ["pose_a", "tpipe_reboot"]
+    assert runs["tpipe_reboot"]["task"] == "tpipe" and runs["pose_a"]["task"] == "valve_pose_a"
+    assert "prior" not in runs["tpipe_scratch"] and "prior" not in runs["football_scratch"]
