@@ -18,7 +18,17 @@ reposition_valve (appendix D): distance = |object_xy - table centre| (m) with sc
 a 100-step (10 s) episode, so the return is -10 x the sum of distances. Starts are uniform in
 a 24 cm square (mean distance 9.2 cm), so leaving the valve where it lies scores about -92 on
 average; bringing it to the centre within about 1.5 s and keeping it within 1.5 cm scores
-about -20, the paper's "solved" level. Success: within 2 cm of the centre.
+about -20, the paper's "solved" level. Success: within 2 cm of the centre. Beyond appendix D,
+which does not say:
+  reach     = previous - current palm-to-object distance (m per step), scale 10: the hand's
+              approach pays before the valve moves (a 1 s planning horizon, or an early
+              critic, sees nothing else until contact). It telescopes to 10 x (first - last
+              distance), a point or two an episode, so -20 still means solved.
+  off_table = the object's distance from the centre (m) on the step it leaves the table (a
+              square of +-TABLE_EDGE; the episode ends there), scale -1000: 100 steps of
+              staying put where it left, so pushing the valve away never beats leaving it.
+              The table is a plane to the physics; without an edge one policy pushed valves
+              68 cm out and the distance term had no bound.
 """
 
 from __future__ import annotations
@@ -30,7 +40,7 @@ from envs.tasks import SUCCESS_DEG, Task, angle_error_deg
 DEFAULT_SCALES = {
     "inhand": {"orientation": 1.0, "progress": 0.1, "success": 1.0, "drop": -100.0},
     "pickup": {"reach": 1.0, "lift": 1.0, "success": 1.0},
-    "reposition": {"distance": -10.0},
+    "reposition": {"distance": -10.0, "reach": 10.0, "off_table": -1000.0},
 }
 
 # In-palm region, in the palm frame (x along the fingers, z = height above the palm face).
@@ -42,6 +52,7 @@ REST_SPEED = 0.05  # m/s: "rests in the palm"
 LIFT_HEIGHT = 0.10  # pick-up success: object centre at least this high above the table ...
 HOLD_DISTANCE = 0.07  # ... and this close to the palm centre
 CENTRE_TOLERANCE = 0.02
+TABLE_EDGE = 0.2  # reposition: the table's half-size (m); starts lie within +-0.18 at most
 
 
 def scales(task: Task, overrides: tuple[tuple[str, float], ...]) -> dict[str, float]:
@@ -109,12 +120,20 @@ def _pickup(task: Task, meas: dict, info: dict):
     return terms, metrics, jnp.zeros((), bool), {}
 
 
+def _palm_reach(meas: dict):
+    return jnp.linalg.norm(meas["obj_com"] - meas["palm_center"])
+
+
 def _reposition(task: Task, meas: dict, info: dict):
     dist = jnp.linalg.norm(meas["obj_com"][:2])
     success = dist < CENTRE_TOLERANCE
-    terms = {"distance": dist}
-    metrics = {"success": success.astype(jnp.float32), "centre_distance": dist}
-    return terms, metrics, jnp.zeros((), bool), {}
+    off = jnp.any(jnp.abs(meas["obj_com"][:2]) > TABLE_EDGE)
+    reach = _palm_reach(meas)
+    terms = {"distance": dist, "reach": info.get("prev_reach", reach) - reach,
+             "off_table": off * dist}
+    metrics = {"success": success.astype(jnp.float32), "centre_distance": dist,
+               "palm_distance": reach}
+    return terms, metrics, off, {"prev_reach": reach}
 
 
 _KINDS = {"inhand": _inhand, "pickup": _pickup, "reposition": _reposition}
@@ -129,9 +148,15 @@ def evaluate(task: Task, scale: dict[str, float], meas: dict, info: dict):
     return reward, done.astype(jnp.float32), metrics, new_info
 
 
+# the info keys the rewards carry from step to step (previous angle / palm distance)
+INFO_KEYS = ("prev_angle", "prev_reach")
+
+
 def initial_info(task: Task, meas: dict) -> dict:
     if task.kind == "inhand":
         return {"prev_angle": angle_error_deg(task.name, meas["obj_quat"])}
+    if task.kind == "reposition":
+        return {"prev_reach": _palm_reach(meas)}
     return {}
 
 

@@ -64,8 +64,8 @@ class MPPIConfig:
 def make_scorer(env):
     """-> jitted score(qpos [..., H, nq], qvel [..., H, nv], info) -> (reward, done,
     success, info after the last state): reward, done and success [..., H], the
-    ground-truth terms of each state of a sequence, carrying the episode's info (the in-hand
-    progress term's previous angle) along it. One per env object (`envs.make` shares
+    ground-truth terms of each state of a sequence, carrying the episode's info (the
+    progress terms' previous angle or palm distance) along it. One per env object (`envs.make` shares
     them), so planners of one env share its compiled programs."""
     template = mjx.put_data(env.mj_model, mujoco.MjData(env.mj_model))
     model = env.mjx_model
@@ -177,7 +177,7 @@ class Planner:
         ps = state.pipeline_state
         d.qpos[:], d.qvel[:], d.ctrl[:] = (np.asarray(x) for x in (ps.qpos, ps.qvel, ps.ctrl))
         mujoco.mj_forward(self.model, d)
-        info = {k: v for k, v in state.info.items() if k == "prev_angle"}
+        info = {k: v for k, v in state.info.items() if k in rewards.INFO_KEYS}
         plan = np.broadcast_to(env.hold_action(), (cfg.horizon, A)).astype(np.float64)
         total, success, dropped, t, held = 0.0, 0.0, False, 0, 0
         for t in range(L):

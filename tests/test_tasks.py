@@ -2,6 +2,7 @@
 
 import math
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -68,3 +69,27 @@ def test_angle_error_batched_and_small_angles_precise():
 def test_angle_error_refuses_tasks_without_goal_pose():
     with pytest.raises(ValueError, match="pickup_valve.*allowed: valve_pose_a"):
         envs.angle_error_deg("pickup_valve", quat([0, 0, 1], 0))
+
+
+def _reposition_step(obj_xy, palm, prev_reach):
+    from envs import rewards
+    task = envs.TASK_SPECS["reposition_valve"]
+    meas = {"obj_com": jnp.array([*obj_xy, 0.02]), "palm_center": jnp.asarray(palm),
+            "obj_pos": jnp.zeros(3), "obj_quat": jnp.array([1.0, 0, 0, 0]),
+            "obj_vel": jnp.zeros(3)}
+    return rewards.evaluate(task, rewards.scales(task, ()), meas, {"prev_reach": prev_reach})
+
+
+def test_reposition_reward_hand_derived():
+    """On the table: -10 x centre distance + 10 x the palm's approach; off the table (past
+    +-0.2 m): the episode ends with -1000 x the distance, 100 steps of staying there."""
+    reward, done, metrics, info = _reposition_step((0.03, 0.04), (0.03, 0.04, 0.12), 0.15)
+    assert float(done) == 0.0
+    np.testing.assert_allclose(float(reward), -10 * 0.05 + 10 * (0.15 - 0.10), atol=1e-5)
+    np.testing.assert_allclose(float(info["prev_reach"]), 0.10, atol=1e-6)
+    np.testing.assert_allclose(float(metrics["centre_distance"]), 0.05, atol=1e-6)
+    reward, done, metrics, _ = _reposition_step((0.21, 0.0), (0.21, 0.0, 0.12), 0.10)
+    assert float(done) == 1.0
+    np.testing.assert_allclose(float(reward), -10 * 0.21 - 1000 * 0.21, atol=1e-3)
+    # staying put at that spot for a whole episode costs no more than leaving the table
+    assert float(reward) <= -10 * 0.21 * 100
