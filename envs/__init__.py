@@ -6,7 +6,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import io
+
+# mujoco.mjx prints "Failed to import warp" to stdout on import when the optional warp-lang
+# is absent (the default here); imported once, quietly, before anything else imports it
+with contextlib.redirect_stdout(io.StringIO()):
+    from mujoco import mjx as _mjx  # noqa: F401
 
 from envs.config import FIELDS as OVERRIDES
 from envs.config import EnvConfig, make_config

@@ -298,7 +298,12 @@ def test_vmap_over_configs_equals_each_config_alone():
         lane = lambda t: jax.tree.map(lambda x: x[i], t)
         ref, m_ref = jax.jit(clf.update)(lane(s0), lane(g), lane(n), keys[i])
         for a, b in zip(jax.tree.leaves((lane(s1), lane(m1))), jax.tree.leaves((ref, m_ref))):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-5, atol=1e-6)
+            # the vmapped conv sums in another order: float32 rounding at the leaf's own
+            # scale (a 1e-2 entry of a kernel whose entries reach 11 differed by 1.4e-6,
+            # one ulp of 11, on an AVX2-only VM)
+            b = np.asarray(b)
+            np.testing.assert_allclose(np.asarray(a), b, rtol=2e-5,
+                                       atol=1e-6 * max(1.0, float(np.abs(b).max())))
     assert float(m1["loss"][0]) != pytest.approx(float(m1["loss"][1]), rel=1e-3)
     with pytest.raises(ValueError, match="label_smoothing"):
         clfs[0].hparams({"label_smoothing": 1.0})

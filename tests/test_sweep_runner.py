@@ -135,5 +135,6 @@ def test_runs_others_read_are_not_fused(tmp_path):
     assert all(s.scratch_run is None for s in steps)
     fused = sweep.plan(sweeps.load("fig5_new_objects"), tmp_path, preset="smoke",
                        init_transitions=10)
+    # football_reboot reads tpipe_reboot's buffers (section 5), so tpipe_reboot runs alone
     assert {s.name: s.scratch_run for s in fused if s.scratch_run} == {
-        "tpipe_reboot": "tpipe_scratch", "football_reboot": "football_scratch"}
+        "football_reboot": "football_scratch"}
