@@ -10,6 +10,12 @@ import contextlib
 import functools
 import io
 
+from envs import batching as _batching
+
+# before anything creates jax's CPU client: its thread pool sized past jaxlib 0.10's LAPACK
+# deadlock (envs/batching.py)
+_batching.configure_cpu_pool()
+
 # mujoco.mjx prints "Failed to import warp" to stdout on import when the optional warp-lang
 # is absent (the default here); imported once, quietly, before anything else imports it
 with contextlib.redirect_stdout(io.StringIO()):

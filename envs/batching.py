@@ -5,22 +5,64 @@ jaxlib 0.10's CPU LAPACK kernels (what pip gives for Python 3.11) split a batche
 batch x n^3/3 >= 2e5 flop, and wait for the pieces on a worker of that same pool. Two such
 factorisations running at once (say a step and an auto-reset's forward pass) then hold both
 workers of a 2-core machine and the process hangs for good (gdb: both pool threads in
-`BlockingCounter::Wait` under `lapack_spotrf_ffi`). For this scene that starts at 35 envs,
-so CPU programs stay at 32. jaxlib 0.11's open-source build (the GPU image) serialises those
-calls, per its source.
+`BlockingCounter::Wait` under `lapack_spotrf_ffi`). For this scene that starts at 35 envs.
+jaxlib 0.11's open-source build (the GPU image) serialises those calls, per its source.
+
+The fix: the pool gets more workers than factorisations can run at once. jax's CPU client
+sizes it from `PJRT_NPROC` (else `NPROC`, else the core count) when it is created, so
+`import envs` sets `PJRT_NPROC` to max(cores, 8) unless the user set one. Measured on a
+2-core VM (jaxlib 0.10.2, 2026-12-18): `jax.vmap(env.step)` of valve_pose_a at 128 envs hung
+(still silent after 400 s, with or without `--xla_cpu_multi_thread_eigen=false`); with the
+pool of 8 it ran at 128 envs (3 steps, 34 s with the compile) and at 1,024 (2.3 s a step).
+Physics is unchanged (the same kernels, more threads). Where jax's CPU client already
+existed before `import envs` with a small pool, `max_batch` keeps programs at
+`CPU_MAX_BATCH` and `pool_is_safe()` says why.
 """
 
 from __future__ import annotations
+
+import os
 
 import jax
 import jax.numpy as jnp
 
 CPU_MAX_BATCH = 32
+CPU_POOL_MIN = 8  # intra-op workers from which the deadlock above cannot form here
+
+
+def _pool_threads() -> int:
+    for var in ("PJRT_NPROC", "NPROC"):
+        if os.environ.get(var, "").strip().isdigit():
+            return int(os.environ[var])
+    return os.cpu_count() or 1
+
+
+_POOL = [None]  # the CPU client's pool size, once configure_cpu_pool has run
+
+
+def configure_cpu_pool() -> int:
+    """Sets `PJRT_NPROC` to max(cores, CPU_POOL_MIN) unless the user set it (or `NPROC`), if
+    jax's CPU client does not exist yet; -> the pool size the client has or will have.
+    Called by `import envs`, before anything else of ours touches jax."""
+    if _POOL[0] is None:
+        if not jax._src.xla_bridge.backends_are_initialized() and not any(
+                os.environ.get(v, "").strip() for v in ("PJRT_NPROC", "NPROC")):
+            os.environ["PJRT_NPROC"] = str(max(os.cpu_count() or 1, CPU_POOL_MIN))
+        _POOL[0] = _pool_threads()
+    return _POOL[0]
+
+
+def pool_is_safe() -> bool:
+    """True when the CPU client's thread pool cannot deadlock on batched factorisations."""
+    return configure_cpu_pool() >= CPU_POOL_MIN
 
 
 def max_batch(n: int) -> int:
-    """`n` on an accelerator, at most `CPU_MAX_BATCH` on the CPU."""
-    return n if jax.default_backend() != "cpu" else min(int(n), CPU_MAX_BATCH)
+    """`n`, except on a CPU whose thread pool is too small (`pool_is_safe`): at most
+    `CPU_MAX_BATCH` there."""
+    if jax.default_backend() != "cpu" or pool_is_safe():
+        return int(n)
+    return min(int(n), CPU_MAX_BATCH)
 
 
 def map_chunks(fn, keys, batch: int):
@@ -49,4 +91,4 @@ def per_lane(tree, ref):
     return jax.tree.map(lambda x: jnp.where(flag, x, x), tree)
 
 
-__all__ = ["CPU_MAX_BATCH", "map_chunks", "max_batch", "per_lane"]
+__all__ = ["CPU_MAX_BATCH", "CPU_POOL_MIN", "map_chunks", "max_batch", "per_lane", "pool_is_safe"]

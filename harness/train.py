@@ -374,8 +374,10 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     n_seeds = len(ln.seeds)  # lanes: seeds (+ scratch seeds) of every run.lanes arm
     if batching.max_batch(n_seeds * r.eval_episodes) < n_seeds * r.eval_episodes:
         log(f"warning: {n_seeds} seeds x {r.eval_episodes} evaluation episodes vmap more "
-            f"than {batching.CPU_MAX_BATCH} envs on the CPU, where jaxlib 0.10 can hang "
-            "(envs/batching.py); lower run.seeds or run.eval_episodes if it stalls")
+            f"than {batching.CPU_MAX_BATCH} envs on a CPU whose jax thread pool was made "
+            f"before `import envs` with fewer than {batching.CPU_POOL_MIN} threads, where "
+            "jaxlib 0.10 can hang (envs/batching.py); import envs first, or set "
+            f"PJRT_NPROC={batching.CPU_POOL_MIN} before starting Python")
     seeds, keys, use_prior = ln.seeds, ln.keys, ln.use_prior
     arms = arm_names(r.seeds, r.scratch_seeds, bool(priors), finetune_from is not None,
                      ln.label)

@@ -1,10 +1,16 @@
-"""CPU batch cap and chunked maps (envs/batching.py): chunking never changes a row's result."""
+"""CPU thread pool and batch cap, chunked maps (envs/batching.py): chunking never changes a
+row's result; any batch size steps on the CPU."""
+
+import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import envs
 from envs import batching
 
 
@@ -25,10 +31,57 @@ def test_chunks_give_every_row_its_unchunked_result():
         assert (np.asarray(got["n"]) == min(batch, 7)).all()
 
 
-def test_cpu_batches_capped():
+def _python(code: str, timeout: int, **env):
+    """`code` in a fresh interpreter (its own jax CPU client); a hang fails the test."""
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=timeout, env={**os.environ, **env})
+
+
+def test_cpu_batches_uncapped_once_envs_sized_the_pool():
     assert jax.default_backend() == "cpu"
-    assert batching.max_batch(8) == 8
-    assert batching.max_batch(400) == batching.CPU_MAX_BATCH == 32
+    assert batching.pool_is_safe() and int(os.environ["PJRT_NPROC"]) >= batching.CPU_POOL_MIN
+    assert batching.max_batch(8) == 8 and batching.max_batch(400) == 400
+
+
+def test_a_pool_made_before_envs_keeps_the_cap():
+    env = {k: "" for k in ("PJRT_NPROC", "NPROC")}
+    out = _python("import jax; jax.numpy.zeros(1).block_until_ready(); import os\n"
+                  "from envs import batching\n"
+                  "print(batching.pool_is_safe(), batching.max_batch(400))", 120, **env)
+    assert out.returncode == 0, out.stderr
+    safe = (os.cpu_count() or 1) >= batching.CPU_POOL_MIN
+    assert out.stdout.split() == ([str(True), "400"] if safe else [str(False), "32"])
+
+
+_VMAP_STEP = """
+import sys, jax, jax.numpy as jnp, envs
+n = int(sys.argv[1])
+for task in sys.argv[2:]:
+    env = envs.make(task)
+    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+    s = jax.jit(jax.vmap(env.step))(s, jnp.zeros((n, env.action_size)))
+    print(task, n, bool(jnp.isfinite(s.reward).all()), flush=True)
+"""
+
+
+def _vmap_step(n: int, tasks, timeout: int):
+    out = subprocess.run([sys.executable, "-c", _VMAP_STEP, str(n), *tasks],
+                         capture_output=True, text=True, timeout=timeout)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split("\n")[:-1] == [f"{t} {n} True" for t in tasks]
+
+
+def test_a_plain_vmap_of_128_envs_steps_on_the_cpu():
+    """A user's own `jax.vmap(env.step)` past the old 32-env cap: at 128 envs jaxlib 0.10
+    hung for good on 2 cores before the pool was sized (envs/batching.py). In a fresh
+    process with a deadline, so a hang is a failure, not a stuck suite."""
+    _vmap_step(128, ["valve_pose_a"], timeout=300)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n", [128, 1024])
+def test_every_task_steps_vmapped_on_the_cpu(n):
+    _vmap_step(n, envs.TASKS, timeout=1800)
 
 
 def test_per_lane_makes_constants_per_lane_and_keeps_values():
