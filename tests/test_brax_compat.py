@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from brax.envs.wrappers import training
 
 import envs
@@ -28,3 +29,22 @@ def test_brax_training_wrap_runs_and_auto_resets():
     np.testing.assert_allclose(np.asarray(ev.episode_metrics["reward"]),
                                np.sum(rewards[:3], axis=0), rtol=1e-5, atol=1e-6)
     assert np.asarray(ev.episode_steps).tolist() == [3, 3]
+
+
+@pytest.mark.slow
+def test_brax_ppo_with_its_default_evaluation_batch_runs_on_the_cpu():
+    """Brax's PPO trainer with its default 128 evaluation envs on our env: before the CPU
+    pool was sized at `import envs` (envs/batching.py) it hung silently on 2 cores; with 4
+    evaluation envs it ran. Minutes of compile on a CPU, hence slow."""
+    from brax.training.agents.ppo import train as ppo
+
+    from harness.bench_sac import _brax_compat, _flat_state_env
+
+    env = _flat_state_env(envs.make("valve_pose_a", privileged=True, episode_length=10))
+    seen = []
+    with _brax_compat():
+        ppo.train(env, num_timesteps=80, episode_length=10, num_envs=4, batch_size=4,
+                  num_minibatches=1, unroll_length=5, num_updates_per_batch=1, num_evals=2,
+                  seed=0, progress_fn=lambda step, metrics: seen.append(
+                      float(metrics["eval/episode_reward"])))
+    assert len(seen) == 2 and np.isfinite(seen).all()
