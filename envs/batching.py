@@ -10,13 +10,14 @@ jaxlib 0.11's open-source build (the GPU image) serialises those calls, per its 
 
 The fix: the pool gets more workers than factorisations can run at once. jax's CPU client
 sizes it from `PJRT_NPROC` (else `NPROC`, else the core count) when it is created, so
-`import envs` sets `PJRT_NPROC` to max(cores, 8) unless the user set one. Measured on a
+`import envs` sets `PJRT_NPROC` to max(cores + 2, 4) unless the user set one. Measured on a
 2-core VM (jaxlib 0.10.2, 2026-12-18): `jax.vmap(env.step)` of valve_pose_a at 128 envs hung
-(still silent after 400 s, with or without `--xla_cpu_multi_thread_eigen=false`); with the
-pool of 8 it ran at 128 envs (3 steps, 34 s with the compile) and at 1,024 (2.3 s a step).
-Physics is unchanged (the same kernels, more threads). Where jax's CPU client already
-existed before `import envs` with a small pool, `max_batch` keeps programs at
-`CPU_MAX_BATCH` and `pool_is_safe()` says why.
+(still silent after 400 s, with or without `--xla_cpu_multi_thread_eigen=false`); with a
+pool of 3, 4 or 8 it ran at 128 envs (3 steps, 31-34 s with the compile), with 4 and 8 at
+1,024 too. More workers than cores cost speed: a 16-env step took 27.6 / 29.8 / 34.8 ms
+with pools of 2 / 4 / 8, hence 4 on 2 cores, not more. Physics is unchanged (the same
+kernels). Where jax's CPU client already existed before `import envs` with a smaller pool,
+`max_batch` keeps programs at `CPU_MAX_BATCH` and `pool_is_safe()` says so.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 CPU_MAX_BATCH = 32
-CPU_POOL_MIN = 8  # intra-op workers from which the deadlock above cannot form here
+CPU_POOL_MIN = 4  # intra-op workers from which the deadlock above did not form here
 
 
 def _pool_threads() -> int:
@@ -41,13 +42,13 @@ _POOL = [None]  # the CPU client's pool size, once configure_cpu_pool has run
 
 
 def configure_cpu_pool() -> int:
-    """Sets `PJRT_NPROC` to max(cores, CPU_POOL_MIN) unless the user set it (or `NPROC`), if
+    """Sets `PJRT_NPROC` to max(cores + 2, CPU_POOL_MIN) unless the user set it (or `NPROC`), if
     jax's CPU client does not exist yet; -> the pool size the client has or will have.
     Called by `import envs`, before anything else of ours touches jax."""
     if _POOL[0] is None:
         if not jax._src.xla_bridge.backends_are_initialized() and not any(
                 os.environ.get(v, "").strip() for v in ("PJRT_NPROC", "NPROC")):
-            os.environ["PJRT_NPROC"] = str(max(os.cpu_count() or 1, CPU_POOL_MIN))
+            os.environ["PJRT_NPROC"] = str(max((os.cpu_count() or 1) + 2, CPU_POOL_MIN))
         _POOL[0] = _pool_threads()
     return _POOL[0]
 

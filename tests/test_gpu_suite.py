@@ -14,7 +14,7 @@ from harness import cli, config
 
 SUITE = pathlib.Path(__file__).resolve().parent.parent / "analysis" / "benchmarks" / "gpu_suite.sh"
 STAGES = ("render64 render-ab render128 memory loop-memory encoder-ab strides mobilenet profile "
-          "seed-groups ensemble-ab state-split resets-pixels loop loop-pixels gt-curves sac "
+          "seed-groups ensemble-ab state-split resets-pixels loop loop-pixels gt-curves gt-ab sac "
           "vice").split()
 
 
@@ -38,7 +38,7 @@ def test_every_stage_runs_a_command_the_cli_accepts(tmp_path):
     assert "rc=127" not in out.stdout and "rc=126" not in out.stdout, out.stdout
     calls = [json.loads(line) for line in log.read_text().splitlines()]
     assert [c[0] for c in calls].count("bench") == 18 and [c[0] for c in calls].count(
-        "train") == 4 and [c[0] for c in calls].count("value-check") == 4, calls
+        "train") == 8 and [c[0] for c in calls].count("value-check") == 8, calls
     parser = cli._parser()
     for argv in calls:
         args = parser.parse_args(argv)  # exits (fails the test) on an unknown option
@@ -88,3 +88,16 @@ def test_an_unknown_stage_is_refused_before_anything_runs(tmp_path):
     assert out.returncode == 2
     assert out.stderr.strip().startswith("gpu_suite.sh: stage=nope; allowed: render64,")
     assert not (tmp_path / "bench").exists()
+
+
+def test_gt_ab_runs_both_action_modes_side_by_side(tmp_path):
+    env, log = _fake_reboot(tmp_path, GT_TASKS="valve_pose_a",
+                            GT_LANES="agent.init_temperature=1.0,0.1")
+    out = subprocess.run(["bash", str(SUITE), str(tmp_path / "out"), "600", "gt-ab"],
+                         env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    trains = [cli._parser().parse_args(c) for c in map(json.loads, log.read_text().splitlines())
+              if c[0] == "train"]
+    modes = sorted(next(s for s in a.set if s.startswith("env.action_mode=")) for a in trains)
+    assert modes == ["env.action_mode=absolute", "env.action_mode=delta"]
+    assert len({a.out for a in trains}) == 2 and all(a.lanes for a in trains)

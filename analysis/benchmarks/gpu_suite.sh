@@ -49,6 +49,11 @@
 #                the same program (`train --lanes`: an A/B in one compile; at 8 x 8 envs a
 #                lane the update is far from filling an H100, so each arm should lose
 #                little speed: not yet measured)
+#   gt-ab        gt-curves twice at once on the one card, finger actions absolute | delta
+#                (env.action_mode; an env setting, so two programs, not lanes), each process
+#                with 45% of the card's memory; GT_* as for gt-curves (GT_TASKS=valve_pose_a,
+#                GT_CAP, GT_LANES). At 8 seeds x 8 envs neither fills the card, so each
+#                should keep most of its speed: the two logs' steps/s say whether it does
 #   sac          Brax SAC vs our RLPD at UTD 1 and 4, same env and budget
 #   vice         pixel VICE at 32x32: valve_pose_a from scratch, then valve_pose_b with its
 #                buffers as prior data plus from-scratch lanes in the same program; agent
@@ -56,7 +61,7 @@
 #                6K env steps a seed each, so both fit one call (pose B needs pose A done)
 set -u
 OUT=${1:?OUT dir}; BUDGET=${2:?budget in seconds}; shift 2
-STAGES="render64 render-ab render128 memory loop-memory encoder-ab strides mobilenet profile seed-groups ensemble-ab state-split resets-pixels loop loop-pixels gt-curves sac vice"
+STAGES="render64 render-ab render128 memory loop-memory encoder-ab strides mobilenet profile seed-groups ensemble-ab state-split resets-pixels loop loop-pixels gt-curves gt-ab sac vice"
 for stage in "$@"; do  # every name is checked before anything runs
   case " $STAGES " in *" $stage "*) ;; *)
     echo "gpu_suite.sh: stage=$stage; allowed: ${STAGES// /, }" >&2; exit 2 ;; esac
@@ -163,6 +168,16 @@ for stage in "$@"; do
           "${GT_CAP:-280}" --task "$t" --preset small --seeds 8 \
           --set $GT run.envs_per_seed=8 run.auto_reset=true run.total_env_steps=200000 \
           run.eval_every=8000 run.eval_episodes=64 ${GT_SET:-} ${GT_LANES:+--lanes $GT_LANES}
+      done ;;
+    gt-ab)
+      budget=$(left)
+      for mode in absolute delta; do
+        XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 GT_SET="env.action_mode=$mode${GT_SET:+ $GT_SET}" \
+          bash "$0" "$OUT" "$budget" gt-curves > "/tmp/gpu_suite_gt_ab_$mode.txt" 2>&1 &
+      done
+      wait
+      for mode in absolute delta; do
+        echo "=== gt-ab $mode"; grep -v '^WARNING' "/tmp/gpu_suite_gt_ab_$mode.txt" | tail -12
       done ;;
     sac)
       step 450 rb bench sac --steps 20000 --eval-every 2000 --seeds 2 --out "$B" ;;
