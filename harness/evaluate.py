@@ -23,11 +23,12 @@ FINAL_ERROR = {"inhand": "angle_error", "reposition": "centre_distance",
 def make_evaluate(env, agent, vice, reset_env, episodes: int, episode_length: int,
                   seed_axis: str | None = None):
     """-> evaluate(agent_state, vice_state, key, resets) -> {"success", "return",
-    "success_steps", "drop_rate", "final_error"[, "vice_reward"]} (means) over `episodes` fresh episodes run side by side, each started by the
-    run's own reset (one seed's agent; vmap the result over seeds, with `axis_name=seed_axis`
-    if given). Steps stop once every episode (of every seed, with `seed_axis`) has ended.
-    It takes the learners' states, not the training carry, so its program depends on the
-    env, the networks and the evaluation settings only, not on the buffers or the env loop."""
+    "success_steps", "drop_rate", "final_error"[, "vice_reward"]} (means) over `episodes`
+    fresh episodes run side by side, each started by the run's own reset (one seed's agent;
+    vmap the result over seeds, with `axis_name=seed_axis` if given). Steps stop once every
+    episode (of every seed, with `seed_axis`) has ended. It takes the learners' states, not
+    the training carry, so its program depends on the env, the networks and the evaluation
+    settings only, not on the buffers or the env loop."""
     L = episode_length
     error_key = FINAL_ERROR[env.task.kind]
 
@@ -47,7 +48,8 @@ def make_evaluate(env, agent, vice, reset_env, episodes: int, episode_length: in
                     # success on the episode's step L-1 (0 if it ended before)
                     "success": nxt.metrics["success"] * on,
                     "success_steps": sums["success_steps"] + nxt.metrics["success"] * on,
-                    # an episode ends before step L only by its done (a drop)
+                    # an episode ends before step L only by its done (a drop; for
+                    # reposition, the valve off the table)
                     "drop": jnp.maximum(sums["drop"], (nxt.done > 0) * on),
                     "final_error": jnp.where(alive, nxt.metrics[error_key],
                                              sums["final_error"])}

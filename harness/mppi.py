@@ -65,8 +65,8 @@ def make_scorer(env):
     """-> jitted score(qpos [..., H, nq], qvel [..., H, nv], info) -> (reward, done,
     success, info after the last state): reward, done and success [..., H], the
     ground-truth terms of each state of a sequence, carrying the episode's info (the
-    progress terms' previous angle or palm distance) along it. One per env object (`envs.make` shares
-    them), so planners of one env share its compiled programs."""
+    progress terms' previous angle or palm distance) along it. One per env object
+    (`envs.make` shares them), so planners of one env share its compiled programs."""
     template = mjx.put_data(env.mj_model, mujoco.MjData(env.mj_model))
     model = env.mjx_model
 

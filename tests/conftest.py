@@ -15,6 +15,11 @@ import tempfile
 _FLAGS = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
 if _FLAGS not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _FLAGS).strip()
+# jax's CPU thread pool stays at 2 threads here: `import envs` would size it past jaxlib 0.10's
+# LAPACK hang (envs/batching.py), which on 2 cores costs a third of the speed (test_physics.py
+# 83 s with 2, 109 s with 4 threads, 2026-12-18), and the suite's programs stay at 32 envs
+# anyway. Tests of that default start fresh processes without this variable.
+os.environ.setdefault("PJRT_NPROC", "2")
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -31,23 +31,34 @@ def test_chunks_give_every_row_its_unchunked_result():
         assert (np.asarray(got["n"]) == min(batch, 7)).all()
 
 
-def _python(code: str, timeout: int, **env):
-    """`code` in a fresh interpreter (its own jax CPU client); a hang fails the test."""
+# the product's default: neither variable set, so `import envs` sizes the pool
+_DEFAULT_POOL = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "NPROC")}
+
+
+def _python(code: str, timeout: int):
+    """`code` in a fresh interpreter (its own jax CPU client, the default pool); a hang
+    fails the test."""
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=timeout, env={**os.environ, **env})
+                          timeout=timeout, env=_DEFAULT_POOL)
 
 
-def test_cpu_batches_uncapped_once_envs_sized_the_pool():
-    assert jax.default_backend() == "cpu"
-    assert batching.pool_is_safe() and int(os.environ["PJRT_NPROC"]) >= batching.CPU_POOL_MIN
-    assert batching.max_batch(8) == 8 and batching.max_batch(400) == 400
+def test_import_envs_sizes_the_pool_and_lifts_the_cap():
+    out = _python("import os, jax, envs\nfrom envs import batching\n"
+                  "print(os.environ['PJRT_NPROC'], batching.pool_is_safe(), "
+                  "batching.max_batch(400))", 120)
+    assert out.returncode == 0, out.stderr
+    pool, safe, batch = out.stdout.split()
+    assert int(pool) >= batching.CPU_POOL_MIN and (safe, batch) == ("True", "400")
 
 
-def test_a_pool_made_before_envs_keeps_the_cap():
-    env = {k: "" for k in ("PJRT_NPROC", "NPROC")}
-    out = _python("import jax; jax.numpy.zeros(1).block_until_ready(); import os\n"
+def test_a_small_pool_keeps_the_cap():
+    """This suite's pool (2 threads, conftest) and one made before `import envs`."""
+    assert jax.default_backend() == "cpu" and os.environ["PJRT_NPROC"] == "2"
+    assert not batching.pool_is_safe()
+    assert batching.max_batch(8) == 8 and batching.max_batch(400) == batching.CPU_MAX_BATCH
+    out = _python("import jax; jax.numpy.zeros(1).block_until_ready()\n"
                   "from envs import batching\n"
-                  "print(batching.pool_is_safe(), batching.max_batch(400))", 120, **env)
+                  "print(batching.pool_is_safe(), batching.max_batch(400))", 120)
     assert out.returncode == 0, out.stderr
     safe = (os.cpu_count() or 1) >= batching.CPU_POOL_MIN
     assert out.stdout.split() == ([str(True), "400"] if safe else [str(False), "32"])
@@ -66,7 +77,7 @@ for task in sys.argv[2:]:
 
 def _vmap_step(n: int, tasks, timeout: int):
     out = subprocess.run([sys.executable, "-c", _VMAP_STEP, str(n), *tasks],
-                         capture_output=True, text=True, timeout=timeout)
+                         capture_output=True, text=True, timeout=timeout, env=_DEFAULT_POOL)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split("\n")[:-1] == [f"{t} {n} True" for t in tasks]
 

@@ -1,5 +1,9 @@
 """Brax's own training wrappers (episode, auto-reset, vmap) run on our env unchanged."""
 
+import os
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -31,20 +35,29 @@ def test_brax_training_wrap_runs_and_auto_resets():
     assert np.asarray(ev.episode_steps).tolist() == [3, 3]
 
 
+_PPO = """
+import numpy as np
+from brax.training.agents.ppo import train as ppo
+import envs
+from harness.bench_sac import _brax_compat, _flat_state_env
+env = _flat_state_env(envs.make("valve_pose_a", privileged=True, episode_length=10))
+seen = []
+with _brax_compat():
+    ppo.train(env, num_timesteps=80, episode_length=10, num_envs=4, batch_size=4,
+              num_minibatches=1, unroll_length=5, num_updates_per_batch=1, num_evals=2,
+              seed=0, progress_fn=lambda step, m: seen.append(float(m["eval/episode_reward"])))
+print(len(seen), bool(np.isfinite(seen).all()))
+"""
+
+
 @pytest.mark.slow
 def test_brax_ppo_with_its_default_evaluation_batch_runs_on_the_cpu():
-    """Brax's PPO trainer with its default 128 evaluation envs on our env: before the CPU
-    pool was sized at `import envs` (envs/batching.py) it hung silently on 2 cores; with 4
-    evaluation envs it ran. Minutes of compile on a CPU, hence slow."""
-    from brax.training.agents.ppo import train as ppo
-
-    from harness.bench_sac import _brax_compat, _flat_state_env
-
-    env = _flat_state_env(envs.make("valve_pose_a", privileged=True, episode_length=10))
-    seen = []
-    with _brax_compat():
-        ppo.train(env, num_timesteps=80, episode_length=10, num_envs=4, batch_size=4,
-                  num_minibatches=1, unroll_length=5, num_updates_per_batch=1, num_evals=2,
-                  seed=0, progress_fn=lambda step, metrics: seen.append(
-                      float(metrics["eval/episode_reward"])))
-    assert len(seen) == 2 and np.isfinite(seen).all()
+    """Brax's PPO trainer with its default 128 evaluation envs on our env: before `import
+    envs` sized jax's CPU pool (envs/batching.py) it hung silently on 2 cores; with 4
+    evaluation envs it ran. In a fresh process with the default pool (this suite keeps a
+    small one) and a deadline, so a hang fails; minutes of compile on a CPU, hence slow."""
+    env = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "NPROC")}
+    out = subprocess.run([sys.executable, "-c", _PPO], capture_output=True, text=True,
+                         timeout=900, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[-2:] == ["2", "True"]
