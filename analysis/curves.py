@@ -135,7 +135,11 @@ def reference_lines(paths, y: str = "success") -> dict:
             if y not in allowed:
                 allowed = ", ".join(allowed)
                 raise ValueError(f"y={y!r} has no reference level in {path}; allowed: {allowed}")
-            out[f"{name} ({data.get('task', path.stem)})"] = float(levels[y])
+            # floors differ by action mode (delta: hold keeps the start targets, random
+            # is a random walk), so a delta file's lines say so
+            mode = (data.get("env_config") or {}).get("action_mode", "absolute")
+            where = data.get("task", path.stem) + ("" if mode == "absolute" else f", {mode}")
+            out[f"{name} ({where})"] = float(levels[y])
     return out
 
 

@@ -136,6 +136,11 @@ def test_reference_levels_drawn_beside_the_curves(tmp_path, capsys):
         "random": {"success": 0.0, "success_stderr": 0.0, "return": -26.2}}}))
     assert curves.reference_lines([ref], "return") == {"hold (valve_pose_a)": -8.8,
                                                        "random (valve_pose_a)": -26.2}
+    # delta actions have floors of their own, drawn beside the absolute ones
+    delta = tmp_path / "valve_pose_a-delta.json"
+    delta.write_text(json.dumps({"task": "valve_pose_a", "env_config": {"action_mode": "delta"},
+                                 "policies": {"hold": {"return": -15.1}}}))
+    assert curves.reference_lines([ref, delta], "return")["hold (valve_pose_a, delta)"] == -15.1
     png = tmp_path / "curves.png"
     assert cli.main(["plot", str(a), "--out", str(png), "--reference", str(ref)]) == 0
     out = capsys.readouterr().out

@@ -49,11 +49,11 @@
 #                the same program (`train --lanes`: an A/B in one compile; at 8 x 8 envs a
 #                lane the update is far from filling an H100, so each arm should lose
 #                little speed: not yet measured)
-#   gt-ab        gt-curves twice at once on the one card, finger actions absolute | delta
-#                (env.action_mode; an env setting, so two programs, not lanes), each process
-#                with 45% of the card's memory; GT_* as for gt-curves (GT_TASKS=valve_pose_a,
-#                GT_CAP, GT_LANES). At 8 seeds x 8 envs neither fills the card, so each
-#                should keep most of its speed: the two logs' steps/s say whether it does
+#   gt-ab        gt-curves for each finger action mode in turn, delta then absolute
+#                (env.action_mode: an env setting, so two programs, not lanes; one after the
+#                other, since processes on one card time-slice: 2026-12-13), each run given
+#                GT_CAP seconds; GT_* as for gt-curves (GT_TASKS=valve_pose_a, GT_CAP,
+#                GT_LANES). Run it again on the warm machine to resume both
 #   sac          Brax SAC vs our RLPD at UTD 1 and 4, same env and budget
 #   vice         pixel VICE at 32x32: valve_pose_a from scratch, then valve_pose_b with its
 #                buffers as prior data plus from-scratch lanes in the same program; agent
@@ -170,14 +170,8 @@ for stage in "$@"; do
           run.eval_every=8000 run.eval_episodes=64 ${GT_SET:-} ${GT_LANES:+--lanes $GT_LANES}
       done ;;
     gt-ab)
-      budget=$(left)
-      for mode in absolute delta; do
-        XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 GT_SET="env.action_mode=$mode${GT_SET:+ $GT_SET}" \
-          bash "$0" "$OUT" "$budget" gt-curves > "/tmp/gpu_suite_gt_ab_$mode.txt" 2>&1 &
-      done
-      wait
-      for mode in absolute delta; do
-        echo "=== gt-ab $mode"; grep -v '^WARNING' "/tmp/gpu_suite_gt_ab_$mode.txt" | tail -12
+      for mode in delta absolute; do
+        GT_SET="env.action_mode=$mode${GT_SET:+ $GT_SET}" bash "$0" "$OUT" "$(left)" gt-curves
       done ;;
     sac)
       step 450 rb bench sac --steps 20000 --eval-every 2000 --seeds 2 --out "$B" ;;
