@@ -163,7 +163,9 @@ def plot(agg, out, y_label: str = "success", x: str = "env_step", title: str | N
         line, = ax.plot(g[x], g["mean"], marker="o", ms=3, label=label)
         ax.fill_between(g[x], g["ci_lo"], g["ci_hi"], color=line.get_color(), alpha=0.2)
     for i, (label, level) in enumerate((references or {}).items()):
-        ax.axhline(level, ls="--", lw=1, color=f"C{7 + i % 3}", label=f"reference: {label}")
+        # three colours the curves rarely take, then a new dash for the next three
+        ax.axhline(level, ls=("--", ":", "-.")[(i // 3) % 3], lw=1, color=f"C{7 + i % 3}",
+                   label=f"reference: {label}")
     ax.set_xlabel("env steps" if x == "env_step" else "robot hours")
     ax.set_ylabel(y_label)
     if title:
