@@ -42,9 +42,9 @@ _POOL = [None]  # the CPU client's pool size, once configure_cpu_pool has run
 
 
 def configure_cpu_pool() -> int:
-    """Sets `PJRT_NPROC` to max(cores + 2, CPU_POOL_MIN) unless the user set it (or `NPROC`), if
-    jax's CPU client does not exist yet; -> the pool size the client has or will have.
-    Called by `import envs`, before anything else of ours touches jax."""
+    """Sets `PJRT_NPROC` to max(cores + 2, CPU_POOL_MIN) if jax's CPU client does not exist
+    yet and the user set neither it nor `NPROC`; -> the pool size the client has or will
+    have. Called by `import envs`, before anything else of ours touches jax."""
     if _POOL[0] is None:
         if not jax._src.xla_bridge.backends_are_initialized() and not any(
                 os.environ.get(v, "").strip() for v in ("PJRT_NPROC", "NPROC")):

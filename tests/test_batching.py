@@ -52,10 +52,13 @@ def test_import_envs_sizes_the_pool_and_lifts_the_cap():
 
 
 def test_a_small_pool_keeps_the_cap():
-    """This suite's pool (2 threads, conftest) and one made before `import envs`."""
-    assert jax.default_backend() == "cpu" and os.environ["PJRT_NPROC"] == "2"
-    assert not batching.pool_is_safe()
-    assert batching.max_batch(8) == 8 and batching.max_batch(400) == batching.CPU_MAX_BATCH
+    """This suite's pool (2 threads unless set otherwise, conftest) and one made before
+    `import envs`."""
+    assert jax.default_backend() == "cpu"
+    small = int(os.environ["PJRT_NPROC"]) < batching.CPU_POOL_MIN
+    assert batching.pool_is_safe() is not small
+    assert batching.max_batch(8) == 8
+    assert batching.max_batch(400) == (batching.CPU_MAX_BATCH if small else 400)
     out = _python("import jax; jax.numpy.zeros(1).block_until_ready()\n"
                   "from envs import batching\n"
                   "print(batching.pool_is_safe(), batching.max_batch(400))", 120)

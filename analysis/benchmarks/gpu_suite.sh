@@ -40,7 +40,7 @@
 #                transition; run.auto_reset; 200K env steps a seed, 64 evaluation episodes
 #                every 8K) on valve_pose_a and reposition_valve, cut off by
 #                the cap (at 99.7 env steps/s a seed without auto-reset, bench loop on an H100
-#                2026-12-17, ~20K of the 96K steps a call; run the stage again on the warm
+#                2026-12-17, ~20K of the 200K steps a call; run the stage again on the warm
 #                machine to resume);
 #                GT_TASKS=valve_pose_a runs one; GT_SET="agent.init_temperature=0.1" adds
 #                overrides (its own run directory, named after them);
