@@ -50,7 +50,6 @@ Python runs only between chunks of iterations (evaluation, checkpoint, results r
 
 from __future__ import annotations
 
-import functools
 from typing import Any, Callable, NamedTuple
 
 import flax.struct
@@ -63,15 +62,13 @@ from algos import replay
 from algos.rlpd import make_rlpd
 from algos.vice import make_vice, sample_goals
 from envs import batching
-from envs import rewards as env_rewards
 from harness.config import TrainConfig
 from harness.evaluate import make_evaluate
 from harness.prior import OBJECT_FIELD
+from harness.relabel import make_relabel
 from harness.seed_groups import in_groups
 
 TASK_IDS = {name: i for i, name in enumerate(envs.TASKS)}
-OBJECT_OF = np.array([envs.TASK_SPECS[t].object for t in envs.TASKS])
-KIND_OF = np.array([envs.TASK_SPECS[t].kind for t in envs.TASKS])
 
 
 @flax.struct.dataclass
@@ -119,21 +116,6 @@ def example_transition(obs_spec: dict, action_size: int) -> dict:
             OBJECT_FIELD: jnp.zeros((10,), jnp.float32)}
 
 
-def same_object_ids(task: str) -> np.ndarray:
-    """Task ids whose prior data is rewarded live by the current classifier."""
-    return np.flatnonzero(OBJECT_OF == envs.TASK_SPECS[task].object)
-
-
-def ground_truth_ids(task: str) -> np.ndarray:
-    """Task ids whose prior rows a ground-truth run of `task` rewards for `task`: in-hand
-    tasks of its object (their rows store what an in-hand reward needs); none unless `task`
-    is in-hand. Other rows keep the reward their run gave them, as other objects' rows do
-    under VICE."""
-    if envs.TASK_SPECS[task].kind != "inhand":
-        return np.zeros((0,), np.int64)
-    return np.flatnonzero((OBJECT_OF == envs.TASK_SPECS[task].object) & (KIND_OF == "inhand"))
-
-
 def make_programs(cfg: TrainConfig, prior_capacity: int,
                   seed_axis: str | None = None) -> Programs:
     """`seed_axis`: the name of the vmap axis the caller maps seeds over (see the module
@@ -152,20 +134,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
     sampler = replay.make_mixed_sampler(online, prior, cfg.agent.batch_size,
                                         r.prior_fraction, num_batches=cfg.agent.utd,
                                         online_task_id=TASK_IDS[cfg.task])
-    live_ids = jnp.asarray(same_object_ids(cfg.task))
-    absorbing = use_vice and r.vice_terminal == "absorbing"
-    if use_vice:
-        def relabel(vice_state, batch):
-            return vice_rewards(vice, vice_state, batch, live_ids, absorbing)
-    else:
-        task_reward = None
-        if env.task.kind == "inhand":
-            task_reward = functools.partial(env_rewards.inhand_reward, env.task, env_rewards.scales(
-                env.task, env.config.reward_scales))
-        gt_ids = jnp.asarray(ground_truth_ids(cfg.task))
-
-        def relabel(vice_state, batch):
-            return ground_truth_rewards(task_reward, batch, gt_ids)
+    relabel = make_relabel(cfg, env, vice)
     if cfg.reset.oracle:
         bc, reset_steps = None, 0
 
@@ -457,45 +426,6 @@ def transition(obs, action: jax.Array, nxt, episode_length: int, objects=None) -
         after = jnp.where(nan[:, None], before, after)
         row[OBJECT_FIELD] = jnp.concatenate([before, after], axis=-1)
     return row
-
-
-def ground_truth_rewards(task_reward, batch: dict, ids) -> tuple[dict, jax.Array]:
-    """-> (the minibatch with the rewards a ground-truth run learns from, their mean).
-
-    Prior rows of a task in `ids` (`ground_truth_ids`) get `task_reward` (the run's own
-    in-hand reward, `envs.rewards.inhand_reward` bound to its task) of their stored object
-    states, exactly as VICE relabels them with its classifier; rows whose source stored no
-    object state (NaN: prior data saved before it was kept) and other prior rows keep their
-    static reward; online rows keep the env's."""
-    obj = batch.get(OBJECT_FIELD)
-    if task_reward is None or obj is None:
-        return batch, jnp.mean(batch["reward"])
-    new = task_reward(obj[..., 0:4], obj[..., 5:9], obj[..., 9], batch["terminal"])
-    use = (batch["is_prior"] & jnp.isin(batch["task_id"], ids)
-           & jnp.all(jnp.isfinite(obj), axis=-1))
-    out = {**batch, "reward": jnp.where(use, new, batch["reward"])}
-    return out, jnp.mean(out["reward"])
-
-
-def vice_rewards(vice, vice_state, batch: dict, live_ids,
-                 absorbing: bool) -> tuple[dict, jax.Array]:
-    """-> (the minibatch with the rewards the agent learns from, their per-step mean).
-
-    With a classifier (`vice` not None): online rows and prior rows of the same object
-    (`task_id` in `live_ids`) get the current classifier's reward of their next frame, other
-    objects' prior rows keep their static reward; with `absorbing`, terminal (drop) rows
-    are flagged `absorbing` for the critic (`algos.rlpd`: the dropped state is kept for
-    ever, at its frame's reward, instead of being worth nothing after it). Without a
-    classifier the batch is unchanged."""
-    if vice is None:
-        return batch, jnp.mean(batch["reward"])
-    flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch["next_obs"])
-    live = vice.reward(vice_state, flat).reshape(batch["reward"].shape)
-    is_live = ~batch["is_prior"] | jnp.isin(batch["task_id"], live_ids)
-    out = {**batch, "reward": jnp.where(is_live, live, batch["reward"])}
-    if absorbing:
-        out["absorbing"] = batch["terminal"].astype(jnp.float32)
-    return out, jnp.mean(out["reward"])
 
 
 def env_keys(key: jax.Array, n: int) -> jax.Array:

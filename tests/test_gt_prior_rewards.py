@@ -8,7 +8,7 @@ import numpy as np
 
 import envs
 from envs import rewards
-from harness import loop, prior
+from harness import loop, prior, relabel
 from tests.conftest import BATCH
 
 
@@ -53,12 +53,12 @@ def test_stored_object_states_give_each_pose_its_own_env_reward(get_compiled):
 def test_relabel_touches_only_same_object_in_hand_prior_rows():
     task = envs.TASK_SPECS["valve_pose_b"]
     fn = lambda *a: rewards.inhand_reward(task, rewards.scales(task, ()), *a)
-    ids = jnp.asarray(loop.ground_truth_ids("valve_pose_b"))
+    ids = jnp.asarray(relabel.ground_truth_ids("valve_pose_b"))
     names = [envs.TASKS[i] for i in np.asarray(ids)]
     assert "valve_pose_a" in names and "valve_pose_b" in names
     assert all(envs.TASK_SPECS[n].kind == "inhand" and envs.TASK_SPECS[n].object == "valve"
                for n in names)
-    assert loop.ground_truth_ids("reposition_valve").size == 0
+    assert relabel.ground_truth_ids("reposition_valve").size == 0
     tid = loop.TASK_IDS
     obj = np.tile(np.array([1, 0, 0, 0, 1, 1, 0, 0, 0, 1], np.float32), (5, 1))
     obj[4] = np.nan  # a format-1 prior row: nothing stored
@@ -68,12 +68,12 @@ def test_relabel_touches_only_same_object_in_hand_prior_rows():
              "task_id": jnp.array([tid["valve_pose_b"], tid["valve_pose_a"], tid["tpipe"],
                                    tid["reposition_valve"], tid["valve_pose_a"]]),
              prior.OBJECT_FIELD: jnp.asarray(obj)}
-    out, mean = loop.ground_truth_rewards(fn, batch, ids)
+    out, mean = relabel.ground_truth_rewards(fn, batch, ids)
     want_live = float(fn(obj[1, :4], obj[1, 5:9], obj[1, 9], False))
     np.testing.assert_allclose(out["reward"], [-7.0, want_live, -7.0, -7.0, -7.0], atol=1e-6)
     assert abs(want_live + 7.0) > 0.1
     np.testing.assert_allclose(mean, np.mean(out["reward"]), atol=1e-6)
-    same, _ = loop.ground_truth_rewards(None, batch, ids)  # a task with no in-hand reward
+    same, _ = relabel.ground_truth_rewards(None, batch, ids)  # a task with no in-hand reward
     np.testing.assert_array_equal(same["reward"], batch["reward"])
 
 
