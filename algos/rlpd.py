@@ -274,7 +274,7 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
     def values(state: RLPDState, obs: dict, key: jax.Array):
         """-> (a ~ pi(.|s) `[n, A]`, log pi(a|s) `[n]`, Q_i(s, a) of every critic `[N, n]`,
         alpha): what a soft Monte-Carlo return of the same policy is compared against
-        (`harness.value_check`)."""
+        (`harness.checks.value`)."""
         feats = encode(state.critic_params, obs)
         mean, log_std = actor.apply({"params": state.actor_params}, feats)
         a, logp = tanh_gaussian_sample(mean, log_std, jax.random.normal(key, mean.shape))

@@ -1,6 +1,6 @@
 """Is a run's learned reward any good? Metrics of a VICE classifier against the ground truth.
 
-`harness/reward_check.py` (`reboot vice-check`) scores each seed's classifier on held-out
+`harness/checks/vice.py` (`reboot vice-check`) scores each seed's classifier on held-out
 goal images and on random-action in-hand states labelled by ground-truth success; this
 module turns those logits into, per seed:
 

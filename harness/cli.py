@@ -86,7 +86,7 @@ def _train(args) -> int:
 def _parser() -> argparse.ArgumentParser:
     import envs
     import sweeps
-    from harness.mppi import MPPIConfig
+    from harness.checks.mppi import MPPIConfig
 
     mppi_defaults = MPPIConfig()
     p = argparse.ArgumentParser(prog="reboot", description=__doc__)
@@ -350,12 +350,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "mppi":
         return _mppi(args)
     if args.cmd == "vice-check":
-        from harness import reward_check
-        return _run_check(args.cmd, reward_check.check_run, args.run, args.states,
+        from harness.checks import vice
+        return _run_check(args.cmd, vice.check_run, args.run, args.states,
                           args.goals, args.seed)
     if args.cmd == "value-check":
-        from harness import value_check
-        return _run_check(args.cmd, value_check.check_run, args.run, args.episodes,
+        from harness.checks import value
+        return _run_check(args.cmd, value.check_run, args.run, args.episodes,
                           args.horizon, args.seed)
     if args.cmd == "perf-table":
         from analysis import benchmarks
@@ -373,7 +373,7 @@ def main(argv: list[str] | None = None) -> int:
             print(benchmarks.table())
         return 0
     if args.cmd == "bench":
-        from harness import bench
+        from harness.bench import suite as bench
         kw = {"out_dir": args.out or bench.DEFAULT_OUT, **_overrides(args.set)}
         try:
             if args.what == "physics":
@@ -422,7 +422,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _reference(args) -> int:
-    from harness import reference
+    from harness.checks import reference
     try:
         levels = reference.reference_levels(args.task, args.episodes, args.seed,
                                             **_overrides(args.set))
@@ -452,7 +452,7 @@ def _write_new(out: pathlib.Path, record: dict) -> pathlib.Path:
 
 
 def _mppi(args) -> int:
-    from harness import mppi, reference
+    from harness.checks import mppi, reference
     try:
         cfg = mppi.MPPIConfig(args.samples, args.horizon, args.noise, args.temperature)
         levels = mppi.mppi_levels(args.task, args.episodes, args.seed, cfg,

@@ -55,7 +55,6 @@ from typing import Any, Callable, NamedTuple
 import flax.struct
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 import envs
 from algos import replay
@@ -159,7 +158,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         config's own."""
         if has_lanes != (hp is not None):
             raise ValueError(f"run.lanes={r.lanes!r}: init needs a lane's hp exactly when "
-                             "the run has lanes (harness.train.lanes(cfg).hp)")
+                             "the run has lanes (harness.lanes.of(cfg).hp)")
         if not r.auto_reset:
             k_agent, k_vice, k_run = jax.random.split(key, 3)
             lanes = jnp.zeros(())

@@ -3,7 +3,7 @@
 Runs go in dependency order (a run's `prior` and `finetune_from` runs first), one RUN_DIR
 per run under DIR, so a sweep stopped anywhere resumes: finished runs return their rows,
 the unfinished one resumes from its checkpoint. One process matters on a GPU: runs with
-equal configs reuse compiled programs (`train.compiled` is cached), jobs started side by
+equal configs reuse compiled programs (`lanes.compiled` is cached), jobs started side by
 side on one card time-slice rather than overlap, and a from-scratch run with the same
 config as a prior-data run is fused into it as extra vmapped lanes (`_fuse`).
 DIR/results.jsonl (and .parquet) holds every run's rows with a `run` column, the input of
@@ -125,7 +125,8 @@ def run(name: str, out, preset: str = "small", seeds: int | None = None,
         sets: dict | None = None, only=None, init_transitions: int | None = None,
         fuse: bool = True, train_fn: Callable | None = None, log=print) -> list[dict]:
     """Run (or resume) sweep `name` under `out` -> all rows, each with its `run` name."""
-    from harness import train as train_lib
+    from harness import rundir, train as train_lib
+    from harness.lanes import arm_base
 
     train_fn = train_fn or train_lib.train
     spec = sweeps.load(name)
@@ -145,9 +146,9 @@ def run(name: str, out, preset: str = "small", seeds: int | None = None,
         log(f"sweep {name}: run {i + 1}/{len(steps)} {s.name}{both} ({s.cfg.task}) -> {s.out}")
         got = train_fn(s.cfg, s.out, priors=s.priors, init_transitions=s.init_transitions,
                        finetune_from=s.finetune_from, log=log)
-        fused = lambda r: s.scratch_run and train_lib.arm_base(r.get("arm", "")) == "scratch"
+        fused = lambda r: s.scratch_run and arm_base(r.get("arm", "")) == "scratch"
         rows += [{"run": s.scratch_run if fused(r) else s.name, "task": s.cfg.task, **r}
                  for r in got]
-        train_lib.write_results(out, rows, columns=None)
+        rundir.write_results(out, rows, columns=None)
     return rows
 

@@ -1,13 +1,6 @@
 """`reboot train`: one run directory, K seeds vmapped, resumable.
 
-RUN_DIR layout:
-  config.yaml         the full TrainConfig (+ prior runs, init transitions, finetune source)
-  goals.npz           the goal images the classifier trains on (appendix E procedure)
-  results.parquet     one row per evaluation per seed (also results.jsonl, same rows)
-  ckpt/               orbax checkpoints of the whole carry (see harness/checkpoint.py)
-  buffer-seed<k>.npz  each seed's final online buffer with its static rewards (prior data);
-                      with run.envs_per_seed > 1 one file per env row (-env<e> added)
-  DONE                written last; a finished run refuses a different config
+RUN_DIR's files: harness/rundir.py.
 
 Schedule: `start_steps / (episode_length * envs_per_seed)` warm-up iterations of random
 actions (rounded up), then iterations. Chunk k ends once every seed has taken
@@ -21,12 +14,9 @@ episode_length x envs_per_seed env steps, so every seed reaches each mark togeth
 
 from __future__ import annotations
 
-import functools
-import json
 import pathlib
 import sys
 import time
-from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -34,66 +24,13 @@ import numpy as np
 import yaml
 
 from envs import TASK_SPECS, batching
-from harness import atomic, checkpoint, prior as prior_lib
-from harness.config import TrainConfig, arm_label, from_dict, lane_arms, lane_count
-from harness.loop import TASK_IDS, Carry, make_programs
+from harness import atomic, checkpoint, lanes as lanes_lib, prior as prior_lib, rundir
+from harness.config import TrainConfig
+from harness.lanes import Compiled, arm_names, compiled, eval_keys, initial_carry
+from harness.rundir import RunError, write_results
+from harness.loop import TASK_IDS, Carry
 
-RESULT_COLUMNS = ("run_id", "seed", "arm", "lane", "env_step", "robot_hours", "success", "return",
-                  "success_steps", "drop_rate", "final_error", "vice_accuracy", "vice_reward",
-                  "episodes", "wall_s")
 ROBOT_STEPS_PER_HOUR = 36_000  # 10 Hz
-SEED_AXIS = "seeds"  # the vmap axis of the run's seeds (the episode loops reduce over it)
-
-
-class RunError(ValueError):
-    """A RUN_DIR that cannot be used as asked (message says why and what to do)."""
-
-
-def _meta(cfg: TrainConfig, priors, init_transitions, finetune_from) -> dict:
-    return {"config": cfg.to_dict(), "run_id": cfg.run_id,
-            "prior": [str(p) for p in priors], "init_transitions": init_transitions,
-            "finetune_from": str(finetune_from) if finetune_from else None}
-
-
-def _check_run_dir(out: pathlib.Path, meta: dict) -> bool:
-    """-> True when `out` holds this run unfinished (resume); raises when it holds another."""
-    cfg_path = out / "config.yaml"
-    if not cfg_path.exists():
-        return False
-    old = yaml.safe_load(cfg_path.read_text())
-    if not _same_run(old, meta):
-        state = "a finished" if (out / "DONE").exists() else "an unfinished"
-        raise RunError(f"{out} holds {state} run with another config ({_differences(old, meta)})"
-                       "; choose a new --out")
-    return True
-
-
-def _same_run(old: dict, meta: dict) -> bool:
-    """The stored meta against this run's, the config with its defaults filled in: a
-    RUN_DIR written before a config field existed lacks its key, and ran its default."""
-    if not isinstance(old, dict) or set(old) != set(meta):
-        return False
-    try:
-        filled = from_dict(old["config"]).to_dict()
-    except (ValueError, TypeError, AttributeError):
-        return False
-    return filled == meta["config"] and all(old[k] == meta[k] for k in meta if k != "config")
-
-
-def _differences(old: dict, new: dict, limit: int = 3) -> str:
-    """'key: old -> new' for the first differing (dotted) keys of two run metas."""
-    def flat(d, prefix=""):
-        out = {}
-        for k, v in (d or {}).items():
-            if isinstance(v, dict):
-                out.update(flat(v, f"{prefix}{k}."))
-            else:
-                out[f"{prefix}{k}"] = v
-        return out
-    a, b = flat(old), flat(new)
-    keys = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k) and k != "run_id"]
-    text = ", ".join(f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in keys[:limit])
-    return text + (f", and {len(keys) - limit} more" if len(keys) > limit else "")
 
 
 def _goals(cfg: TrainConfig, out: pathlib.Path) -> dict:
@@ -106,84 +43,6 @@ def _goals(cfg: TrainConfig, out: pathlib.Path) -> dict:
                       render_method=cfg.env_config.render_method)
     atomic.replace_with(path, lambda tmp: np.savez_compressed(tmp, **g))
     return {k: g[k] for k in ("overhead", "palm")}
-
-
-class Compiled(NamedTuple):
-    programs: Any
-    init: Callable
-    iteration: Callable
-    evaluate: Callable
-    vice_reward: Callable | None
-
-
-# the iteration's vmap over seeds: carry, use_prior and until per seed, the rest shared
-ITERATION_AXES = (0, None, None, None, None, 0, 0)
-
-
-class Lanes(NamedTuple):
-    """The run's vmapped lanes, in order: per arm of run.lanes (first field slowest), its
-    `seeds` lanes then its `scratch_seeds` lanes. Arms share seed numbers, so each arm's
-    seed k starts from the same networks and env starts (a paired comparison)."""
-    seeds: np.ndarray  # seed number of each lane
-    keys: jax.Array  # PRNGKey(seed) of each lane
-    use_prior: jax.Array  # bool: the lane samples the prior data (False: scratch lanes)
-    label: list  # each lane's arm of run.lanes ('' without lanes)
-    # each lane's scalars, stacked: {"agent": {...}, "vice": {...}}, a section where
-    # run.lanes names one of its fields; None without run.lanes
-    hp: dict | None
-
-
-def lanes(cfg: TrainConfig, programs=None) -> Lanes:
-    """The run's lanes (see `Lanes`); `programs` (the run's, for the lane scalars' checked
-    values) is built when not given and run.lanes needs it."""
-    r = cfg.run
-    per = r.seeds + r.scratch_seeds
-    arms = lane_arms(cfg)
-    idx = np.arange(per * len(arms))
-    seeds = (idx % per + r.seed).astype(np.int64)
-    hp = None
-    if r.lanes:
-        p = programs or compiled(cfg, max(r.prior_capacity, 4)).programs
-        sections = {k.partition(".")[0] for k, _ in r.lanes}
-        per_arm = [{s: getattr(p, s).hparams(a.get(s, {})) for s in sections} for a in arms]
-        hp = jax.tree.map(lambda *v: jnp.repeat(jnp.stack(v), per, axis=0), *per_arm)
-    return Lanes(seeds, jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)),
-                 jnp.asarray(idx % per < r.seeds), [arm_label(arms[i // per]) for i in idx], hp)
-
-
-def initial_carry(c: "Compiled", cfg: TrainConfig, ln: Lanes | None = None):
-    """Every lane's fresh carry (what a checkpoint of the run restores into); `ln`: the
-    run's `lanes`, if the caller has them already."""
-    ln = ln or lanes(cfg, c.programs)
-    return c.init(ln.keys) if ln.hp is None else c.init(ln.keys, ln.hp)
-
-
-def iteration_inputs(programs, cfg: TrainConfig, resets=None) -> tuple:
-    """Shapes of the seed-vmapped iteration's arguments (carry, prior, goals, learn, resets,
-    use_prior, until), for tracing or compiling it without allocating anything."""
-    r, S = cfg.run, jax.ShapeDtypeStruct
-    n = lane_count(cfg)
-    hp = lanes(cfg, programs).hp
-    carry = jax.eval_shape(jax.vmap(programs.init), S((n, 2), jnp.uint32),
-                           *(() if hp is None else (hp,)))
-    s = r.image_size
-    goals = ({cam: S((r.goal_images, s, s, 3), jnp.uint8)
-              for cam in programs.obs_spec if cam != "state"} if r.reward == "vice" else {})
-    return (carry, jax.eval_shape(programs.prior.init), goals, S((), bool),
-            {} if resets is None else resets, S((n,), bool), S((n,), jnp.int32))
-
-
-@functools.lru_cache(maxsize=8)
-def compiled(cfg: TrainConfig, prior_capacity: int) -> Compiled:
-    """The run's jitted programs, cached per (config, prior capacity), so a resumed or
-    repeated run in the same process compiles nothing again."""
-    programs = make_programs(cfg, prior_capacity, seed_axis=SEED_AXIS)
-    iteration = jax.jit(jax.vmap(programs.iteration, in_axes=ITERATION_AXES,
-                                 axis_name=SEED_AXIS), donate_argnums=0)
-    return Compiled(programs, jax.jit(jax.vmap(programs.init)), iteration,
-                    jax.jit(jax.vmap(programs.evaluate, in_axes=(0, 0, 0, None),
-                                     axis_name=SEED_AXIS)),
-                    jax.jit(programs.vice.reward) if programs.vice is not None else None)
 
 
 def _resets(cfg: TrainConfig, out: pathlib.Path, log) -> dict:
@@ -257,18 +116,12 @@ def _finetune(carry: Carry, source: pathlib.Path) -> Carry:
     """Load actor and critics (and their targets) from a finished run; fresh optimisers.
     The source's carry is read in its own config's shapes (its buffers, envs a seed or
     auto-reset may differ from this run's); the networks must match."""
-    src_cfg = load_config(source)
-    n_src = lane_count(src_cfg)
-    n = int(carry.key.shape[0])
+    src = rundir.restore(source, need="networks")
+    n_src, n = len(src.lanes.seeds), int(carry.key.shape[0])
     if n_src != n:
         raise RunError(f"--finetune-from {source}: it has {n_src} seeds, this run {n}; "
                        "fine-tuning loads each seed's networks, so the counts must match")
-    src_programs = make_programs(src_cfg, 4, seed_axis=SEED_AXIS)
-    src_hp = lanes(src_cfg, src_programs).hp
-    src_like = jax.eval_shape(jax.vmap(src_programs.init),
-                              jax.ShapeDtypeStruct((n, 2), jnp.uint32),
-                              *(() if src_hp is None else (src_hp,)))
-    chunk, src, _ = checkpoint.restore(source, src_like)
+    src = src.carry
     shapes = lambda t: jax.tree.map(lambda x: (tuple(x.shape), str(x.dtype)), t)
     for name in ("critic_params", "actor_params"):
         if shapes(getattr(src.agent, name)) != shapes(getattr(carry.agent, name)):
@@ -279,36 +132,6 @@ def _finetune(carry: Carry, source: pathlib.Path) -> Carry:
                                 target_critic_params=src.agent.target_critic_params,
                                 actor_params=src.agent.actor_params)
     return carry.replace(agent=agent)
-
-
-def arm_names(seeds: int, scratch_seeds: int, has_prior: bool, finetune: bool,
-              labels=None) -> list[str]:
-    """The `arm` of each vmapped lane: the first `seeds` lanes read the prior data (or start
-    from the fine-tuning source), the last `scratch_seeds` never see the prior; repeated per
-    arm of run.lanes, whose `labels` (one per lane) are appended: 'scratch[tau=0.01]'."""
-    first = "prior" if has_prior else "finetune" if finetune else "scratch"
-    base = [first] * seeds + ["scratch"] * scratch_seeds
-    labels = labels or [""] * len(base)
-    return [base[i % len(base)] + (f"[{lab}]" if lab else "") for i, lab in enumerate(labels)]
-
-
-def arm_base(arm: str) -> str:
-    """'scratch[tau=0.01]' -> 'scratch': the arm without its run.lanes label."""
-    return arm.split("[", 1)[0]
-
-
-def write_results(out: pathlib.Path, rows: list[dict], columns=RESULT_COLUMNS) -> None:
-    """rows -> out/results.jsonl (every key) and out/results.parquet (`columns`; None =
-    every key any row has), each replaced atomically."""
-    atomic.write_text(out / "results.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
-    try:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-    except ImportError:  # e.g. the GPU image: the jsonl holds the same rows
-        return
-    columns = columns or list(dict.fromkeys(k for r in rows for k in r))
-    cols = {c: [r.get(c) for r in rows] for c in columns}
-    atomic.replace_with(out / "results.parquet", lambda tmp: pq.write_table(pa.table(cols), tmp))
 
 
 class _Progress:
@@ -347,11 +170,11 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
         raise RunError(f"run.scratch_seeds={cfg.run.scratch_seeds}: allowed only with --prior "
                        "(the from-scratch arm of a buffer-initialisation run), not with "
                        "--finetune-from")
-    meta = _meta(cfg, priors, init_transitions, finetune_from)
-    resume = _check_run_dir(out, meta)
+    meta = rundir.meta(cfg, priors, init_transitions, finetune_from)
+    resume = rundir.check(out, meta)
     if resume and (out / "DONE").exists():
         log(f"{out}: run {cfg.run_id} already finished")
-        return [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+        return rundir.read_results(out)
     # the prior data is checked (and its ring, whose shape is static, built) before
     # anything is written, so a bad --prior / --init-transitions leaves no half-made RUN_DIR
     prior_state = _prior_state(cfg, priors, init_transitions)
@@ -370,7 +193,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     goals = {k: jnp.asarray(v) for k, v in goals.items()}
     resets = _resets(cfg, out, log)
 
-    ln = lanes(cfg, programs)
+    ln = lanes_lib.of(cfg, programs)
     n_seeds = len(ln.seeds)  # lanes: seeds (+ scratch seeds) of every run.lanes arm
     if batching.max_batch(n_seeds * r.eval_episodes) < n_seeds * r.eval_episodes:
         log(f"warning: {n_seeds} seeds x {r.eval_episodes} evaluation episodes vmap more "
@@ -449,19 +272,6 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     return rows
 
 
-# the evaluations' key stream, folded off each seed's root key. jax's (partitionable)
-# threefry makes fold_in(k, i) equal split(k, n)[i], so folding the chunk in directly gave
-# chunk 0's evaluation the agent's init key and chunk 2's the run key (its first episode's
-# starts); a fold of its own first keeps the stream apart from init's split (i < 4).
-EVAL_STREAM = 0x45564C  # "EVL"
-
-
-def eval_keys(keys: jax.Array, chunk: int) -> jax.Array:
-    """The seeds' evaluation keys after chunk `chunk` (one per seed, from their root keys)."""
-    return jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, EVAL_STREAM), chunk)
-                    )(keys)
-
-
 def _finish(cfg: TrainConfig, c: Compiled, carry, out: pathlib.Path) -> None:
     """Save each seed's buffer with the rewards it keeps as prior data, then DONE."""
     task = cfg.task
@@ -486,8 +296,3 @@ def _finish(cfg: TrainConfig, c: Compiled, carry, out: pathlib.Path) -> None:
             name = f"buffer-seed{s}.npz" if E == 1 else f"buffer-seed{s}-env{e}.npz"
             prior_lib.save_source(out / name, online, s, rewards[s, e], task, row=e)
     (out / "DONE").write_text(cfg.run_id + "\n")
-
-
-def load_config(out) -> TrainConfig:
-    meta = yaml.safe_load((pathlib.Path(out) / "config.yaml").read_text())
-    return from_dict(meta["config"])

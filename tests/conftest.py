@@ -65,7 +65,7 @@ def get_compiled():
 # Files that share compiled programs within a process go to one xdist worker (`make test`
 # runs two with --dist loadgroup): the `compiled` envs, so each task's step compiles once;
 # the state loop with two envs a seed, whose iteration the envs-per-seed tests and the
-# seed-group comparison share (train.compiled's cache) and the scratch-lane tests load
+# seed-group comparison share (lanes.compiled's cache) and the scratch-lane tests load
 # (same HLO, another config: the persistent cache).
 _SHARED_GROUPS = {"test_env_smoke": "envs", "test_physics": "envs", "test_render": "envs",
                   "test_envs_per_seed": "loop_two_envs", "test_seed_groups": "loop_two_envs",

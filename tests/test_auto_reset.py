@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from harness import checkpoint, config, train
+from harness import checkpoint, config, lanes as lanes_lib, loop as loop_lib, rundir, train
 
 L, E, SEEDS = 40, 2, 2
 SETS = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged": True,
@@ -32,7 +32,7 @@ def cfg():
 def run(cfg):
     """Three iterations (a warm-up one of random actions, then two learning ones) and the
     metrics of each, from one compiled program."""
-    c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
+    c = lanes_lib.compiled(cfg, max(cfg.run.prior_capacity, 4))
     prior = c.programs.prior.init()
     carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(SEEDS)))
     ms, snaps = [], []
@@ -121,7 +121,7 @@ def test_returns_and_success_are_those_of_the_ended_episodes(run):
 def test_a_seed_that_sits_out_is_left_unchanged(cfg):
     """`until` reached: the seed's agent, ring, envs, return, key and counters stay as
     they were while the other seed runs its iteration."""
-    c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
+    c = lanes_lib.compiled(cfg, max(cfg.run.prior_capacity, 4))
     prior = c.programs.prior.init()
     carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(SEEDS) + 5))
     carry, _ = c.iteration(carry, prior, {}, jnp.asarray(False), {},
@@ -158,7 +158,7 @@ def test_checkpoint_from_before_an_added_field_restores(tmp_path, missing):
 
     cfg = config.build("smoke", "valve_pose_a", {k: v for k, v in SETS.items()
                                                  if k != "run.auto_reset"})
-    c = train.compiled(cfg, 4)
+    c = lanes_lib.compiled(cfg, 4)
     like = jax.eval_shape(c.init, jax.ShapeDtypeStruct((SEEDS, 2), jnp.uint32))
     carry = jax.tree.map(lambda s: np.ones(s.shape, s.dtype), like)
     path = (tmp_path / "ckpt" / "000003").resolve()
@@ -176,7 +176,7 @@ def test_checkpoint_from_before_an_added_field_restores(tmp_path, missing):
     for f in ("envs", "hp"):  # stored ones, or placeholders of zeros
         np.testing.assert_array_equal(np.asarray(getattr(back, f)), 0 if f in missing else 1)
         assert np.asarray(getattr(back, f)).shape == (SEEDS,)
-    auto = jax.eval_shape(train.compiled(config.build("smoke", "valve_pose_a", SETS), 4).init,
+    auto = jax.eval_shape(lanes_lib.compiled(config.build("smoke", "valve_pose_a", SETS), 4).init,
                           jax.ShapeDtypeStruct((SEEDS, 2), jnp.uint32))
     with pytest.raises(ValueError):  # an auto-reset run cannot take it (envs differ)
         checkpoint.restore(tmp_path, auto)
@@ -217,17 +217,17 @@ def test_finetune_from_a_run_of_another_loop_config(finished):
     envs a seed into a default run with one (other ring shapes, no carried envs)."""
     src_dir, _ = finished
     sets = {k: v for k, v in SETS.items() if k not in ("run.auto_reset", "run.envs_per_seed")}
-    c = train.compiled(config.build("smoke", "valve_pose_a", sets), 4)
+    c = lanes_lib.compiled(config.build("smoke", "valve_pose_a", sets), 4)
     carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(SEEDS)))
     tuned = train._finetune(carry, src_dir)
-    src = train.compiled(config.build("smoke", "valve_pose_a", SETS), 4)
+    src = lanes_lib.compiled(config.build("smoke", "valve_pose_a", SETS), 4)
     _, want, _ = checkpoint.restore(src_dir, jax.eval_shape(
         src.init, jax.ShapeDtypeStruct((SEEDS, 2), jnp.uint32)))
     for a, b in zip(jax.tree.leaves(tuned.agent.actor_params),
                     jax.tree.leaves(want.agent.actor_params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     one = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(1)))
-    with pytest.raises(train.RunError, match="it has 2 seeds, this run 1"):
+    with pytest.raises(rundir.RunError, match="it has 2 seeds, this run 1"):
         train._finetune(one, src_dir)
 
 
@@ -236,11 +236,11 @@ def test_value_check_reads_each_seed_of_the_checkpoint(finished):
     (the temperature it reports is the one that seed's checkpoint holds)."""
     import json
 
-    from harness import value_check
+    from harness.checks import value as value_check
     out, _ = finished
     report = value_check.check_run(out, episodes=2, horizon=3, log=lambda s: None)
     assert json.loads((out / "value_check.json").read_text()) == report
-    c = train.compiled(config.build("smoke", "valve_pose_a", SETS), 4)
+    c = lanes_lib.compiled(config.build("smoke", "valve_pose_a", SETS), 4)
     _, carry, _ = checkpoint.restore(out, c.init(jax.vmap(jax.random.PRNGKey)(np.arange(SEEDS))))
     alphas = np.exp(np.asarray(carry.agent.log_alpha))
     assert alphas[0] != alphas[1]
@@ -258,11 +258,11 @@ def test_pixel_vice_iteration_with_auto_reset_traces():
     compiling this program is minutes on a CPU."""
     cfg = config.build("smoke", "valve_pose_a", {"run.seeds": 2, "run.envs_per_seed": 2,
                                                  "run.auto_reset": True})
-    p = train.make_programs(cfg, max(cfg.run.prior_capacity, 4), seed_axis=train.SEED_AXIS)
-    args = train.iteration_inputs(p, cfg)
+    p = loop_lib.make_programs(cfg, max(cfg.run.prior_capacity, 4), seed_axis=lanes_lib.SEED_AXIS)
+    args = lanes_lib.iteration_inputs(p, cfg)
     carry, s = args[0], cfg.run.image_size
-    out, m = jax.eval_shape(jax.vmap(p.iteration, in_axes=train.ITERATION_AXES,
-                                     axis_name=train.SEED_AXIS), *args)
+    out, m = jax.eval_shape(jax.vmap(p.iteration, in_axes=lanes_lib.ITERATION_AXES,
+                                     axis_name=lanes_lib.SEED_AXIS), *args)
     assert jax.tree.map(lambda a: a.shape, out) == jax.tree.map(lambda a: a.shape, carry)
     assert out.envs["state"].obs["palm"].shape == (2, 2, s, s, 3)
     assert m["vice_accuracy"].shape == (2,) and m["episodes_ended"].shape == (2,)

@@ -5,7 +5,7 @@ import jax
 import numpy as np
 import pytest
 
-from harness import bench_sac
+from harness.bench import sac as bench_sac
 
 
 def test_brax_compat_is_scoped_and_replicates():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from algos.rlpd import RLPDConfig
-from harness import bench_update
+from harness.bench import update as bench_update
 
 
 def test_seed_groups_compute_the_same_updates_as_all_vmapped():

@@ -39,7 +39,7 @@ _PPO = """
 import numpy as np
 from brax.training.agents.ppo import train as ppo
 import envs
-from harness.bench_sac import _brax_compat, _flat_state_env
+from harness.bench.sac import _brax_compat, _flat_state_env
 env = _flat_state_env(envs.make("valve_pose_a", privileged=True, episode_length=10))
 seen = []
 with _brax_compat():

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from harness import config, train
+from harness import config, lanes as lanes_lib, loop as loop_lib, train
 
 SETS = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged": True,
         "run.seeds": 2, "run.envs_per_seed": 2}
@@ -24,7 +24,7 @@ def cfg():
 
 
 def test_one_update_per_transition_and_one_ring_row_per_env(cfg):
-    c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
+    c = lanes_lib.compiled(cfg, max(cfg.run.prior_capacity, 4))
     prior = c.programs.prior.init()
     carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(2)))
     carry, m = c.iteration(carry, prior, {}, jnp.asarray(False), {}, jnp.ones((2,), bool),
@@ -84,7 +84,7 @@ def test_loop_benchmark_times_several_envs_a_seed(cfg, tmp_path):
     import json
 
     from analysis import benchmarks
-    from harness import bench
+    from harness.bench import suite as bench
 
     path = bench.loop("valve_pose_a", (2,), (0,), False, 32, 1, "smoke", out_dir=tmp_path,
                       log=lambda *_: None, envs_per_seed=(2,))
@@ -101,10 +101,10 @@ def test_loop_memory_account_from_shapes(cfg):
     """`reboot bench loop --memory`: the real iteration's account from shapes (this file's
     config, one compile): per-seed online rings, one shared prior ring, the carry donated;
     the fit is the per-seed slope between two entries."""
-    from harness import bench_loop
+    from harness.bench import loop as bench_loop
 
     e = bench_loop.memory(cfg)
-    c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
+    c = lanes_lib.compiled(cfg, max(cfg.run.prior_capacity, 4))
     nbytes = lambda t: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(t))
     assert e["online_bytes"] == 2 * nbytes(jax.eval_shape(c.programs.online.init))
     assert e["prior_bytes"] == nbytes(jax.eval_shape(c.programs.prior.init)) > 0
@@ -124,14 +124,14 @@ def test_pixel_vice_bc_reset_iteration_with_two_envs_traces():
     cfg = config.build("smoke", "valve_pose_a", {
         "run.seeds": 2, "run.envs_per_seed": 2, "reset.oracle": False,
         "reset.pickup_steps": 3, "reset.roll_steps": 2})
-    p = train.make_programs(cfg, max(cfg.run.prior_capacity, 4), seed_axis=train.SEED_AXIS)
+    p = loop_lib.make_programs(cfg, max(cfg.run.prior_capacity, 4), seed_axis=lanes_lib.SEED_AXIS)
     policy = jax.eval_shape(lambda k: p.bc.init(k).params, jax.random.PRNGKey(0))
     resets = {"multi": policy, "single": policy,
               "weights": jax.ShapeDtypeStruct((3,), jnp.float32)}
-    args = train.iteration_inputs(p, cfg, resets)
+    args = lanes_lib.iteration_inputs(p, cfg, resets)
     carry, s = args[0], cfg.run.image_size
-    out, m = jax.eval_shape(jax.vmap(p.iteration, in_axes=train.ITERATION_AXES,
-                                     axis_name=train.SEED_AXIS), *args)
+    out, m = jax.eval_shape(jax.vmap(p.iteration, in_axes=lanes_lib.ITERATION_AXES,
+                                     axis_name=lanes_lib.SEED_AXIS), *args)
     assert jax.tree.map(lambda a: a.shape, out) == jax.tree.map(lambda a: a.shape, carry)
     assert out.online.valid.shape == (2, 2, cfg.run.online_capacity // 2)
     assert out.online.data["obs"]["palm"].shape == (2, 2, cfg.run.online_capacity // 2, s, s, 3)

@@ -1,10 +1,10 @@
-"""`harness.flops.count` against hand-counted multiply-adds."""
+"""`harness.bench.flops.count` against hand-counted multiply-adds."""
 
 import jax
 import jax.numpy as jnp
 import pytest
 
-from harness import flops
+from harness.bench import flops
 
 
 def test_matmul_and_batched_matmul():

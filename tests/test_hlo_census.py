@@ -1,4 +1,4 @@
-"""`harness.hlo_census`: kernel launches counted from optimised HLO text."""
+"""`harness.bench.hlo_census`: kernel launches counted from optimised HLO text."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from harness.hlo_census import census, scope
+from harness.bench.hlo_census import census, scope
 
 HLO = """HloModule m
 
@@ -95,7 +95,7 @@ def test_text_without_entry_is_refused():
 
 def test_update_benchmark_entry_records_kernels_per_update():
     from algos.rlpd import RLPDConfig
-    from harness import bench_update
+    from harness.bench import update as bench_update
 
     cfg = RLPDConfig(batch_size=8, utd=2, num_critics=2, hidden=(16, 16))
     e = bench_update.throughput("state", 2, cfg, iters=3, capacity=64, split=False,

@@ -1,4 +1,4 @@
-"""Device time by code scope (`harness.kernel_profile`) and the pixel-memory benchmark's
+"""Device time by code scope (`harness.bench.kernel_profile`) and the pixel-memory benchmark's
 training-like program: hand-built events with known sums, then real traces on the CPU."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from harness import kernel_profile
+from harness.bench import kernel_profile
 
 HLO = """HloModule jit_run
 
@@ -64,7 +64,7 @@ def test_pixel_memory_program_donates_the_online_buffer():
     """The training loop donates its carry; the benchmark's program must too, or it
     measures a copy of the buffer that training never makes."""
     from algos.rlpd import RLPDConfig
-    from harness import bench_update
+    from harness.bench import update as bench_update
 
     # one seed and UTD 4: the case where XLA once copied the whole image buffer inside the
     # loop (two dynamic-update-slices per add); shapes only, nothing allocated

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from harness import checkpoint, cli, config, train
+from harness import checkpoint, cli, config, lanes as lanes_lib
 
 SETS = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged": True,
         "run.seeds": 1}
@@ -33,7 +33,7 @@ def test_lanes_are_the_grid_with_shared_seeds():
     assert arms[:2] == [{"agent": {"init_temperature": 1.0, "tau": 0.005}},
                         {"agent": {"init_temperature": 1.0, "tau": 0.01}}] and len(arms) == 6
     assert config.lane_count(cfg) == 12
-    ln = train.lanes(cfg)
+    ln = lanes_lib.of(cfg)
     assert list(ln.seeds) == [0, 1] * 6  # every arm runs the same seeds (paired)
     np.testing.assert_array_equal(np.asarray(ln.keys[0]), np.asarray(ln.keys[2]))
     hp = jax.tree.map(np.asarray, ln.hp["agent"])
@@ -42,9 +42,9 @@ def test_lanes_are_the_grid_with_shared_seeds():
     np.testing.assert_allclose(hp["discount"], 0.99, rtol=1e-6)  # the config's own
     assert "vice" not in ln.hp  # run.lanes names no classifier field
     assert ln.label[2] == "init_temperature=1,tau=0.01"
-    names = train.arm_names(2, 0, True, False, ln.label)
+    names = lanes_lib.arm_names(2, 0, True, False, ln.label)
     assert names[2] == "prior[init_temperature=1,tau=0.01]"
-    assert train.arm_base(names[2]) == "prior"
+    assert lanes_lib.arm_base(names[2]) == "prior"
 
 
 def test_lanes_config_round_trips(cfg):
@@ -78,8 +78,8 @@ def test_cli_lanes_flag(tmp_path, capsys):
 @pytest.fixture(scope="module")
 def run(cfg):
     """Warm-up, then one learning iteration of the three lanes."""
-    c = train.compiled(cfg, 4)
-    carry0 = train.initial_carry(c, cfg)
+    c = lanes_lib.compiled(cfg, 4)
+    carry0 = lanes_lib.initial_carry(c, cfg)
     prior = c.programs.prior.init()
     n = 3
     yes, never = jnp.ones((n,), bool), jnp.full((n,), 2**30, jnp.int32)

@@ -1,4 +1,4 @@
-"""The MPPI planner (harness/mppi.py): its scorer gives the env's ground-truth reward on
+"""The MPPI planner (harness/checks/mppi.py): its scorer gives the env's ground-truth reward on
 states built by hand, its returns stop at a drop, its weights are MPPI's, and `reboot mppi`
 plays whole episodes in C MuJoCo and refuses bad settings."""
 
@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 import envs
-from harness import cli, mppi
-from harness.mppi import MPPIConfig, plan_weights, sequence_returns
+from harness import cli
+from harness.checks import mppi
+from harness.checks.mppi import MPPIConfig, plan_weights, sequence_returns
 
 
 @pytest.fixture(scope="module")

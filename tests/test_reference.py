@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import envs
-from harness import cli, reference
+from harness import cli
+from harness.checks import reference
 
 L = 4  # control steps an episode: long enough for the hold/random actions to differ
 

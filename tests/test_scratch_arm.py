@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from harness import config, train
+from harness import config, lanes as lanes_lib, train
 from tests.test_envs_per_seed import SETS as TWO_ENVS
 
 STATE_GT = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged": True}
@@ -26,7 +26,7 @@ def test_scratch_lane_ignores_the_prior():
     """With the same compiled program, a scratch lane's parameters do not depend on what the
     prior holds, while a prior lane's do."""
     cfg = config.build("smoke", "valve_pose_a", LANES)
-    c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
+    c = lanes_lib.compiled(cfg, max(cfg.run.prior_capacity, 4))
     empty = c.programs.prior.init()
     leaves, tree = jax.tree.flatten(empty.data)
     keys = jax.random.split(jax.random.PRNGKey(3), len(leaves))
@@ -56,7 +56,7 @@ def test_a_seed_that_ends_first_is_unchanged_while_the_others_run():
     stored, counted or updated meanwhile. (The scratch test's program, two lanes, reused:
     with an empty prior both lanes run the same algorithm.)"""
     cfg = config.build("smoke", "valve_pose_a", LANES)
-    c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
+    c = lanes_lib.compiled(cfg, max(cfg.run.prior_capacity, 4))
     prior = c.programs.prior.init()
 
     def run(seeds):
@@ -89,7 +89,7 @@ def test_a_seed_at_its_mark_sits_the_iteration_out():
     """`until`: a lane that has taken its steps comes back bit for bit unchanged (keys,
     agent, ring, counters), while the other lane runs its episode (and learns)."""
     cfg = config.build("smoke", "valve_pose_a", LANES)
-    c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
+    c = lanes_lib.compiled(cfg, max(cfg.run.prior_capacity, 4))
     prior = c.programs.prior.init()
     both = jnp.ones((2,), bool)
     carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(2)))
@@ -109,9 +109,9 @@ def test_a_seed_at_its_mark_sits_the_iteration_out():
 
 
 def test_arm_names_and_refusals(tmp_path):
-    assert train.arm_names(2, 1, True, False) == ["prior", "prior", "scratch"]
-    assert train.arm_names(1, 0, False, True) == ["finetune"]
-    assert train.arm_names(2, 0, False, False) == ["scratch", "scratch"]
+    assert lanes_lib.arm_names(2, 1, True, False) == ["prior", "prior", "scratch"]
+    assert lanes_lib.arm_names(1, 0, False, True) == ["finetune"]
+    assert lanes_lib.arm_names(2, 0, False, False) == ["scratch", "scratch"]
     cfg = config.build("smoke", "valve_pose_a", {**STATE_GT, "run.scratch_seeds": 1})
     with pytest.raises(ValueError, match="scratch_seeds=1: allowed only with --prior"):
         train.train(cfg, tmp_path / "no_prior")

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from harness import config, train
+from harness import config, lanes as lanes_lib, loop as loop_lib, rundir
 from harness.seed_groups import in_groups
 from tests.test_envs_per_seed import SETS as TWO_ENVS  # 2 seeds x 2 envs: one compile for both
 
@@ -80,7 +80,7 @@ def test_loop_with_seed_groups_learns_what_the_vmap_learns():
 
     def run(seed_batch):
         cfg = config.build("smoke", "valve_pose_a", {**TWO_ENVS, "run.seed_batch": seed_batch})
-        c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
+        c = lanes_lib.compiled(cfg, max(cfg.run.prior_capacity, 4))
         prior = c.programs.prior.init()
         carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(2)))
         carries = []
@@ -122,11 +122,11 @@ def test_pixel_vice_iteration_groups_both_learners(monkeypatch):
         return real_map(f, xs, **kw)
 
     monkeypatch.setattr(jax.lax, "map", spy)
-    p = train.make_programs(cfg, max(cfg.run.prior_capacity, 4), seed_axis=train.SEED_AXIS)
-    args = train.iteration_inputs(p, cfg)
+    p = loop_lib.make_programs(cfg, max(cfg.run.prior_capacity, 4), seed_axis=lanes_lib.SEED_AXIS)
+    args = lanes_lib.iteration_inputs(p, cfg)
     carry = args[0]
-    out, m = jax.eval_shape(jax.vmap(p.iteration, in_axes=train.ITERATION_AXES,
-                                     axis_name=train.SEED_AXIS), *args)
+    out, m = jax.eval_shape(jax.vmap(p.iteration, in_axes=lanes_lib.ITERATION_AXES,
+                                     axis_name=lanes_lib.SEED_AXIS), *args)
     assert jax.tree.map(lambda a: a.shape, out) == jax.tree.map(lambda a: a.shape, carry)
     assert m["vice_accuracy"].shape == (2,)
     assert set(groups) == {("learn_from_in_groups", 1), ("update_in_groups", 1)}, groups
@@ -136,7 +136,8 @@ def test_loop_benchmark_times_the_training_iteration(tmp_path):
     """`reboot bench loop` on the config of the loop test above (its compiled program is
     reused: same file, same worker): steps counted as the seeds took them, and the row."""
     from analysis import benchmarks
-    from harness import bench, bench_loop
+    from harness.bench import loop as bench_loop
+    from harness.bench import suite as bench
 
     with pytest.raises(ValueError, match="iterations=0"):
         bench_loop.run(seeds=(2,), iterations=0)
@@ -162,12 +163,12 @@ def test_run_dir_written_before_the_new_fields_still_resumes(tmp_path):
     import yaml
 
     cfg = config.preset("smoke")
-    meta = train._meta(cfg, [], None, None)
+    meta = rundir.meta(cfg, [], None, None)
     old = yaml.safe_load(yaml.safe_dump(meta))
     del old["config"]["run"]["seed_batch"], old["config"]["agent"]["ensemble_input"]
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(old))
-    assert train._check_run_dir(tmp_path, meta) is True
-    other = train._meta(config.build("smoke", "valve_pose_a", {"run.seed_batch": 1}), [],
+    assert rundir.check(tmp_path, meta) is True
+    other = rundir.meta(config.build("smoke", "valve_pose_a", {"run.seed_batch": 1}), [],
                         None, None)
-    with pytest.raises(train.RunError, match=r"config\.run\.seed_batch: None -> 1"):
-        train._check_run_dir(tmp_path, other)
+    with pytest.raises(rundir.RunError, match=r"config\.run\.seed_batch: None -> 1"):
+        rundir.check(tmp_path, other)

@@ -11,7 +11,7 @@ import pathlib
 import pytest
 
 import sweeps
-from harness import config, sweep, train
+from harness import config, lanes as lanes_lib, sweep
 
 
 class FakeTrain:
@@ -31,7 +31,7 @@ class FakeTrain:
         (out / "DONE").write_text("x")
         n = cfg.run.seeds + cfg.run.scratch_seeds
         labels = [config.arm_label(a) for a in config.lane_arms(cfg) for _ in range(n)]
-        arms = train.arm_names(cfg.run.seeds, cfg.run.scratch_seeds, bool(priors),
+        arms = lanes_lib.arm_names(cfg.run.seeds, cfg.run.scratch_seeds, bool(priors),
                                finetune_from is not None, labels)
         return [{"seed": i % n, "arm": arm, "env_step": 100, "success": 0.5}
                 for i, arm in enumerate(arms)]

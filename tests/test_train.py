@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import yaml
 
-from harness import checkpoint, config, train
+from harness import checkpoint, config, lanes as lanes_lib, train
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
@@ -37,7 +37,7 @@ def first_run(tmp_path_factory, smoke):
 
 
 def _params(run_dir, cfg):
-    c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
+    c = lanes_lib.compiled(cfg, max(cfg.run.prior_capacity, 4))
     like = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(cfg.run.seeds)))
     _, carry, rows = checkpoint.restore(run_dir, like)
     return carry, rows
@@ -165,7 +165,7 @@ def test_prior_and_finetune_runs(first_run, smoke, tmp_path):
         train.train(gt, tmp_path / "old_drop", priors=[fake])
     assert not (tmp_path / "mixed").exists() and not (tmp_path / "old_drop").exists()
     # fine-tuning starts from the source's actor and critics, with fresh optimisers
-    c = train.compiled(smoke, max(smoke.run.prior_capacity, 4))
+    c = lanes_lib.compiled(smoke, max(smoke.run.prior_capacity, 4))
     like = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(smoke.run.seeds)))
     start = train._finetune(like, src)
     src_carry, _ = _params(src, smoke)
@@ -182,7 +182,7 @@ def test_vice_check_scores_each_seed_from_the_checkpoint(first_run):
     (last in the file: it adds reward_quality.json to the shared run)."""
     import json
 
-    from harness import reward_check
+    from harness.checks import vice as reward_check
     out, _ = first_run
     # as many held-out goals as the run collected: the same compiled goal program serves
     n_goals = len(np.load(out / "goals.npz")["overhead"])
@@ -223,5 +223,5 @@ def test_evaluation_keys_are_a_stream_of_their_own():
             used.add(tuple(np.asarray(child).tolist()))
             for grand in jax.random.split(child, 3):  # an iteration's key, reset, episode
                 used.add(tuple(np.asarray(grand).tolist()))
-    evals = [tuple(np.asarray(k).tolist()) for c in range(8) for k in train.eval_keys(roots, c)]
+    evals = [tuple(np.asarray(k).tolist()) for c in range(8) for k in lanes_lib.eval_keys(roots, c)]
     assert len(set(evals)) == len(evals) and not used & set(evals)

@@ -1,10 +1,11 @@
-"""REDQ's Q-bias diagnostic (harness.value_check): soft returns against sums written out by
+"""REDQ's Q-bias diagnostic (harness.checks.value): soft returns against sums written out by
 hand, which steps count, and the command on a run's checkpoint."""
 
 import numpy as np
 import pytest
 
-from harness import cli, value_check
+from harness import cli
+from harness.checks import value as value_check
 
 G = 0.9  # a discount whose powers are easy to write out
 

@@ -4,7 +4,7 @@ that says how long a run takes.
 Why: the update and render benchmarks time pieces; a training run pays for them together,
 plus the env step at a few envs (one per seed), the acting forward pass, the replay writes
 and, with VICE, the relabelling and the classifier step. This times the compiled training
-iteration itself (`train.compiled`, the program `reboot train` runs) on oracle resets, with
+iteration itself (`lanes.compiled`, the program `reboot train` runs) on oracle resets, with
 goal images of the right shape but no content (only the time is measured), after one
 warm-up episode per seed so the learning steps sample a filled buffer.
 
@@ -40,15 +40,15 @@ def _config(preset: str, task: str, seeds: int, seed_batch: int, pixels: bool,
 def measure(cfg: config_lib.TrainConfig, iterations: int) -> dict:
     """Time `iterations` learning iterations of `cfg`'s compiled program (after a warm-up
     episode and one compiling iteration)."""
-    from harness import train
+    from harness import lanes as lanes_lib
 
     r = cfg.run
-    c = train.compiled(cfg, max(r.prior_capacity, 4))
+    c = lanes_lib.compiled(cfg, max(r.prior_capacity, 4))
     prior = c.programs.prior.init()
     s = r.image_size
     goals = ({cam: jnp.zeros((r.goal_images, s, s, 3), jnp.uint8) for cam in ("overhead", "palm")}
              if r.reward == "vice" else {})
-    carry = train.initial_carry(c, cfg)
+    carry = lanes_lib.initial_carry(c, cfg)
     n = int(carry.key.shape[0])
     use_prior, until = jnp.ones((n,), bool), jnp.full((n,), 2**30, jnp.int32)
 
@@ -89,13 +89,13 @@ def memory(cfg: config_lib.TrainConfig) -> dict:
     carry donated), from shapes only: nothing is allocated, so any machine can ask what a
     card would need. The prior ring is one for all seeds (unbatched); the online rings, agents
     and classifiers are per seed."""
-    from harness import train
-    from harness.bench_update import program_bytes
+    from harness import lanes as lanes_lib
+    from harness.bench.update import program_bytes
 
     r = cfg.run
     n = config_lib.lane_count(cfg)
-    c = train.compiled(cfg, max(r.prior_capacity, 4))
-    args = train.iteration_inputs(c.programs, cfg)
+    c = lanes_lib.compiled(cfg, max(r.prior_capacity, 4))
+    args = lanes_lib.iteration_inputs(c.programs, cfg)
     carry, prior = args[:2]
     ma = c.iteration.lower(*args).compile().memory_analysis()
     nbytes = lambda tree: int(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree)))

@@ -22,7 +22,7 @@ import numpy as np
 from algos import drq, replay
 from algos.networks import pixel_keys
 from algos.rlpd import RLPDConfig, make_rlpd, redq_subset
-from harness import flops, hlo_census, kernel_profile
+from harness.bench import flops, hlo_census, kernel_profile
 from harness.loop import example_transition
 
 
@@ -93,7 +93,7 @@ class _Setup:
 
     def update_flops(self) -> dict:
         """Matmul + conv FLOPs of one seed's full update (sample, UTD critic steps, actor,
-        temperature), counted from the jaxpr (`harness.flops`)."""
+        temperature), counted from the jaxpr (`harness.bench.flops`)."""
         def one(tree):
             return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), tree)
 
@@ -177,7 +177,7 @@ def _time(thunk, repeats: int = 2) -> float:
 
 
 def _kernels(hlo: str, iters: int) -> dict:
-    """Kernel launches per agent-update of the full program (`harness.hlo_census`), with
+    """Kernel launches per agent-update of the full program (`harness.bench.hlo_census`), with
     the ten most frequent opcodes' and the fifteen busiest code scopes' shares, and the
     bytes its stand-alone copies and transposes write."""
     try:

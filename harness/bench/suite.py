@@ -12,10 +12,7 @@ loop       env steps/s of the whole training iteration (Algorithm 1) over vmappe
 
 from __future__ import annotations
 
-import hashlib
-import json
 import pathlib
-import re
 import time
 
 import jax
@@ -23,73 +20,20 @@ import numpy as np
 
 import envs
 from envs import batching, scene
-from harness import atomic, hlo_census
+from harness.bench import hlo_census
+from harness.bench.record import DEFAULT_OUT, Record, env_record, timed
 from harness.rollout import make_random_rollout
-from harness.versions import environment
-
-DEFAULT_OUT = pathlib.Path(__file__).resolve().parent.parent / "analysis" / "benchmarks"
-
-
-def _env_record(env) -> dict:
-    c = env.config
-    xml = scene.build_xml(env.task.object, c.timestep, c.solver_iterations, c.ls_iterations,
-                          c.max_contacts)
-    return {"scene_sha256": hashlib.sha256(xml.encode()).hexdigest()[:16],
-            "timestep": c.timestep, "substeps": c.substeps, "solver": "Newton",
-            "cone": "pyramidal", "solver_iterations": c.solver_iterations,
-            "ls_iterations": c.ls_iterations, "max_contacts": c.max_contacts,
-            "contacts": _ncon(env), "render_method": c.render_method}
-
-
-def _ncon(env) -> int:
-    from mujoco import mjx
-    d = mjx.make_data(env.mjx_model)
-    return int(d._impl.contact.dist.shape[0])
-
-
-class _Record:
-    """One benchmark's JSON file, rewritten after every entry (`complete: false` until the
-    end), so a benchmark killed by a time limit keeps what it measured."""
-
-    def __init__(self, out_dir, stem: str, **header):
-        out_dir = pathlib.Path(out_dir)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        self.record = {**header, "env": environment(), "entries": [], "complete": False}
-        env = self.record["env"]
-        card = re.sub(r"[^A-Za-z0-9]+", "-", env["card"]).strip("-").lower()
-        path = out_dir / f"{stem}-{card}-{env['date']}.json"
-        n = 1
-        while path.exists():  # never overwrite an earlier measurement
-            n += 1
-            path = out_dir / f"{stem}-{card}-{env['date']}-{n}.json"
-        self.path = path
-
-    def add(self, entry: dict, **fields) -> None:
-        self.record["entries"].append(entry)
-        self.save(**fields)
-
-    def save(self, complete: bool = False, **fields) -> pathlib.Path:
-        self.record.update(fields, complete=complete)
-        return atomic.write_text(self.path,
-                                 json.dumps(self.record, indent=2, sort_keys=True) + "\n")
-
-
-def _timed(fn, *args):
-    jax.block_until_ready(fn(*args))  # compile + warm up
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(fn(*args))
-    return out, time.perf_counter() - t0
 
 
 def physics(task: str = "valve_pose_a", sizes=(1024, 4096, 16384), steps: int = 100,
             out_dir=DEFAULT_OUT, log=print, **overrides) -> pathlib.Path:
     env = envs.make(task, **overrides)
-    rec = _Record(out_dir, f"physics-{task}", benchmark="physics", task=task, obs="state",
-                  config=_env_record(env), overrides=overrides)
+    rec = Record(out_dir, f"physics-{task}", benchmark="physics", task=task, obs="state",
+                 config=env_record(env), overrides=overrides)
     for n in sizes:
         t0 = time.perf_counter()
         fn = make_random_rollout(env, int(n), int(steps))
-        out, secs = _timed(fn, jax.random.PRNGKey(0))
+        out, secs = timed(fn, jax.random.PRNGKey(0))
         compile_s = time.perf_counter() - t0 - secs
         rate = n * steps / secs
         rec.add({"num_envs": int(n), "ctrl_steps": int(steps), "seconds": secs,
@@ -119,15 +63,15 @@ def render_bench(task: str = "valve_pose_a", sizes=(1024, 4096), image_sizes=(64
 
     check_render_overrides(overrides)
     envs.make_config(renderer=renderer, **overrides)  # bad values fail before any work
-    rec = _Record(out_dir, f"render-{task}" + ("-warp" if renderer == "warp" else ""),
-                  benchmark="render", task=task, renderer=renderer,
-                  config=_env_record(envs.make(task, **overrides)), overrides=overrides)
+    rec = Record(out_dir, f"render-{task}" + ("-warp" if renderer == "warp" else ""),
+                 benchmark="render", task=task, renderer=renderer,
+                 config=env_record(envs.make(task, **overrides)), overrides=overrides)
     for image_size in image_sizes:
         for n in sizes:
             kw = {"renderer": "warp", "render_batch": int(n)} if renderer == "warp" else {}
             env = envs.make(task, pixels=True, image_size=int(image_size), **kw, **overrides)
             fn = make_random_rollout(env, int(n), int(steps))
-            _, secs = _timed(fn, jax.random.PRNGKey(0))
+            _, secs = timed(fn, jax.random.PRNGKey(0))
             rate = n * steps / secs
             states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(1), n))
             m, s = env.mjx_model, int(image_size)
@@ -143,8 +87,8 @@ def render_bench(task: str = "valve_pose_a", sizes=(1024, 4096), image_sizes=(64
                 return jax.vmap(one)(d)
 
             compiled = cameras.lower(states.pipeline_state).compile()
-            _, cam_secs = _timed(compiled, states.pipeline_state)
-            try:  # kernel launches of the two cameras over the batch (harness/hlo_census)
+            _, cam_secs = timed(compiled, states.pipeline_state)
+            try:  # kernel launches of the two cameras over the batch (bench/hlo_census.py)
                 cam_kernels = hlo_census.census(compiled.as_text())["kernels"]
             except ValueError:
                 cam_kernels = None
@@ -165,8 +109,8 @@ def stability(tasks=("valve_pose_a",), num_envs: int = 256, steps: int = 10_000,
     program after another: the same count of env trajectories, each `steps` long."""
     group = batching.max_batch(num_envs)
     groups = -(-num_envs // group)
-    rec = _Record(out_dir, "stability", benchmark="stability",
-                  config=_env_record(envs.make(tasks[0], **overrides)), overrides=overrides)
+    rec = Record(out_dir, "stability", benchmark="stability",
+                 config=env_record(envs.make(tasks[0], **overrides)), overrides=overrides)
     for task in tasks:
         env = envs.make(task, **overrides)
         fn = make_random_rollout(env, group, chunk)
@@ -193,9 +137,9 @@ def expert(objects=("valve", "tpipe", "football"), starts: int = 100, out_dir=DE
            log=print, **overrides) -> pathlib.Path:
     from envs.expert_rollout import evaluate_expert
 
-    rec = _Record(out_dir, "expert", benchmark="expert",
-                  config=_env_record(envs.make(f"pickup_{objects[0]}", **overrides)),
-                  overrides=overrides)
+    rec = Record(out_dir, "expert", benchmark="expert",
+                 config=env_record(envs.make(f"pickup_{objects[0]}", **overrides)),
+                 overrides=overrides)
     for obj in objects:
         rate, per_start = evaluate_expert(f"pickup_{obj}", starts, seed=0, **overrides)
         rec.add({"task": f"pickup_{obj}", "starts": starts, "success_rate": rate,
@@ -222,10 +166,10 @@ def resets(objects=scene.OBJECTS, starts: int = 100, pixels: bool = False,
         raise ValueError(f"objects={list(objects)!r}: allowed a non-empty subset of "
                          f"{', '.join(scene.OBJECTS)}")
     cfg = BCConfig(steps=bc_steps)
-    rec = _Record(out_dir, "resets", benchmark="resets", pixels=pixels,
-                  image_size=image_size if pixels else None, bc_steps=bc_steps,
-                  config=_env_record(envs.make(f"pickup_{objects[0]}", **overrides)),
-                  overrides=overrides)
+    rec = Record(out_dir, "resets", benchmark="resets", pixels=pixels,
+                 image_size=image_size if pixels else None, bc_steps=bc_steps,
+                 config=env_record(envs.make(f"pickup_{objects[0]}", **overrides)),
+                 overrides=overrides)
     t0 = time.perf_counter()
     demos = demos_lib.collect(pixels=pixels, image_size=image_size, seed=0, **overrides)
     rec.save(demos={o: int(v["actions"].shape[0]) for o, v in demos["objects"].items()},
@@ -249,7 +193,7 @@ def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_
     in turn (all seeds vmapped is always timed)."""
     from algos.networks import COMPUTE_DTYPES, CONV_IMPLS, ENCODERS, ENSEMBLE_INPUTS
     from algos.rlpd import RLPDConfig
-    from harness import bench_update
+    from harness.bench import update as bench_update
 
     for name, vals, allowed in (("conv", convs, CONV_IMPLS),
                                 ("encoder-dtype", dtypes, tuple(COMPUTE_DTYPES)),
@@ -270,7 +214,7 @@ def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_
             raise ValueError(f"--encoder-strides: {e}") from None
     if any(g < 1 for g in seed_batches):
         raise ValueError(f"--seed-batch {' '.join(map(str, seed_batches))}: each must be >= 1")
-    rec = _Record(out_dir, "update", benchmark="update", memory=[])
+    rec = Record(out_dir, "update", benchmark="update", memory=[])
     result = bench_update.run(tuple(seeds), tuple(kinds), iters, tuple(memory_seeds), log=log,
                               on_entry=rec.add, on_memory=lambda m: rec.save(memory=m),
                               pixel_variants=variants, split=split, profile=profile,
@@ -283,11 +227,11 @@ def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_
 def sac(task: str = "valve_pose_a", total: int = 30_000, eval_every: int = 3_000,
         seeds: int = 2, target_return: float | None = None, out_dir=DEFAULT_OUT,
         log=print) -> pathlib.Path:
-    from harness import bench_sac
+    from harness.bench import sac as bench_sac
 
     result = bench_sac.compare(task, total, eval_every, seeds, target_return, log=log)
-    rec = _Record(out_dir, f"sac-{task}", benchmark="sac", task=task,
-                  target_return=result["target_return"], eval_every=eval_every)
+    rec = Record(out_dir, f"sac-{task}", benchmark="sac", task=task,
+                 target_return=result["target_return"], eval_every=eval_every)
     rec.record["entries"] = result["entries"]
     return rec.save(complete=True)
 
@@ -299,9 +243,9 @@ def loop(task: str = "valve_pose_a", seeds=(4,), seed_batches=(0,), pixels: bool
     """`memory`: instead of timing, XLA's account of the iteration with 200K + 60K buffer
     slots at each seed count, from shapes (`bench_loop.run_memory`; the last seed group
     size, the first envs-per-seed and auto-reset values)."""
-    from harness import bench_loop
+    from harness.bench import loop as bench_loop
 
-    rec = _Record(out_dir, f"loop-{task}", benchmark="loop", task=task, preset=preset)
+    rec = Record(out_dir, f"loop-{task}", benchmark="loop", task=task, preset=preset)
     if memory:
         bench_loop.run_memory(task, tuple(seeds), pixels, image_size, preset,
                               seed_batches[-1] if seed_batches else 0, envs_per_seed[0],

@@ -68,25 +68,18 @@ def check_run(run_dir, states: int = 256, goals: int = 100, seed: int = 1,
               log=print) -> dict:
     """Score every seed's classifier of a VICE run; writes RUN_DIR/reward_quality.json."""
     from envs import goals as goals_lib
-    from harness import checkpoint, train
+    from harness import rundir
 
-    run_dir = pathlib.Path(run_dir)
-    if not (run_dir / "config.yaml").exists():
-        raise FileNotFoundError(f"{run_dir}: no config.yaml (not a run directory)")
-    cfg = train.load_config(run_dir)
-    if cfg.run.reward != "vice":
-        raise ValueError(f"run.reward={cfg.run.reward!r}: allowed 'vice' (a classifier to "
-                         "check)")
     for name, v in (("states", states), ("goals", goals)):
         if not (isinstance(v, int) and v >= 2):
             raise ValueError(f"{name}={v!r}: allowed an int >= 2")
-    # the carry holds no prior ring, so any capacity restores it; the run's own shares the
-    # compiled programs within a process
-    c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
-    ln = train.lanes(cfg, c.programs)  # every arm's seeds with run.lanes
-    like = train.initial_carry(c, cfg, ln)
+    run_dir = pathlib.Path(run_dir)
+    if (run_dir / "config.yaml").exists() and rundir.load_config(run_dir).run.reward != "vice":
+        raise ValueError(f"run.reward={rundir.load_config(run_dir).run.reward!r}: allowed "
+                         "'vice' (a classifier to check)")
+    run = rundir.restore(run_dir, need="a classifier")
+    cfg, c, ln, chunk, carry = run.cfg, run.compiled, run.lanes, run.chunk, run.carry
     n_seeds = len(ln.seeds)
-    chunk, carry, _ = checkpoint.restore(run_dir, like)
     size = cfg.run.image_size
     held = goals_lib.collect(cfg.task, goals, size, seed=HELDOUT_SEED + seed,
                              render_method=cfg.env_config.render_method)

@@ -25,7 +25,7 @@ import numpy as np
 import envs
 from envs import batching, rewards
 from harness.evaluate import make_evaluate
-from harness.versions import environment
+from harness.provenance import environment
 
 POLICIES = ("hold", "random")
 

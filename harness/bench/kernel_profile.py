@@ -1,6 +1,6 @@
 """Where a compiled program's device time goes, from a `jax.profiler` trace.
 
-Why: the kernel census (`harness.hlo_census`) says how many kernels an update launches,
+Why: the kernel census (`harness.bench.hlo_census`) says how many kernels an update launches,
 not how long each runs. This runs the program under the profiler, reads the trace back
 with `jax.profiler.ProfileData` (no TensorBoard needed; the GPU machine has nothing to
 install), keeps the events that carry an `hlo_op` stat (one per kernel, or per thunk on
@@ -18,7 +18,7 @@ import tempfile
 import time
 from collections import defaultdict
 
-from harness import hlo_census
+from harness.bench import hlo_census
 
 _NAMED = re.compile(r'^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=.*?\s([a-z][a-z0-9\-]*)\(')
 

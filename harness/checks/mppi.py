@@ -1,6 +1,6 @@
 """A planner with the simulator as its model: what the task allows, above the learned curves.
 
-The reference levels (`harness.reference`) say what learning nothing scores; this says what
+The reference levels (`harness.checks.reference`) say what learning nothing scores; this says what
 an agent that knows the dynamics can reach within the same episode, reward and success
 criterion. If it solves the task, flat learning curves are the learner's problem; if it
 does not, the scene, the reward or the criterion is.
@@ -39,7 +39,7 @@ from mujoco import mjx
 
 import envs
 from envs import batching, rewards
-from harness.versions import environment
+from harness.provenance import environment
 
 
 @dataclasses.dataclass(frozen=True)

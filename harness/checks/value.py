@@ -108,22 +108,15 @@ def check_run(run_dir, episodes: int = 16, horizon: int = 300, seed: int = 0,
               log=print) -> dict:
     """Every seed's critic against its policy's soft returns, from the run's newest
     checkpoint; writes RUN_DIR/value_check.json."""
-    from harness import checkpoint, train
+    from harness import rundir
 
-    run_dir = pathlib.Path(run_dir)
-    if not (run_dir / "config.yaml").exists():
-        raise FileNotFoundError(f"{run_dir}: no config.yaml (not a run directory)")
     for name, v, lo in (("episodes", episodes, 1), ("horizon", horizon, 0)):
         if not (isinstance(v, int) and v >= lo):
             raise ValueError(f"{name}={v!r}: allowed an int >= {lo}")
-    if checkpoint.latest(run_dir) is None:
-        raise FileNotFoundError(f"{run_dir}: no checkpoint yet (nothing to check)")
-    cfg = train.load_config(run_dir)
-    c = train.compiled(cfg, max(cfg.run.prior_capacity, 4))
-    ln = train.lanes(cfg, c.programs)  # every arm's seeds with run.lanes
-    like = train.initial_carry(c, cfg, ln)
+    run = rundir.restore(run_dir, need="a critic")
+    cfg, c, ln, chunk, carry = run.cfg, run.compiled, run.lanes, run.chunk, run.carry
     n_seeds = len(ln.seeds)
-    chunk, carry, _ = checkpoint.restore(run_dir, like)
+    run_dir = pathlib.Path(run_dir)
     L = cfg.run.episode_length
     episodes = batching.max_batch(episodes)
     program = _rollout_program(c.programs, episodes, L + horizon)

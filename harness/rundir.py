@@ -1,0 +1,134 @@
+"""RUN_DIR, read and written: its metadata (config.yaml), the same-run check that makes a
+RUN_DIR resumable and refuses another config, the results rows, and `restore`, the one way
+every reader (checks, fine-tuning, export) opens a run's newest checkpoint.
+
+RUN_DIR layout:
+  config.yaml         the full TrainConfig (+ prior runs, init transitions, finetune source)
+  goals.npz           the goal images the classifier trains on (appendix E procedure)
+  demos.npz           the scripted pick-up demos the BC reset policies learn from
+  results.parquet     one row per evaluation per lane (also results.jsonl, same rows)
+  ckpt/               orbax checkpoints of the whole carry (harness/checkpoint.py)
+  buffer-seed<k>.npz  each lane's final online buffer with its static rewards (prior data);
+                      with run.envs_per_seed > 1 one file per env row (-env<e> added)
+  DONE                written last; a finished run refuses a different config
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+from typing import Any, NamedTuple
+
+import jax
+import yaml
+
+from harness import atomic, checkpoint
+from harness import lanes as lanes_lib
+from harness.config import TrainConfig, from_dict
+
+RESULT_COLUMNS = ("run_id", "seed", "arm", "lane", "env_step", "robot_hours", "success", "return",
+                  "success_steps", "drop_rate", "final_error", "vice_accuracy", "vice_reward",
+                  "episodes", "wall_s")
+
+class RunError(ValueError):
+    """A RUN_DIR that cannot be used as asked (message says why and what to do)."""
+
+
+def meta(cfg: TrainConfig, priors, init_transitions, finetune_from) -> dict:
+    return {"config": cfg.to_dict(), "run_id": cfg.run_id,
+            "prior": [str(p) for p in priors], "init_transitions": init_transitions,
+            "finetune_from": str(finetune_from) if finetune_from else None}
+
+
+def check(out: pathlib.Path, meta: dict) -> bool:
+    """-> True when `out` holds this run unfinished (resume); raises when it holds another."""
+    cfg_path = out / "config.yaml"
+    if not cfg_path.exists():
+        return False
+    old = yaml.safe_load(cfg_path.read_text())
+    if not same_run(old, meta):
+        state = "a finished" if (out / "DONE").exists() else "an unfinished"
+        raise RunError(f"{out} holds {state} run with another config ({differences(old, meta)})"
+                       "; choose a new --out")
+    return True
+
+
+def same_run(old: dict, meta: dict) -> bool:
+    """The stored meta against this run's, the config with its defaults filled in: a
+    RUN_DIR written before a config field existed lacks its key, and ran its default."""
+    if not isinstance(old, dict) or set(old) != set(meta):
+        return False
+    try:
+        filled = from_dict(old["config"]).to_dict()
+    except (ValueError, TypeError, AttributeError):
+        return False
+    return filled == meta["config"] and all(old[k] == meta[k] for k in meta if k != "config")
+
+
+def differences(old: dict, new: dict, limit: int = 3) -> str:
+    """'key: old -> new' for the first differing (dotted) keys of two run metas."""
+    def flat(d, prefix=""):
+        out = {}
+        for k, v in (d or {}).items():
+            if isinstance(v, dict):
+                out.update(flat(v, f"{prefix}{k}."))
+            else:
+                out[f"{prefix}{k}"] = v
+        return out
+    a, b = flat(old), flat(new)
+    keys = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k) and k != "run_id"]
+    text = ", ".join(f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in keys[:limit])
+    return text + (f", and {len(keys) - limit} more" if len(keys) > limit else "")
+
+
+def write_results(out: pathlib.Path, rows: list[dict], columns=RESULT_COLUMNS) -> None:
+    """rows -> out/results.jsonl (every key) and out/results.parquet (`columns`; None =
+    every key any row has), each replaced atomically."""
+    atomic.write_text(out / "results.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:  # e.g. the GPU image: the jsonl holds the same rows
+        return
+    columns = columns or list(dict.fromkeys(k for r in rows for k in r))
+    cols = {c: [r.get(c) for r in rows] for c in columns}
+    atomic.replace_with(out / "results.parquet", lambda tmp: pq.write_table(pa.table(cols), tmp))
+
+
+def load_config(out) -> TrainConfig:
+    meta = yaml.safe_load((pathlib.Path(out) / "config.yaml").read_text())
+    return from_dict(meta["config"])
+
+
+def read_results(out) -> list[dict]:
+    """The rows a run has written so far ([] before its first evaluation)."""
+    path = pathlib.Path(out) / "results.jsonl"
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+class Restored(NamedTuple):
+    cfg: TrainConfig
+    compiled: lanes_lib.Compiled  # the run's programs (shared with training in-process)
+    lanes: lanes_lib.Lanes
+    chunk: int  # the checkpoint's chunk (evaluation index)
+    carry: Any  # every lane's training state, leaves stacked on the lane axis
+    rows: list  # results rows up to that chunk
+
+
+def restore(run_dir, need: str = "a checkpoint") -> Restored:
+    """The run's config and newest checkpoint, in the shapes its own programs give (the
+    carry holds no prior ring, so any capacity restores it). `need` words the error when
+    RUN_DIR has none: it names what the caller wanted to read."""
+    run_dir = pathlib.Path(run_dir)
+    if not (run_dir / "config.yaml").exists():
+        raise FileNotFoundError(f"{run_dir}: no config.yaml (not a run directory)")
+    if checkpoint.latest(run_dir) is None:
+        raise FileNotFoundError(f"{run_dir}: no checkpoint yet ({need} to read)")
+    cfg = load_config(run_dir)
+    c = lanes_lib.compiled(cfg, max(cfg.run.prior_capacity, 4))
+    ln = lanes_lib.of(cfg, c.programs)
+    like = jax.eval_shape(c.init, ln.keys, *(() if ln.hp is None else (ln.hp,)))
+    chunk, carry, rows = checkpoint.restore(run_dir, like)
+    return Restored(cfg, c, ln, int(chunk), jax.tree.map(jax.numpy.asarray, carry), rows)
