@@ -253,6 +253,39 @@ class HandEnv(Env):
             ctrl = ctrl.at[self._wrist_u[:3]].set(wrist)
         return ctrl
 
+    def robot_spec(self) -> dict:
+        """What a real robot must match to run this env's policies: joint order and ranges,
+        the layout of the `state` observation, cameras, the action's meaning and the control
+        rate. Plain data (JSON-ready), the single source export's manifest copies."""
+        m, c = self._mj_model, self.config
+        fingers = [m.joint(int(m.actuator(int(u)).trnid[0])).name for u in self._finger_u]
+        wrist = [m.joint(int(m.actuator(int(u)).trnid[0])).name for u in self._wrist_u]
+        A = self.action_size
+        layout = [["finger_qpos", 16], ["wrist_pos", 3], ["wrist_roll_sin_cos", 2],
+                  ["finger_targets_normalized" if c.action_mode == "delta" and A == 16
+                   else "previous_action", A]]
+        if c.action_mode == "delta" and A != 16:
+            layout[-1] = ["previous_action_last16_finger_targets_normalized", A]
+        if c.privileged:
+            layout.append(["object_state", 10])
+        rng = lambda names: [[float(v) for v in m.jnt_range[m.joint(n).id]] for n in names]
+        return {
+            "task": self.task.name, "kind": self.task.kind, "control_hz": 1.0 / c.ctrl_dt,
+            "finger_joints": fingers, "finger_joint_range": rng(fingers),
+            "finger_target_range": [[float(lo), float(hi)] for lo, hi in
+                                    zip(self._finger_lo, self._finger_hi)],
+            "wrist_joints": wrist, "wrist_target_range": [[float(lo), float(hi)] for lo, hi in
+                                                          zip(self._wrist_lo, self._wrist_hi)],
+            "state_layout": layout, "state_size": int(self._obs_size),
+            "cameras": list(CAMERAS) if c.pixels else [],
+            "image_size": int(c.image_size) if c.pixels else None,
+            "privileged": bool(c.privileged),
+            "action": {"size": A, "range": [-1.0, 1.0], "mode": c.action_mode,
+                       "delta_scale": float(c.delta_scale),
+                       "wrist_step": float(c.wrist_step) if A != 16 else None,
+                       "finger_slice": [A - 16, A]},
+        }
+
     def finger_action(self, targets) -> jax.Array:
         """Finger joint targets (rad, 16) -> the [-1, 1] action entries that command them."""
         return 2.0 * (jnp.asarray(targets) - self._finger_lo) / (

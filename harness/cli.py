@@ -278,6 +278,19 @@ def _parser() -> argparse.ArgumentParser:
                     help="steps run past the episode length, so returns are cut off late")
     vq.add_argument("--seed", type=int, default=0)
 
+    ex = sub.add_parser("export", help="a run's policy, classifier and reset policies as "
+                                       "jax.export artifacts + manifest.json, for a robot")
+    ex.add_argument("run", type=pathlib.Path, help="RUN_DIR with a checkpoint")
+    ex.add_argument("--out", type=pathlib.Path, required=True, metavar="ART_DIR",
+                    help="where the artifacts go (required)")
+    ex.add_argument("--seed", type=int, default=None,
+                    help="which seed's networks (default: the run's first seed)")
+    ex.add_argument("--lane", default=None, help="the run.lanes arm, e.g. "
+                    "'init_temperature=0.1' (default: none; needed where arms share "
+                    "the seed)")
+    ex.add_argument("--platforms", nargs="+", default=["cpu", "cuda"],
+                    help="platforms to lower for (default: cpu cuda)")
+
     t = sub.add_parser("perf-table", help="print or write the README performance table")
     t.add_argument("--write", type=pathlib.Path, default=None)
     t.add_argument("--import", dest="import_dir", type=pathlib.Path, default=None,
@@ -357,6 +370,10 @@ def main(argv: list[str] | None = None) -> int:
         from harness.checks import value
         return _run_check(args.cmd, value.check_run, args.run, args.episodes,
                           args.horizon, args.seed)
+    if args.cmd == "export":
+        from harness import export
+        return _run_check(args.cmd, export.export_run, args.run, args.out, args.seed,
+                          args.lane, tuple(args.platforms))
     if args.cmd == "perf-table":
         from analysis import benchmarks
         if args.import_dir:

@@ -6,6 +6,7 @@ RUN_DIR layout:
   config.yaml         the full TrainConfig (+ prior runs, init transitions, finetune source)
   goals.npz           the goal images the classifier trains on (appendix E procedure)
   demos.npz           the scripted pick-up demos the BC reset policies learn from
+  bc_params.msgpack   the two trained BC pick-up policies (multi-object, this object)
   results.parquet     one row per evaluation per lane (also results.jsonl, same rows)
   ckpt/               orbax checkpoints of the whole carry (harness/checkpoint.py)
   buffer-seed<k>.npz  each lane's final online buffer with its static rewards (prior data);
@@ -19,7 +20,9 @@ import json
 import pathlib
 from typing import Any, NamedTuple
 
+import flax.serialization
 import jax
+import numpy as np
 import yaml
 
 from harness import atomic, checkpoint
@@ -106,6 +109,21 @@ def read_results(out) -> list[dict]:
     if not path.exists():
         return []
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+BC_PARAMS = "bc_params.msgpack"
+
+
+def save_bc_params(out, params: dict) -> None:
+    """{"multi": ..., "single": ...} BC parameter trees (nested dicts of arrays)."""
+    data = flax.serialization.msgpack_serialize(jax.tree.map(np.asarray, params))
+    atomic.replace_with(pathlib.Path(out) / BC_PARAMS, lambda tmp: pathlib.Path(tmp)
+                        .write_bytes(data))
+
+
+def load_bc_params(out) -> dict:
+    raw = flax.serialization.msgpack_restore((pathlib.Path(out) / BC_PARAMS).read_bytes())
+    return jax.tree.map(jax.numpy.asarray, raw)
 
 
 class Restored(NamedTuple):

@@ -47,26 +47,32 @@ def _goals(cfg: TrainConfig, out: pathlib.Path) -> dict:
 
 def _resets(cfg: TrainConfig, out: pathlib.Path, log) -> dict:
     """BC reset policies (Algorithm 1, line 3): the scripted expert's demos (collected once
-    into RUN_DIR/demos.npz), one policy on every object's demos and one on this object's.
-    {} for the oracle reset."""
+    into RUN_DIR/demos.npz), one policy on every object's demos and one on this object's,
+    trained once into RUN_DIR/bc_params.msgpack. {} for the oracle reset."""
     if cfg.reset.oracle:
         return {}
     from envs import demos as demos_lib
     from harness.loop import pickup_overrides
     from harness.resets import prepare_bc
 
-    path = out / "demos.npz"
-    if path.exists():
-        demos = demos_lib.load(path)
+    saved = out / rundir.BC_PARAMS
+    if saved.exists():  # trained once per run: a resumed run and `reboot export` read these
+        params = rundir.load_bc_params(out)
+        multi, single = params["multi"], params["single"]
     else:
-        kw = pickup_overrides(cfg)
-        log(f"collecting scripted pick-up demos {dict(cfg.reset.demos)} ...")
-        demos = demos_lib.collect(dict(cfg.reset.demos), pixels=kw["pixels"],
-                                  image_size=kw["image_size"], seed=cfg.run.seed, batch=64)
-        atomic.replace_with(path, lambda tmp: demos_lib.save(tmp, demos))
-    obj = envs_object(cfg.task)
-    _, multi, single = prepare_bc(demos, obj, cfg.reset.bc,
-                                  jax.random.PRNGKey(cfg.run.seed + 7919))
+        path = out / "demos.npz"
+        if path.exists():
+            demos = demos_lib.load(path)
+        else:
+            kw = pickup_overrides(cfg)
+            log(f"collecting scripted pick-up demos {dict(cfg.reset.demos)} ...")
+            demos = demos_lib.collect(dict(cfg.reset.demos), pixels=kw["pixels"],
+                                      image_size=kw["image_size"], seed=cfg.run.seed, batch=64)
+            atomic.replace_with(path, lambda tmp: demos_lib.save(tmp, demos))
+        log("training the BC pick-up policies (a minute or more on a CPU) ...")
+        _, multi, single = prepare_bc(demos, envs_object(cfg.task), cfg.reset.bc,
+                                      jax.random.PRNGKey(cfg.run.seed + 7919))
+        rundir.save_bc_params(out, {"multi": multi, "single": single})
     p = cfg.reset.p_multi
     return {"multi": multi, "single": single,
             "weights": jnp.asarray([p, 1.0 - p, 0.0], jnp.float32)}

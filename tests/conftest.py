@@ -62,6 +62,22 @@ def get_compiled():
     return compiled
 
 
+@pytest.fixture(scope="session")
+def smoke():
+    from harness import config
+    return config.preset("smoke")
+
+
+@pytest.fixture(scope="session")
+def first_run(tmp_path_factory, smoke):
+    """A finished smoke run (pixels, VICE, oracle resets): test_train checks it, test_export
+    exports it (one xdist group, so one worker trains it once)."""
+    from harness import train
+    out = tmp_path_factory.mktemp("runs") / "pose_a"
+    rows = train.train(smoke, out)
+    return out, rows
+
+
 # Files that share compiled programs within a process go to one xdist worker (`make test`
 # runs two with --dist loadgroup): the `compiled` envs, so each task's step compiles once;
 # the state loop with two envs a seed, whose iteration the envs-per-seed tests and the
@@ -69,7 +85,8 @@ def get_compiled():
 # (same HLO, another config: the persistent cache).
 _SHARED_GROUPS = {"test_env_smoke": "envs", "test_physics": "envs", "test_render": "envs",
                   "test_envs_per_seed": "loop_two_envs", "test_seed_groups": "loop_two_envs",
-                  "test_scratch_arm": "loop_two_envs", "test_gt_prior_rewards": "envs"}
+                  "test_scratch_arm": "loop_two_envs", "test_gt_prior_rewards": "envs",
+                  "test_export": "test_train"}
 
 
 # The longest groups, longest first (seconds of one worker, `make test`, 2026-12-18 on an

@@ -24,18 +24,6 @@ from harness import checkpoint, config, lanes as lanes_lib, train
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
-@pytest.fixture(scope="module")
-def smoke():
-    return config.preset("smoke")
-
-
-@pytest.fixture(scope="module")
-def first_run(tmp_path_factory, smoke):
-    out = tmp_path_factory.mktemp("runs") / "pose_a"
-    rows = train.train(smoke, out)
-    return out, rows
-
-
 def _params(run_dir, cfg):
     c = lanes_lib.compiled(cfg, max(cfg.run.prior_capacity, 4))
     like = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(cfg.run.seeds)))
@@ -223,5 +211,6 @@ def test_evaluation_keys_are_a_stream_of_their_own():
             used.add(tuple(np.asarray(child).tolist()))
             for grand in jax.random.split(child, 3):  # an iteration's key, reset, episode
                 used.add(tuple(np.asarray(grand).tolist()))
-    evals = [tuple(np.asarray(k).tolist()) for c in range(8) for k in lanes_lib.eval_keys(roots, c)]
+    evals = [tuple(np.asarray(k).tolist()) for c in range(8)
+             for k in lanes_lib.eval_keys(roots, c)]
     assert len(set(evals)) == len(evals) and not used & set(evals)

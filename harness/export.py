@@ -1,0 +1,143 @@
+"""`reboot export RUN_DIR --out ART_DIR`: one lane's networks leave the training process.
+
+Each network becomes a `jax.export` artifact (serialized StableHLO with its parameters
+inside, lowered for every platform asked, batch size symbolic), so a robot loop runs the
+exact program training evaluated, with jax alone: no flax, no MJX, no config tree.
+`manifest.json` says what each artifact reads and returns and what the robot must match
+(joint order and ranges, cameras, image size, the action's meaning, the control rate), with
+the versions and run identity it came from. The orbax checkpoint stays the source of truth;
+this reads it through `rundir.restore`, the path every reader of a run takes.
+
+ART_DIR:
+  manifest.json        format, run, versions, robot spec, one entry per artifact
+  policy.jaxexport     in-hand policy: obs -> actions in [-1, 1] (deterministic)
+  classifier.jaxexport VICE: camera frames -> {"logit", "reward" = log p(goal | frames)}
+  reset_multi.jaxexport / reset_single.jaxexport   BC pick-up policies (where the run has
+                       them): pick-up obs (with "phase") -> actions in [-1, 1]
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import json
+import pathlib
+
+import jax
+import jax.numpy as jnp
+from jax import export as jax_export
+
+from harness import atomic, rundir
+from harness.provenance import environment
+
+FORMAT = 1
+MANIFEST = "manifest.json"
+PLATFORMS = ("cpu", "cuda")
+
+
+def _spec_entry(v) -> dict:
+    return {"shape": [int(d) for d in v.shape], "dtype": str(jnp.dtype(v.dtype))}
+
+
+def _export(fn, inputs: dict, platforms) -> jax_export.Exported:
+    """`fn(obs)` over a batch of any size: leading dimension symbolic ("b")."""
+    b, = jax_export.symbolic_shape("b")
+    args = {k: jax.ShapeDtypeStruct((b,) + tuple(v.shape), v.dtype) for k, v in inputs.items()}
+    return jax_export.export(jax.jit(fn), platforms=tuple(platforms))(args)
+
+
+def pick_lane(lanes, seed: int | None, lane: str | None) -> int:
+    """The lane index of seed number `seed` (default: the run's first) in arm `lane` (the
+    run.lanes label; needed only where several arms share the seed)."""
+    seeds = [int(s) for s in lanes.seeds]
+    seed = seeds[0] if seed is None else seed
+    hits = [i for i, s in enumerate(seeds) if s == seed
+            and (lane is None or lanes.label[i] == lane)]
+    if not hits:
+        labels = sorted(set(lanes.label) - {""})
+        raise ValueError(f"--seed {seed}" + (f" --lane {lane!r}" if lane is not None else "")
+                         + f": allowed seeds {sorted(set(seeds))}"
+                         + (f", lanes {labels}" if labels else ""))
+    if len(hits) > 1:
+        raise ValueError(f"--seed {seed}: {len(hits)} lanes have it; choose one with --lane "
+                         f"(allowed {[lanes.label[i] for i in hits]})")
+    return hits[0]
+
+
+def export_run(run_dir, out, seed: int | None = None, lane: str | None = None,
+               platforms=PLATFORMS, log=print) -> pathlib.Path:
+    """Write ART_DIR for one lane of a run's newest checkpoint; -> the manifest's path."""
+    bad = [p for p in platforms if p not in PLATFORMS]
+    if bad or not platforms:
+        raise ValueError(f"--platforms {' '.join(bad)}: allowed {', '.join(PLATFORMS)}")
+    run = rundir.restore(run_dir, need="networks")
+    cfg, programs = run.cfg, run.compiled.programs
+    i = pick_lane(run.lanes, seed, lane)
+    robot = programs.env.robot_spec()
+    if robot["privileged"]:
+        raise ValueError("env.privileged=true: the policy reads the object's simulated pose, "
+                         "which a robot does not observe; export a run without it")
+    at = lambda tree: jax.tree.map(lambda x: x[i], tree)
+    agent, vice = at(run.carry.agent), at(run.carry.vice)
+    obs_spec = programs.obs_spec
+    nets = {"policy": (lambda obs: programs.agent.act(agent, obs, jax.random.PRNGKey(0),
+                                                      deterministic=True), obs_spec)}
+    if programs.vice is not None:
+        cams = {k: v for k, v in obs_spec.items() if k != "state"}
+        nets["classifier"] = (lambda obs: {"logit": programs.vice.logits(vice, obs),
+                                           "reward": programs.vice.reward(vice, obs)}, cams)
+    reset_robot = None
+    if programs.bc is not None and (pathlib.Path(run_dir) / rundir.BC_PARAMS).exists():
+        bc = programs.bc
+        bc_spec = {name: jax.ShapeDtypeStruct(tuple(shape), dtype)
+                   for name, shape, dtype in bc.obs_spec}
+        params = rundir.load_bc_params(run_dir)
+        for which in ("multi", "single"):
+            nets[f"reset_{which}"] = (lambda obs, p=params[which]: bc.act(p, obs), bc_spec)
+        reset_robot = _pickup_robot_spec(cfg)
+
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    entries = {}
+    for name, (fn, inputs) in nets.items():
+        exp = _export(fn, inputs, platforms)
+        data = bytes(exp.serialize())
+        path = atomic.replace_with(out / f"{name}.jaxexport",
+                                   lambda tmp, d=data: pathlib.Path(tmp).write_bytes(d))
+        entries[name] = {
+            "file": path.name, "sha256": hashlib.sha256(data).hexdigest(),
+            "inputs": {k: _spec_entry(v) for k, v in inputs.items()},
+            "outputs": jax.tree.map(lambda a: {"shape": ["b"] + [int(d) for d in a.shape[1:]],
+                                               "dtype": str(a.dtype)},
+                                    exp.out_tree.unflatten(exp.out_avals)),
+            "platforms": list(exp.platforms),
+            "calling_convention_version": exp.calling_convention_version}
+        log(f"exported {name}: {len(data) / 1e6:.2f} MB ({', '.join(exp.platforms)})")
+    rows = [r for r in run.rows if int(r.get("seed", -1)) == int(run.lanes.seeds[i])
+            and r.get("lane", "") == run.lanes.label[i]]
+    env = environment()
+    manifest = {
+        "format": FORMAT,
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "run": {"run_dir": str(pathlib.Path(run_dir).resolve()), "run_id": cfg.run_id,
+                "task": cfg.task, "seed": int(run.lanes.seeds[i]), "lane": run.lanes.label[i],
+                "chunk": run.chunk, "env_step": rows[-1]["env_step"] if rows else None,
+                "success": rows[-1]["success"] if rows else None},
+        "versions": {k: env[k] for k in ("jax", "mujoco", "mujoco_mjx", "python")},
+        "robot": robot, "reset_robot": reset_robot,
+        "reset": None if cfg.reset.oracle else {
+            "p_multi": cfg.reset.p_multi, "pickup_steps": cfg.reset.pickup_steps,
+            "roll_steps": cfg.reset.roll_steps},
+        "reward": cfg.run.reward, "episode_length": cfg.run.episode_length,
+        "artifacts": entries}
+    path = atomic.write_text(out / MANIFEST, json.dumps(manifest, indent=2) + "\n")
+    log(f"wrote {path}")
+    return path
+
+
+def _pickup_robot_spec(cfg) -> dict:
+    import envs
+    from harness.loop import pickup_overrides
+
+    obj = envs.TASK_SPECS[cfg.task].object
+    return envs.make(f"pickup_{obj}", **pickup_overrides(cfg)).robot_spec()
