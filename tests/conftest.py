@@ -78,6 +78,16 @@ def first_run(tmp_path_factory, smoke):
     return out, rows
 
 
+@pytest.fixture(scope="session")
+def exported(first_run, tmp_path_factory):
+    """`reboot export` of the first run: (RUN_DIR, ART_DIR)."""
+    from harness import cli
+    run_dir, _ = first_run
+    art = tmp_path_factory.mktemp("art") / "pose_a"
+    assert cli.main(["export", str(run_dir), "--out", str(art)]) == 0
+    return run_dir, art
+
+
 # Files that share compiled programs within a process go to one xdist worker (`make test`
 # runs two with --dist loadgroup): the `compiled` envs, so each task's step compiles once;
 # the state loop with two envs a seed, whose iteration the envs-per-seed tests and the
@@ -86,7 +96,7 @@ def first_run(tmp_path_factory, smoke):
 _SHARED_GROUPS = {"test_env_smoke": "envs", "test_physics": "envs", "test_render": "envs",
                   "test_envs_per_seed": "loop_two_envs", "test_seed_groups": "loop_two_envs",
                   "test_scratch_arm": "loop_two_envs", "test_gt_prior_rewards": "envs",
-                  "test_export": "test_train"}
+                  "test_export": "test_train", "test_robot": "test_train"}
 
 
 # The longest groups, longest first (seconds of one worker, `make test`, 2026-12-18 on an

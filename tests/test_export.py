@@ -15,14 +15,6 @@ from harness import cli, export, rundir
 from harness.robot import artifacts
 
 
-@pytest.fixture(scope="module")
-def exported(first_run, tmp_path_factory):
-    run_dir, _ = first_run
-    art = tmp_path_factory.mktemp("art") / "pose_a"
-    assert cli.main(["export", str(run_dir), "--out", str(art)]) == 0
-    return run_dir, art
-
-
 def _observations(obs_spec, n, seed=0):
     rng = np.random.default_rng(seed)
     return {k: (rng.integers(0, 256, (n,) + tuple(v.shape), dtype=np.uint8)

@@ -1,0 +1,216 @@
+"""The robot side for real: exported artifacts driving `reboot simtwin` in its own process over
+ZeroMQ, the watchdog against a twin that stops answering (SIGSTOP), the e-stop of `reboot
+deploy` (SIGINT), malformed messages, and the safety clamps and stale-frame hold against an
+in-process fake robot. Timing bounds are generous (CI has two busy cores); the real targets
+are `reboot bench robot`."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import zmq
+
+from harness.robot import artifacts, log, protocol, runner
+
+SIZE = 32  # the smoke run's image size
+REBOOT = [sys.executable, "-c", "import sys; from harness.cli import main; sys.exit(main())"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def twin():
+    port = _free_port()
+    proc = subprocess.Popen(REBOOT + ["simtwin", "--port", str(port), "--image-size", str(SIZE)],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    deadline = time.monotonic() + 240
+    for line in proc.stdout:  # the twin says when its cameras are compiled
+        if "simtwin ready" in line or time.monotonic() > deadline:
+            break
+    assert proc.poll() is None, "the sim twin exited"
+    yield proc, f"tcp://127.0.0.1:{port}"
+    proc.terminate()
+    proc.wait(timeout=30)
+
+
+def _messages(path, topic):
+    return [m for t, _, m in log.read(path) if t == topic]
+
+
+def test_deploy_runs_episodes_and_logs_them(exported, twin, tmp_path):
+    _, art = exported
+    _, address = twin
+    arts = artifacts.load(art)
+    r = runner.Runner(arts, protocol.Client(address), runner.RunnerConfig(episode_steps=8),
+                      tmp_path, log=lambda s: None)
+    s = r.episode(0, seed=1)
+    assert s["steps"] == 8 and s["reward"] is not None and s["reward"] <= 0
+    cmds = _messages(s["log"], "/command")
+    assert len(cmds) == 8
+    lo, hi = (np.array(v) for v in zip(*arts.manifest["robot"]["finger_target_range"]))
+    for c in cmds:
+        t = np.array(c["finger_targets"])
+        assert np.all(t >= lo - 1e-9) and np.all(t <= hi + 1e-9)
+    frames = _messages(s["log"], "/camera/overhead")
+    assert frames and log.decode_image(frames[0]).shape == (SIZE, SIZE, 3)
+    assert len(_messages(s["log"], "/classifier")) == len(frames)
+    assert log.metadata(s["log"])["manifest"]["run"]["run_id"] == arts.manifest["run"]["run_id"]
+
+
+def test_watchdog_holds_while_the_twin_stops_answering(exported, twin, tmp_path):
+    _, art = exported
+    proc, address = twin
+    r = runner.Runner(artifacts.load(art), protocol.Client(address),
+                      runner.RunnerConfig(episode_steps=30), tmp_path, log=lambda s: None)
+    pause = threading.Timer(0.8, lambda: (os.kill(proc.pid, signal.SIGSTOP),
+                                          threading.Timer(1.0, os.kill, (proc.pid,
+                                                                         signal.SIGCONT)
+                                                          ).start()))
+    pause.start()
+    s = r.episode(1, seed=2)
+    pause.join()
+    assert s["events"]["link_stale"] >= 5  # ~10 periods of 1 s without replies
+    cmds = _messages(s["log"], "/command")
+    held = [c for c in cmds if c["hold"]]
+    assert held and all(not c["delivered"] for c in held[1:-1])
+    # it resumed: steps after the pause were commanded from fresh observations, delivered
+    assert cmds[-1]["delivered"] and not cmds[-1]["hold"]
+    timing = _messages(s["log"], "/timing")
+    assert max(t["loop_ms"] for t in timing) < 3 * 100  # no step waited on the stalled link
+
+
+def test_twin_rejects_malformed_messages_and_keeps_serving(twin):
+    _, address = twin
+    ctx = zmq.Context.instance()
+    for payload in (b"\xc1 not msgpack", protocol.msgpack.packb({"v": 99, "op": "hello"}),
+                    protocol.pack({"op": "fly"}), protocol.pack({"op": "command",
+                                                                 "finger_targets": [0.0]})):
+        s = ctx.socket(zmq.REQ)
+        s.setsockopt(zmq.LINGER, 0)
+        s.connect(address)
+        s.send(payload)
+        assert s.poll(5000), "no reply"
+        reply = protocol.unpack(s.recv(), kind="reply")
+        assert reply["ok"] is False and reply["error"]
+        s.close()
+    hello = protocol.Client(address, timeout_s=5).request("hello")
+    assert hello["ok"] and len(hello["robot"]["finger_joints"]) == 16
+
+
+def test_estop_stops_commands_at_once(exported, twin, tmp_path):
+    _, art = exported
+    _, address = twin
+    proc = subprocess.Popen(REBOOT + ["deploy", str(art), "--robot", address, "--episodes", "3",
+                                      "--steps", "400", "--log", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    path = tmp_path / "episode-0000.mcap"
+    deadline = time.monotonic() + 120
+    while not path.exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(1.5)  # some steps in
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, out
+    assert "e-stop" in out and not (tmp_path / "episode-0001.mcap").exists()
+    msgs = list(log.read(path))
+    stop_t = next(t for topic, t, m in msgs if topic == "/safety" and m["event"] == "estop")
+    assert not [m for topic, t, m in msgs if topic == "/command" and t > stop_t]
+    obs = protocol.Client(address, timeout_s=5).request("observe", frames=False)
+    assert obs["stopped"] is True  # the twin was told to stop and holds
+    protocol.Client(address, timeout_s=10).request("reset", seed=0)
+
+
+class _FakeRobot:
+    """A protocol server in a thread: fixed joints, frames whose stamps can go stale."""
+
+    def __init__(self, manifest, stale_after: float | None = None):
+        spec = manifest["robot"]
+        self.spec, self.stale_after = spec, stale_after
+        self.targets = [(lo + hi) / 2 for lo, hi in spec["finger_target_range"]]
+        self.commands, self.t0, self._frozen = [], time.monotonic(), time.time_ns()
+        self.sock = zmq.Context.instance().socket(zmq.REP)
+        port = self.sock.bind_to_random_port("tcp://127.0.0.1")
+        self.address = f"tcp://127.0.0.1:{port}"
+        self.done = False
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+        self.thread.start()
+
+    def _loop(self):
+        while not self.done:
+            if not protocol.serve_once(self.sock, self.handle):
+                time.sleep(0.001)
+        self.sock.close(linger=0)
+
+    def handle(self, msg):
+        op, s = msg["op"], self.spec
+        if op == "hello":
+            return {"robot": {k: s[k] for k in ("finger_joints", "wrist_joints", "cameras",
+                                                "image_size", "control_hz")}}
+        if op == "observe":
+            fresh = self.stale_after is None or time.monotonic() - self.t0 < self.stale_after
+            t = time.time_ns() if fresh else self._frozen
+            self._frozen = t
+            img = np.zeros((s["image_size"],) * 2 + (3,), np.uint8)
+            return {"t_ns": time.time_ns(), "finger_qpos": self.targets,
+                    "wrist_qpos": [0.0, 0.0, 0.2, np.pi], "finger_targets": self.targets,
+                    "frames": {c: protocol.frame_to_wire(img, t) for c in s["cameras"]},
+                    "stopped": False}
+        if op == "command":
+            self.commands.append(np.array(msg["finger_targets"]))
+        if op == "reset":  # the episode starts: frames go stale `stale_after` s from here
+            self.t0 = time.monotonic()
+        return {}
+
+
+def test_clamps_hold_on_adversarial_policy_outputs(exported, tmp_path):
+    _, art = exported
+    real = artifacts.load(art)
+    outputs = iter([np.zeros(16)]  # the runner's warm-up call
+                   + [np.full(16, np.nan), np.full(16, np.inf), np.full(16, 1e9),
+                      np.full(16, -1e9)] * 3)
+    arts = real._replace(policy=lambda obs: next(outputs)[None])
+    fake = _FakeRobot(real.manifest)
+    try:
+        r = runner.Runner(arts, protocol.Client(fake.address), runner.RunnerConfig(
+            episode_steps=12, max_step=0.1), tmp_path, log=lambda s: None)
+        s = r.episode(0)
+    finally:
+        fake.done = True
+    lo, hi = (np.array(v) for v in zip(*real.manifest["robot"]["finger_target_range"]))
+    prev = np.array(fake.targets)
+    assert len(fake.commands) == 12
+    for c in fake.commands:
+        assert np.all(np.isfinite(c)) and np.all(c >= lo - 1e-9) and np.all(c <= hi + 1e-9)
+        assert np.max(np.abs(c - prev)) <= 0.1 + 1e-9  # at most max_step a step
+        prev = c
+    ev = s["events"]
+    assert ev["nonfinite_action"] == 6 and ev["action_clipped"] == 6 and ev["step_clamped"] >= 1
+
+
+def test_stale_frames_hold_the_last_target(exported, tmp_path):
+    _, art = exported
+    real = artifacts.load(art)
+    fake = _FakeRobot(real.manifest, stale_after=0.3)
+    try:
+        r = runner.Runner(real, protocol.Client(fake.address), runner.RunnerConfig(
+            episode_steps=12), tmp_path, log=lambda s: None)
+        s = r.episode(0)
+    finally:
+        fake.done = True
+    # frames frozen 0.3 s into the episode are stale 0.35 s later: 12 steps of 0.1 s hold 4+
+    assert s["events"]["camera_stale"] >= 4
+    cmds = _messages(s["log"], "/command")
+    held = [np.array(c["finger_targets"]) for c in cmds if c["hold"]]
+    assert held and all(np.array_equal(h, held[0]) for h in held)
