@@ -87,6 +87,7 @@ def _parser() -> argparse.ArgumentParser:
     import envs
     import sweeps
     from harness.checks.mppi import MPPIConfig
+    from harness.robot import cli as robot_cli
 
     mppi_defaults = MPPIConfig()
     p = argparse.ArgumentParser(prog="reboot", description=__doc__)
@@ -291,41 +292,7 @@ def _parser() -> argparse.ArgumentParser:
     ex.add_argument("--platforms", nargs="+", default=["cpu", "cuda"],
                     help="platforms to lower for (default: cpu cuda)")
 
-    st = sub.add_parser("simtwin", help="a simulated robot served over the wire protocol (C "
-                                        "MuJoCo in real time, both cameras, faults)")
-    st.add_argument("--port", type=int, default=5555, help="TCP port (default: 5555)")
-    st.add_argument("--bind", default="127.0.0.1",
-                    help="address to listen on (default: 127.0.0.1, this machine only)")
-    st.add_argument("--task", default="valve_pose_a", help="task scene (default: valve_pose_a)")
-    st.add_argument("--image-size", type=int, default=64,
-                    help="camera frames, pixels a side (default: 64)")
-    st.add_argument("--latency-ms", type=float, default=0.0,
-                    help="delay before every reply (default: 0)")
-    st.add_argument("--drop-frames", type=float, default=0.0,
-                    help="chance a frame is not refreshed (default: 0)")
-    st.add_argument("--joint-noise", type=float, default=0.0,
-                    help="std of the noise on joint readings, rad (default: 0)")
-    st.add_argument("--seed", type=int, default=0, help="noise and start seed (default: 0)")
-
-    dp = sub.add_parser("deploy", help="run exported artifacts on a robot at the control rate, "
-                                       "one MCAP log per episode")
-    dp.add_argument("art", type=pathlib.Path, help="ART_DIR written by `reboot export`")
-    dp.add_argument("--robot", default="tcp://127.0.0.1:5555",
-                    help="robot address (default: tcp://127.0.0.1:5555)")
-    dp.add_argument("--episodes", type=int, default=1, help="episodes to run (default: 1)")
-    dp.add_argument("--log", type=pathlib.Path, required=True, metavar="LOG_DIR",
-                    help="where the episode logs go (required)")
-    dp.add_argument("--steps", type=int, default=None,
-                    help="control steps an episode (default: the run's episode length)")
-    dp.add_argument("--max-step", type=float, default=0.25,
-                    help="rad a finger target may move in one step (default: 0.25)")
-    dp.add_argument("--seed", type=int, default=0,
-                    help="first episode's reset seed, +1 per episode (default: 0)")
-
-    lg = sub.add_parser("logs", help="robot episode logs: `recover FILE` salvages a file "
-                                     "whose logger died")
-    lg.add_argument("action", choices=["recover"], help="what to do (recover)")
-    lg.add_argument("file", type=pathlib.Path, help="the .mcap file")
+    robot_cli.add_parsers(sub)
 
     t = sub.add_parser("perf-table", help="print or write the README performance table")
     t.add_argument("--write", type=pathlib.Path, default=None)
@@ -346,6 +313,11 @@ def _run_check(cmd: str, check, *args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from harness.robot import cli as robot_cli
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in robot_cli.COMMANDS:  # the robot side: no MJX, no env imported
+        return robot_cli.main(argv)
     args = _parser().parse_args(argv)
     if args.cmd == "tasks":
         import envs
@@ -410,9 +382,6 @@ def main(argv: list[str] | None = None) -> int:
         from harness import export
         return _run_check(args.cmd, export.export_run, args.run, args.out, args.seed,
                           args.lane, tuple(args.platforms))
-    if args.cmd in ("simtwin", "deploy", "logs"):
-        from harness.robot import cli as robot_cli
-        return robot_cli.main(args)
     if args.cmd == "perf-table":
         from analysis import benchmarks
         if args.import_dir:

@@ -44,6 +44,17 @@ def test_training_path_never_imports_a_check_or_a_benchmark():
     assert _offenders(files, ("harness.bench", "harness.checks")) == []
 
 
+def test_the_robot_side_needs_only_the_artifacts():
+    """What runs beside hardware imports neither MJX, `envs`, the networks' libraries nor the
+    training path; the sim twin, which plays the robot, may use the env."""
+    files = [p for p in _files("harness/robot") if p.name != "simtwin.py"]
+    assert len(files) >= 5
+    banned = ("envs", "algos", "mujoco", "flax", "optax", "orbax", "brax", "harness.train",
+              "harness.loop", "harness.lanes", "harness.rundir", "harness.config",
+              "harness.export", "harness.bench", "harness.checks")
+    assert _offenders(files, banned) == []
+
+
 def test_lower_floors_never_import_upper_ones():
     assert _offenders(_files("algos"), ("envs", "harness", "analysis")) == []
     assert _offenders(_files("envs"), ("harness", "algos", "analysis")) == []

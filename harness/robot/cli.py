@@ -1,10 +1,54 @@
-"""`reboot simtwin | deploy | logs`: the robot side's commands (parsed in harness/cli.py)."""
+"""`reboot simtwin | deploy | logs`: the robot side's commands, parsed here so that running
+them imports neither MJX nor the env (`reboot --help` lists them through `add_parsers`)."""
 
 from __future__ import annotations
 
+import argparse
 import json
+import pathlib
 import signal
 import sys
+
+COMMANDS = ("simtwin", "deploy", "logs")
+
+
+def add_parsers(sub) -> None:
+    """The robot commands' subparsers (also listed by `reboot --help`)."""
+    st = sub.add_parser("simtwin", help="a simulated robot served over the wire protocol (C "
+                                        "MuJoCo in real time, both cameras, faults)")
+    st.add_argument("--port", type=int, default=5555, help="TCP port (default: 5555)")
+    st.add_argument("--bind", default="127.0.0.1",
+                    help="address to listen on (default: 127.0.0.1, this machine only)")
+    st.add_argument("--task", default="valve_pose_a", help="task scene (default: valve_pose_a)")
+    st.add_argument("--image-size", type=int, default=64,
+                    help="camera frames, pixels a side (default: 64)")
+    st.add_argument("--latency-ms", type=float, default=0.0,
+                    help="delay before every reply (default: 0)")
+    st.add_argument("--drop-frames", type=float, default=0.0,
+                    help="chance a frame is not refreshed (default: 0)")
+    st.add_argument("--joint-noise", type=float, default=0.0,
+                    help="std of the noise on joint readings, rad (default: 0)")
+    st.add_argument("--seed", type=int, default=0, help="noise and start seed (default: 0)")
+
+    dp = sub.add_parser("deploy", help="run exported artifacts on a robot at the control rate, "
+                                       "one MCAP log per episode")
+    dp.add_argument("art", type=pathlib.Path, help="ART_DIR written by `reboot export`")
+    dp.add_argument("--robot", default="tcp://127.0.0.1:5555",
+                    help="robot address (default: tcp://127.0.0.1:5555)")
+    dp.add_argument("--episodes", type=int, default=1, help="episodes to run (default: 1)")
+    dp.add_argument("--log", type=pathlib.Path, required=True, metavar="LOG_DIR",
+                    help="where the episode logs go (required)")
+    dp.add_argument("--steps", type=int, default=None,
+                    help="control steps an episode (default: the run's episode length)")
+    dp.add_argument("--max-step", type=float, default=0.25,
+                    help="rad a finger target may move in one step (default: 0.25)")
+    dp.add_argument("--seed", type=int, default=0,
+                    help="first episode's reset seed, +1 per episode (default: 0)")
+
+    lg = sub.add_parser("logs", help="robot episode logs: `recover FILE` salvages a file "
+                                     "whose logger died")
+    lg.add_argument("action", choices=["recover"], help="what to do (recover)")
+    lg.add_argument("file", type=pathlib.Path, help="the .mcap file")
 
 
 def _fail(cmd: str, e: Exception) -> int:
@@ -12,7 +56,10 @@ def _fail(cmd: str, e: Exception) -> int:
     return 2
 
 
-def main(args) -> int:
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="reboot")
+    add_parsers(p.add_subparsers(dest="cmd", required=True))
+    args = p.parse_args(argv)
     if args.cmd == "simtwin":
         from harness.robot import simtwin
         try:
