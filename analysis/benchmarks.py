@@ -112,6 +112,17 @@ def _rows(record: dict) -> list[list[str]]:
                          f"{e['seeds']} seeds x {e['total_env_steps']:,} env steps",
                          f"return {record['target_return']:.1f} after {reached}; final "
                          f"{e['final_return']:.1f}", settings, where, record["_file"]])
+        elif kind == "robot" and e["what"].endswith("_inference"):
+            rows.append([f"robot {e['what'].split('_')[0]} inference (jax.export, batch 1)",
+                         f"{record['image_size']}x{record['image_size']}, "
+                         f"{record['backend']}", f"p50 {e['p50_ms']:.2f} ms, p99 "
+                         f"{e['p99_ms']:.2f} ms (target p99 <= 5)", "-", where,
+                         record["_file"]])
+        elif kind == "robot":
+            rows.append(["robot loop jitter vs the sim twin", f"{e['steps']} steps at "
+                         f"{e['control_hz']:g} Hz", f"p50 {e['jitter_p50_ms']:.2f} ms, p99 "
+                         f"{e['jitter_p99_ms']:.2f} ms (target <= 2), {e['overruns']} "
+                         "overruns", "-", where, record["_file"]])
     if kind == "update":
         mem = record.get("memory", [])
         planned = any(m.get("executed") is False and "out_of_memory" not in m for m in mem)

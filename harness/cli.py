@@ -101,7 +101,7 @@ def _parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="benchmarks; each writes JSON under analysis/benchmarks")
     b.add_argument("what", choices=["physics", "render", "stability", "expert", "update", "sac",
-                                     "resets", "loop"])
+                                     "resets", "loop", "robot"])
     b.add_argument("--task", default="valve_pose_a", choices=envs.TASKS)
     b.add_argument("--tasks", nargs="+", choices=envs.TASKS, default=None)
     b.add_argument("--sizes", type=int, nargs="+", default=None,
@@ -161,6 +161,10 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--eval-every", type=int, default=3000, help="sac: env steps per eval")
     b.add_argument("--target-return", type=float, default=None,
                    help="sac: return to reach (default: half-way from lowest to highest)")
+    b.add_argument("--calls", type=int, default=500,
+                   help="robot: inference calls timed per network (default: 500)")
+    b.add_argument("--seconds", type=float, default=60.0,
+                   help="robot: seconds of the 10 Hz loop against the sim twin (default: 60)")
     b.add_argument("--out", type=pathlib.Path, default=None)
     b.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
                    help=f"env overrides: {', '.join(envs.OVERRIDES)}")
@@ -433,6 +437,12 @@ def main(argv: list[str] | None = None) -> int:
                                   envs_per_seed=tuple(args.envs_per_seed),
                                   memory=args.memory,
                                   auto_resets=tuple(a == "on" for a in args.auto_reset))
+            elif args.what == "robot":
+                from harness.bench import robot
+                print("bench robot: exporting the small preset's networks, then the loop "
+                      f"against the sim twin for {args.seconds:g} s ...", flush=True)
+                path = robot.robot(args.task, args.image_sizes[0], args.calls, args.seconds,
+                                   out_dir=kw["out_dir"])
             elif args.what == "resets":
                 path = bench.resets(starts=args.starts, pixels=args.pixels,
                                     image_size=args.image_sizes[0], bc_steps=args.bc_steps, **kw)

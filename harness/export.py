@@ -64,21 +64,8 @@ def pick_lane(lanes, seed: int | None, lane: str | None) -> int:
     return hits[0]
 
 
-def export_run(run_dir, out, seed: int | None = None, lane: str | None = None,
-               platforms=PLATFORMS, log=print) -> pathlib.Path:
-    """Write ART_DIR for one lane of a run's newest checkpoint; -> the manifest's path."""
-    bad = [p for p in platforms if p not in PLATFORMS]
-    if bad or not platforms:
-        raise ValueError(f"--platforms {' '.join(bad)}: allowed {', '.join(PLATFORMS)}")
-    run = rundir.restore(run_dir, need="networks")
-    cfg, programs = run.cfg, run.compiled.programs
-    i = pick_lane(run.lanes, seed, lane)
-    robot = programs.env.robot_spec()
-    if robot["privileged"]:
-        raise ValueError("env.privileged=true: the policy reads the object's simulated pose, "
-                         "which a robot does not observe; export a run without it")
-    at = lambda tree: jax.tree.map(lambda x: x[i], tree)
-    agent, vice = at(run.carry.agent), at(run.carry.vice)
+def networks(programs, agent, vice, bc_params: dict | None = None) -> dict:
+    """name -> (fn(obs), input specs) of one lane's networks (unbatched states)."""
     obs_spec = programs.obs_spec
     nets = {"policy": (lambda obs: programs.agent.act(agent, obs, jax.random.PRNGKey(0),
                                                       deterministic=True), obs_spec)}
@@ -86,16 +73,18 @@ def export_run(run_dir, out, seed: int | None = None, lane: str | None = None,
         cams = {k: v for k, v in obs_spec.items() if k != "state"}
         nets["classifier"] = (lambda obs: {"logit": programs.vice.logits(vice, obs),
                                            "reward": programs.vice.reward(vice, obs)}, cams)
-    reset_robot = None
-    if programs.bc is not None and (pathlib.Path(run_dir) / rundir.BC_PARAMS).exists():
+    if programs.bc is not None and bc_params is not None:
         bc = programs.bc
         bc_spec = {name: jax.ShapeDtypeStruct(tuple(shape), dtype)
                    for name, shape, dtype in bc.obs_spec}
-        params = rundir.load_bc_params(run_dir)
         for which in ("multi", "single"):
-            nets[f"reset_{which}"] = (lambda obs, p=params[which]: bc.act(p, obs), bc_spec)
-        reset_robot = _pickup_robot_spec(cfg)
+            nets[f"reset_{which}"] = (lambda obs, p=bc_params[which]: bc.act(p, obs), bc_spec)
+    return nets
 
+
+def write(out, nets: dict, platforms, header: dict, log=print) -> pathlib.Path:
+    """Lower and serialize `nets` into ART_DIR `out` with its manifest (`header` + format,
+    creation time, versions, one entry per artifact); -> the manifest's path."""
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     entries = {}
@@ -113,26 +102,47 @@ def export_run(run_dir, out, seed: int | None = None, lane: str | None = None,
             "platforms": list(exp.platforms),
             "calling_convention_version": exp.calling_convention_version}
         log(f"exported {name}: {len(data) / 1e6:.2f} MB ({', '.join(exp.platforms)})")
-    rows = [r for r in run.rows if int(r.get("seed", -1)) == int(run.lanes.seeds[i])
-            and r.get("lane", "") == run.lanes.label[i]]
     env = environment()
     manifest = {
         "format": FORMAT,
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "versions": {k: env[k] for k in ("jax", "mujoco", "mujoco_mjx", "python")},
+        **header, "artifacts": entries}
+    path = atomic.write_text(out / MANIFEST, json.dumps(manifest, indent=2) + "\n")
+    log(f"wrote {path}")
+    return path
+
+
+def export_run(run_dir, out, seed: int | None = None, lane: str | None = None,
+               platforms=PLATFORMS, log=print) -> pathlib.Path:
+    """Write ART_DIR for one lane of a run's newest checkpoint; -> the manifest's path."""
+    bad = [p for p in platforms if p not in PLATFORMS]
+    if bad or not platforms:
+        raise ValueError(f"--platforms {' '.join(bad)}: allowed {', '.join(PLATFORMS)}")
+    run = rundir.restore(run_dir, need="networks")
+    cfg, programs = run.cfg, run.compiled.programs
+    i = pick_lane(run.lanes, seed, lane)
+    robot = programs.env.robot_spec()
+    if robot["privileged"]:
+        raise ValueError("env.privileged=true: the policy reads the object's simulated pose, "
+                         "which a robot does not observe; export a run without it")
+    at = lambda tree: jax.tree.map(lambda x: x[i], tree)
+    has_bc = programs.bc is not None and (pathlib.Path(run_dir) / rundir.BC_PARAMS).exists()
+    nets = networks(programs, at(run.carry.agent), at(run.carry.vice),
+                    rundir.load_bc_params(run_dir) if has_bc else None)
+    rows = [r for r in run.rows if int(r.get("seed", -1)) == int(run.lanes.seeds[i])
+            and r.get("lane", "") == run.lanes.label[i]]
+    header = {
         "run": {"run_dir": str(pathlib.Path(run_dir).resolve()), "run_id": cfg.run_id,
                 "task": cfg.task, "seed": int(run.lanes.seeds[i]), "lane": run.lanes.label[i],
                 "chunk": run.chunk, "env_step": rows[-1]["env_step"] if rows else None,
                 "success": rows[-1]["success"] if rows else None},
-        "versions": {k: env[k] for k in ("jax", "mujoco", "mujoco_mjx", "python")},
-        "robot": robot, "reset_robot": reset_robot,
+        "robot": robot, "reset_robot": _pickup_robot_spec(cfg) if has_bc else None,
         "reset": None if cfg.reset.oracle else {
             "p_multi": cfg.reset.p_multi, "pickup_steps": cfg.reset.pickup_steps,
             "roll_steps": cfg.reset.roll_steps},
-        "reward": cfg.run.reward, "episode_length": cfg.run.episode_length,
-        "artifacts": entries}
-    path = atomic.write_text(out / MANIFEST, json.dumps(manifest, indent=2) + "\n")
-    log(f"wrote {path}")
-    return path
+        "reward": cfg.run.reward, "episode_length": cfg.run.episode_length}
+    return write(out, nets, platforms, header, log)
 
 
 def _pickup_robot_spec(cfg) -> dict:

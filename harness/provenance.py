@@ -10,6 +10,19 @@ import platform
 import jax
 
 
+def _cpu_name() -> str:
+    """'CPU <model> (<n> cores)': on a CPU backend the device kind is just "cpu"."""
+    model = platform.processor() or platform.machine()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"CPU {model} ({os.cpu_count()} cores)"
+
+
 def environment() -> dict:
     dev = jax.devices()[0]
     def ver(name):
@@ -18,7 +31,8 @@ def environment() -> dict:
         except md.PackageNotFoundError:
             return None
     return {
-        "card": getattr(dev, "device_kind", str(dev)),
+        "card": (_cpu_name() if dev.platform == "cpu"
+                 else getattr(dev, "device_kind", str(dev))),
         "backend": jax.default_backend(),
         "device_count": jax.device_count(),
         "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d"),

@@ -202,10 +202,12 @@ class Runner:
                 if late > 0:
                     counts["overrun"] += 1
                 else:
-                    time.sleep(-late)
+                    wait_until(deadline)
                 loop_ms.append((time.monotonic() - start) * 1e3)
-                ep.record("/timing", time.time_ns(), {"step": k, "loop_ms": loop_ms[-1],
-                                                      "late_ms": max(late, 0) * 1e3})
+                ep.record("/timing", time.time_ns(), {
+                    "step": k, "loop_ms": loop_ms[-1], "late_ms": max(late, 0) * 1e3,
+                    # jitter: how late the step began after its scheduled start
+                    "start_late_ms": (start - (t0 + k * self.period)) * 1e3})
             summary = {"episode": index, "steps": len(loop_ms), "log": str(path),
                        "reward": float(np.sum(rewards)) if rewards else None,
                        "classifier_success": bool(successes[-1]) if successes else None,
@@ -217,6 +219,19 @@ class Runner:
                            0, 4 * self.period * 1e3 + 1, 5))[0].tolist() if loop_ms else []}
             ep.record("/episode", time.time_ns(), summary)
         return summary
+
+
+SPIN_S = 0.002  # the last stretch before a deadline is spun, not slept: a sleeping thread
+# wakes up to milliseconds late on a busy machine (the 10 Hz jitter target is 2 ms p99)
+
+
+def wait_until(deadline: float) -> None:
+    """Sleep, then spin the last SPIN_S, until time.monotonic() reaches `deadline`."""
+    rest = deadline - time.monotonic() - SPIN_S
+    if rest > 0:
+        time.sleep(rest)
+    while time.monotonic() < deadline:
+        pass
 
 
 def _pct(xs, q):
