@@ -227,6 +227,10 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
         if finetune_from is not None:
             carry = _finetune(carry, pathlib.Path(finetune_from))
     bar = _Progress(r.total_env_steps, done=int(np.mean(np.asarray(carry.env_steps))))
+    if start < n_chunks and (max_chunks is None or max_chunks > 0):
+        took = "minutes" if jax.default_backend() == "cpu" else "about a minute"
+        log(f"compiling the training iteration for {n_seeds} lane(s) ({took}; "
+            "JAX_COMPILATION_CACHE_DIR keeps it for the next start) ...")
     t_start = time.perf_counter()
     for chunk in range(start, n_chunks):
         if max_chunks is not None and chunk - start >= max_chunks:

@@ -198,16 +198,19 @@ class Runner:
                 ep.record("/command", time.time_ns(), {"step": k, "finger_targets": target,
                                                        "hold": event is not None,
                                                        "delivered": sent is not None})
+                # everything is logged before the wait: a chunk's compression after the
+                # deadline would start the next step late
                 late = time.monotonic() - deadline
+                ep.record("/timing", time.time_ns(), {
+                    "step": k, "work_ms": (time.monotonic() - start) * 1e3,
+                    "late_ms": max(late, 0) * 1e3,
+                    # jitter: how late the step began after its scheduled start
+                    "start_late_ms": (start - (t0 + k * self.period)) * 1e3})
                 if late > 0:
                     counts["overrun"] += 1
                 else:
                     wait_until(deadline)
                 loop_ms.append((time.monotonic() - start) * 1e3)
-                ep.record("/timing", time.time_ns(), {
-                    "step": k, "loop_ms": loop_ms[-1], "late_ms": max(late, 0) * 1e3,
-                    # jitter: how late the step began after its scheduled start
-                    "start_late_ms": (start - (t0 + k * self.period)) * 1e3})
             summary = {"episode": index, "steps": len(loop_ms), "log": str(path),
                        "reward": float(np.sum(rewards)) if rewards else None,
                        "classifier_success": bool(successes[-1]) if successes else None,
