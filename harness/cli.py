@@ -32,15 +32,6 @@ def _overrides(pairs: list[str]) -> dict:
     return out
 
 
-def _int_tuple(text: str) -> tuple[int, ...]:
-    """'2,1,1,1' -> (2, 1, 1, 1), for argparse (its error names the option)."""
-    try:
-        return tuple(int(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated ints, "
-                                         "e.g. 2,1,1,1") from None
-
-
 def _lanes(pairs: list[str]) -> dict:
     """['agent.init_temperature=1.0,0.1', ...] -> {'agent.init_temperature': [1.0, 0.1]}
     (names and values are checked by the config: run.lanes)."""
@@ -86,6 +77,8 @@ def _train(args) -> int:
 def _parser() -> argparse.ArgumentParser:
     import envs
     import sweeps
+    from harness import config as hconfig
+    from harness.bench import cli as bench_cli
     from harness.checks.mppi import MPPIConfig
     from harness.robot import cli as robot_cli
 
@@ -99,75 +92,7 @@ def _parser() -> argparse.ArgumentParser:
 
     sub.add_parser("tasks", help="list the tasks")
 
-    b = sub.add_parser("bench", help="benchmarks; each writes JSON under analysis/benchmarks")
-    b.add_argument("what", choices=["physics", "render", "stability", "expert", "update", "sac",
-                                     "resets", "loop", "robot"])
-    b.add_argument("--task", default="valve_pose_a", choices=envs.TASKS)
-    b.add_argument("--tasks", nargs="+", choices=envs.TASKS, default=None)
-    b.add_argument("--sizes", type=int, nargs="+", default=None,
-                   help="batch sizes (physics: 1024 4096 16384; render: 1024 4096)")
-    b.add_argument("--steps", type=int, default=None,
-                   help="control steps (physics: 100; stability: 10000; sac: env steps "
-                   "per run, 30000)")
-    b.add_argument("--image-sizes", type=int, nargs="+", default=[64, 128],
-                   help="render: square image sizes")
-    b.add_argument("--renderer", choices=["jax", "warp"], default="jax",
-                   help="render: the pure-JAX cameras or MJX's Warp renderer (needs warp-lang)")
-    b.add_argument("--envs", type=int, default=256,
-                   help="stability: envs (on the CPU, run in groups of 32 one after another)")
-    b.add_argument("--starts", type=int, default=100, help="expert, resets: starts per object")
-    b.add_argument("--preset", default="small", choices=["smoke", "small", "paper"],
-                   help="loop: the training preset whose iteration is timed")
-    b.add_argument("--pixels", action="store_true",
-                   help="resets: BC from both cameras (first --image-sizes value) + proprio")
-    b.add_argument("--bc-steps", type=int, default=10_000, help="resets: BC gradient steps")
-    b.add_argument("--seeds", type=int, nargs="+", default=None,
-                   help="vmapped seeds per program (update: 1 8 32; loop: 4; sac: 2)")
-    b.add_argument("--kinds", nargs="*", choices=["state", "pixels"],
-                   default=["state", "pixels"], help="update: agent kinds (none: memory only)")
-    b.add_argument("--memory-seeds", type=int, nargs="*", default=[1, 8],
-                   help="update: pixel agents with 200K+60K buffers for the memory entry")
-    b.add_argument("--encoder", nargs="+", default=["conv"], metavar="NAME",
-                   help="update: pixel encoders to time (conv, mobilenet); the --conv, "
-                        "--encoder-dtype and --encoder-strides variants apply to conv")
-    b.add_argument("--ensemble-input", nargs="+", default=["shared"], metavar="MODE",
-                   help="update: critic ensemble input modes to time (shared, broadcast)")
-    b.add_argument("--conv", nargs="+", default=["lax"], metavar="IMPL",
-                   help="update: pixel encoder conv lowerings to time (lax, gemm)")
-    b.add_argument("--encoder-dtype", nargs="+", default=["float32"], metavar="DTYPE",
-                   help="update: pixel encoder compute dtypes to time (float32, bfloat16)")
-    b.add_argument("--encoder-strides", nargs="+", default=[], metavar="S,S,S,S",
-                   type=_int_tuple,
-                   help="update: pixel conv-encoder strides per layer to time, e.g. 2,1,1,1 "
-                        "2,2,1,1 (default: the config's own)")
-    b.add_argument("--no-split", action="store_true",
-                   help="update: skip the time split (five compiles per kind and variant)")
-    b.add_argument("--memory-plan", action="store_true",
-                   help="update: memory entries compiled from shapes only (no buffers "
-                        "allocated): what a card would need, on any machine")
-    b.add_argument("--seed-batch", type=int, nargs="+", default=[], metavar="K",
-                   help="update: also time each seed count as groups of K vmapped seeds "
-                        "run one after another (lax.map); default: all seeds vmapped")
-    b.add_argument("--envs-per-seed", type=int, nargs="+", default=[1], metavar="E",
-                   help="loop: envs each seed's agent acts in (run.envs_per_seed) to time")
-    b.add_argument("--auto-reset", nargs="+", default=["off"], choices=["off", "on"],
-                   help="loop: run.auto_reset values to time (on: an ended episode is reset "
-                        "inside the iteration; oracle resets)")
-    b.add_argument("--memory", action="store_true",
-                   help="loop: XLA's account of the iteration with 200K + 60K buffers at each "
-                        "--seeds count, from shapes (any machine), instead of timing it")
-    b.add_argument("--profile", action="store_true",
-                   help="update: trace each full program once; device ms by code scope")
-    b.add_argument("--eval-every", type=int, default=3000, help="sac: env steps per eval")
-    b.add_argument("--target-return", type=float, default=None,
-                   help="sac: return to reach (default: half-way from lowest to highest)")
-    b.add_argument("--calls", type=int, default=500,
-                   help="robot: inference calls timed per network (default: 500)")
-    b.add_argument("--seconds", type=float, default=60.0,
-                   help="robot: seconds of the 10 Hz loop against the sim twin (default: 60)")
-    b.add_argument("--out", type=pathlib.Path, default=None)
-    b.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
-                   help=f"env overrides: {', '.join(envs.OVERRIDES)}")
+    bench_cli.add_parser(sub, envs.TASKS, envs.OVERRIDES)
 
     r = sub.add_parser("render", help="save overhead | palm images of random states (PNG)")
     r.add_argument("--task", required=True, choices=envs.TASKS)
@@ -189,7 +114,8 @@ def _parser() -> argparse.ArgumentParser:
                     choices=[t for t in envs.TASKS
                              if envs.TASK_SPECS[t].kind in ("inhand", "reposition")])
     tr.add_argument("--out", type=pathlib.Path, required=True, help="RUN_DIR")
-    tr.add_argument("--preset", default="small", choices=["smoke", "small", "paper"])
+    tr.add_argument("--preset", default="small", choices=hconfig.PRESETS,
+                    help="config preset (default: small)")
     tr.add_argument("--seeds", type=int, default=None, help="seeds vmapped in one program")
     tr.add_argument("--prior", type=pathlib.Path, nargs="*", default=[],
                     help="finished RUN_DIRs whose buffers initialise the prior buffer")
@@ -207,7 +133,8 @@ def _parser() -> argparse.ArgumentParser:
     sw = sub.add_parser("sweep", help="one of the paper's experiments (sweeps.SPECS), resumable")
     sw.add_argument("name", choices=list(sweeps.SPECS))
     sw.add_argument("--out", type=pathlib.Path, required=True, help="SWEEP_DIR")
-    sw.add_argument("--preset", default="small", choices=["smoke", "small", "paper"])
+    sw.add_argument("--preset", default="small", choices=hconfig.PRESETS,
+                    help="config preset (default: small)")
     sw.add_argument("--seeds", type=int, default=None, help="every run's vmapped seeds")
     sw.add_argument("--init-transitions", type=int, default=None,
                     help="every prior-data run's (the specs say the paper's 60000)")
@@ -402,57 +329,8 @@ def main(argv: list[str] | None = None) -> int:
             print(benchmarks.table())
         return 0
     if args.cmd == "bench":
-        from harness.bench import suite as bench
-        kw = {"out_dir": args.out or bench.DEFAULT_OUT, **_overrides(args.set)}
-        try:
-            if args.what == "physics":
-                path = bench.physics(args.task, args.sizes or [1024, 4096, 16384],
-                                     args.steps or 100, **kw)
-            elif args.what == "render":
-                bench.check_render_overrides(kw)
-                path = bench.render_bench(args.task, args.sizes or [1024, 4096],
-                                          args.image_sizes, args.steps or 50,
-                                          args.renderer, **kw)
-            elif args.what == "stability":
-                path = bench.stability(tuple(args.tasks or [args.task]), args.envs,
-                                       args.steps or 10_000, **kw)
-            elif args.what == "update":
-                path = bench.update(args.seeds or [1, 8, 32], args.kinds, args.steps or 50,
-                                    args.memory_seeds, out_dir=kw["out_dir"],
-                                    convs=tuple(args.conv), dtypes=tuple(args.encoder_dtype),
-                                    split=not args.no_split, profile=args.profile,
-                                    memory_execute=not args.memory_plan,
-                                    strides=tuple(args.encoder_strides),
-                                    seed_batches=tuple(args.seed_batch),
-                                    encoders=tuple(args.encoder),
-                                    ensemble_inputs=tuple(args.ensemble_input))
-            elif args.what == "sac":
-                path = bench.sac(args.task, args.steps or 30_000, args.eval_every,
-                                 args.seeds[0] if args.seeds and len(args.seeds) == 1 else 2,
-                                 args.target_return, out_dir=kw["out_dir"])
-            elif args.what == "loop":
-                path = bench.loop(args.task, args.seeds or [4], (0,) + tuple(args.seed_batch),
-                                  args.pixels, args.image_sizes[0], args.steps or 3,
-                                  args.preset, out_dir=kw["out_dir"],
-                                  envs_per_seed=tuple(args.envs_per_seed),
-                                  memory=args.memory,
-                                  auto_resets=tuple(a == "on" for a in args.auto_reset))
-            elif args.what == "robot":
-                from harness.bench import robot
-                print("bench robot: exporting the small preset's networks, then the loop "
-                      f"against the sim twin for {args.seconds:g} s ...", flush=True)
-                path = robot.robot(args.task, args.image_sizes[0], args.calls, args.seconds,
-                                   out_dir=kw["out_dir"])
-            elif args.what == "resets":
-                path = bench.resets(starts=args.starts, pixels=args.pixels,
-                                    image_size=args.image_sizes[0], bc_steps=args.bc_steps, **kw)
-            else:
-                path = bench.expert(starts=args.starts, **kw)
-        except ValueError as e:  # bad overrides: one clear line, nothing written
-            print(f"reboot bench: {e}", file=sys.stderr)
-            return 2
-        print(f"wrote {path}")
-        return 0
+        from harness.bench import cli as bench_cli
+        return bench_cli.main(args, _overrides)
     return 1
 
 

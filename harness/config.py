@@ -343,6 +343,9 @@ def build(name: str, task: str = "valve_pose_a", sets: dict | None = None) -> Tr
     return _apply(d, sets or {})
 
 
+PRESETS = ("smoke", "small", "paper")  # CPU seconds, one GPU minutes, the paper's
+
+
 def _base(name: str, task: str = "valve_pose_a", **run_overrides) -> TrainConfig:
     if name == "paper":
         return TrainConfig(task=task, run=RunConfig(**run_overrides))
@@ -363,10 +366,7 @@ def _base(name: str, task: str = "valve_pose_a", **run_overrides) -> TrainConfig
             vice=VICEConfig(batch_size=8, encoder_kwargs=small_enc),
             run=RunConfig(**{**run, **run_overrides}),
             env=(("episode_length", 10),))
-    raise ValueError(f"preset={name!r}; allowed: smoke, small, paper")
-
-
-PRESETS = ("smoke", "small", "paper")
+    raise ValueError(f"preset={name!r}; allowed: {', '.join(PRESETS)}")
 
 
 def override(cfg: TrainConfig, pairs: dict) -> TrainConfig:

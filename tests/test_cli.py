@@ -91,14 +91,14 @@ def test_set_values_parse_lists_and_refuse_bad_encoder_options(tmp_path, capsys)
         cli._overrides(["agent.encoder_kwargs=[[conv,"])
     assert cli.main(["bench", "update", "--conv", "fft", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == "reboot bench: --conv fft: allowed lax, gemm"
+    assert err == "reboot bench update: --conv fft: allowed lax, gemm"
     assert cli.main(["bench", "update", "--encoder", "resnet", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == "reboot bench: --encoder resnet: allowed conv, mobilenet"
+    assert err == "reboot bench update: --encoder resnet: allowed conv, mobilenet"
     assert cli.main(["bench", "update", "--encoder-strides", "2,2", "--out",
                      str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("reboot bench: --encoder-strides: RLPDConfig.encoder_kwargs "
+    assert err.startswith("reboot bench update: --encoder-strides: RLPDConfig.encoder_kwargs "
                           "features=(32, 32, 32, 32) and strides=(2, 2): must have one entry")
     with pytest.raises(SystemExit):  # argparse names the option
         cli.main(["bench", "update", "--encoder-strides", "2,x"])

@@ -74,19 +74,26 @@ def test_watchdog_holds_while_the_twin_stops_answering(exported, twin, tmp_path)
     proc, address = twin
     r = runner.Runner(artifacts.load(art), protocol.Client(address),
                       runner.RunnerConfig(episode_steps=30), tmp_path, log=lambda s: None)
-    pause = threading.Timer(0.8, lambda: (os.kill(proc.pid, signal.SIGSTOP),
-                                          threading.Timer(1.0, os.kill, (proc.pid,
-                                                                         signal.SIGCONT)
-                                                          ).start()))
-    pause.start()
+    marks = {}
+
+    def pause():
+        marks["stop"] = time.time_ns()
+        os.kill(proc.pid, signal.SIGSTOP)
+        time.sleep(1.0)
+        marks["cont"] = time.time_ns()
+        os.kill(proc.pid, signal.SIGCONT)
+    timer = threading.Timer(0.8, pause)
+    timer.start()
     s = r.episode(1, seed=2)
-    pause.join()
+    timer.join()
     assert s["events"]["link_stale"] >= 5  # ~10 periods of 1 s without replies
-    cmds = _messages(s["log"], "/command")
-    held = [c for c in cmds if c["hold"]]
-    assert held and all(not c["delivered"] for c in held[1:-1])
-    # it resumed: steps after the pause were commanded from fresh observations, delivered
-    assert cmds[-1]["delivered"] and not cmds[-1]["hold"]
+    cmds = [(t, m) for topic, t, m in log.read(s["log"]) if topic == "/command"]
+    # every step of the stall (after the one in flight when it began) held, none delivered
+    stalled = [m for t, m in cmds if marks["stop"] + 200_000_000 < t < marks["cont"]]
+    assert len(stalled) >= 5 and all(m["hold"] and not m["delivered"] for m in stalled)
+    # and it resumed: commands from fresh observations were delivered after the stall
+    after = [m for t, m in cmds if t > marks["cont"] + 300_000_000]
+    assert any(m["delivered"] and not m["hold"] for m in after)
     timing = _messages(s["log"], "/timing")
     assert max(t["work_ms"] for t in timing) < 3 * 100  # no step waited on the stalled link
 

@@ -111,10 +111,14 @@ class Runner:
             self.arts.classifier(zeros("classifier"))
 
     def estop(self, *_):
-        """Stop commanding now (signal-handler safe: sets a flag, sends one "stop")."""
+        """Stop commanding now. Safe in a signal handler: it sets the flag the loop checks
+        before every command and sends "stop" on a socket of its own (the loop's REQ socket
+        may be mid-request)."""
         if not self.stopped:
             self.stopped = True
-            self.client.request("stop", timeout_s=0.5)
+            stop = protocol.Client(self.client.address)
+            stop.request("stop", timeout_s=0.5)
+            stop.close()
 
     def _frames(self, reply, now_ns):
         import cv2
