@@ -221,3 +221,50 @@ def test_stale_frames_hold_the_last_target(exported, tmp_path):
     cmds = _messages(s["log"], "/command")
     held = [np.array(c["finger_targets"]) for c in cmds if c["hold"]]
     assert held and all(np.array_equal(h, held[0]) for h in held)
+
+
+def test_a_local_video_camera_replaces_the_robots_frames(exported, tmp_path):
+    import cv2
+
+    from harness.robot import camera
+
+    _, art = exported
+    real = artifacts.load(art)
+    video = tmp_path / "overhead.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48))
+    for i in range(4):  # flat colours, BGR as OpenCV writes them: red, green, blue, grey
+        w.write(np.full((48, 64, 3), [(0, 0, 200), (0, 200, 0), (200, 0, 0), (90, 90, 90)][i],
+                        np.uint8))
+    w.release()
+    fake = _FakeRobot(real.manifest)
+    try:
+        r = runner.Runner(real, protocol.Client(fake.address), runner.RunnerConfig(
+            episode_steps=4), tmp_path, log=lambda s: None,
+            cameras=camera.parse_sources([f"overhead={video}"], ["overhead", "palm"]))
+        s = r.episode(0)
+    finally:
+        fake.done = True
+    frames = [log.decode_image(m) for m in _messages(s["log"], "/camera/overhead")]
+    assert frames and frames[0].shape == (SIZE, SIZE, 3)
+    # the video's first frames in RGB (the warm-up call reads none), JPEG twice over
+    want = [(200, 0, 0), (0, 200, 0), (0, 0, 200), (90, 90, 90)]
+    for got, rgb in zip(frames, want):
+        assert np.abs(got.reshape(-1, 3).mean(0) - rgb).max() < 12, (got.mean((0, 1)), rgb)
+    palm = [log.decode_image(m) for m in _messages(s["log"], "/camera/palm")]
+    assert palm and palm[0].max() < 12  # still the robot's (black) frames
+    with pytest.raises(ValueError, match="--camera 'wrist=0': expected NAME=SOURCE"):
+        camera.parse_sources(["wrist=0"], ["overhead", "palm"])
+    with pytest.raises(ValueError, match="OpenCV cannot open it"):
+        camera.VideoSource(str(tmp_path / "none.avi"))
+
+
+def test_preprocess_is_rgb_and_area_resized():
+    from harness.robot import camera
+
+    bgr = np.zeros((4, 8, 3), np.uint8)
+    bgr[:, :4] = (255, 0, 0)  # blue left half (BGR)
+    out = camera.preprocess(bgr, 2, bgr=True)
+    assert out.shape == (2, 2, 3) and tuple(out[0, 0]) == (0, 0, 255)
+    assert tuple(out[0, 1]) == (0, 0, 0)
+    with pytest.raises(ValueError, match="need uint8"):
+        camera.preprocess(np.zeros((4, 4), np.uint8), 2)

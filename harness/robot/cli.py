@@ -42,6 +42,9 @@ def add_parsers(sub) -> None:
                     help="control steps an episode (default: the run's episode length)")
     dp.add_argument("--max-step", type=float, default=0.25,
                     help="rad a finger target may move in one step (default: 0.25)")
+    dp.add_argument("--camera", nargs="*", default=[], metavar="NAME=SOURCE",
+                    help="read a camera on this machine with OpenCV instead of the robot's "
+                         "frames: a device index or a video file, e.g. palm=0 (default: none)")
     dp.add_argument("--seed", type=int, default=0,
                     help="first episode's reset seed, +1 per episode (default: 0)")
 
@@ -88,7 +91,7 @@ def main(argv: list[str]) -> int:
 
 
 def _deploy(args) -> int:
-    from harness.robot import artifacts, protocol, runner
+    from harness.robot import artifacts, camera, protocol, runner
 
     if args.episodes < 1:
         return _fail("deploy", ValueError(f"--episodes {args.episodes}: allowed an int >= 1"))
@@ -97,7 +100,8 @@ def _deploy(args) -> int:
         arts = artifacts.load(args.art)
         client = protocol.Client(args.robot)
         print("deploy: loading the artifacts and a first inference (seconds) ...", flush=True)
-        r = runner.Runner(arts, client, cfg, args.log, log=print)
+        cams = camera.parse_sources(args.camera, arts.manifest["robot"]["cameras"])
+        r = runner.Runner(arts, client, cfg, args.log, log=print, cameras=cams)
     except (ValueError, ConnectionError) as e:
         return _fail("deploy", e)
     for sig in (signal.SIGINT, signal.SIGTERM):  # the e-stop: no command after this

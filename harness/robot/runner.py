@@ -21,6 +21,7 @@ import numpy as np
 
 from harness.robot import protocol
 from harness.robot.artifacts import Artifacts, check_robot
+from harness.robot.camera import preprocess
 from harness.robot.log import EpisodeLog
 
 HOLD_EVENTS = ("link_stale", "camera_stale", "policy_overrun", "bad_reply")
@@ -81,8 +82,11 @@ def safe_targets(action, last, lo, hi, mode: str, delta_scale: float, max_step: 
 
 class Runner:
     def __init__(self, arts: Artifacts, client: protocol.Client, cfg: RunnerConfig,
-                 log_dir, log=print):
+                 log_dir, log=print, cameras: dict | None = None):
+        """`cameras`: {name: VideoSource} read on this machine instead of the robot's frames
+        (harness/robot/camera.py)."""
         self.arts, self.client, self.cfg, self.say = arts, client, cfg, log
+        self.cameras = dict(cameras or {})
         self.log_dir = pathlib.Path(log_dir)
         m = arts.manifest
         self.spec = m["robot"]
@@ -121,18 +125,23 @@ class Runner:
             stop.close()
 
     def _frames(self, reply, now_ns):
-        import cv2
+        """Each camera's frame (the robot's, or a local OpenCV source's), preprocessed as
+        training sees frames; -> (frames, stale) with stale when one is missing or old."""
         s = self.spec["image_size"]
         out, stale = {}, False
         for cam in self.spec["cameras"]:
-            f = reply.get("frames", {}).get(cam)
-            if f is None:
-                return None, True
-            img = protocol.frame_from_wire(f)
-            if img.shape[:2] != (s, s):
-                img = cv2.resize(img, (s, s), interpolation=cv2.INTER_AREA)
-            out[cam] = img
-            stale |= (now_ns - int(f["t_ns"])) > self.cfg.frame_timeout_s * 1e9
+            if cam in self.cameras:
+                got = self.cameras[cam].read()
+                if got is None:
+                    return None, True
+                img, t_ns = got
+            else:
+                f = reply.get("frames", {}).get(cam)
+                if f is None:
+                    return None, True
+                img, t_ns = protocol.frame_from_wire(f), int(f["t_ns"])
+            out[cam] = preprocess(img, s)
+            stale |= (now_ns - t_ns) > self.cfg.frame_timeout_s * 1e9
         return out, stale
 
     def episode(self, index: int, seed: int = 0) -> dict:
