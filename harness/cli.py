@@ -303,14 +303,17 @@ def main(argv: list[str] | None = None) -> int:
         return _mppi(args)
     if args.cmd == "vice-check":
         from harness.checks import vice
+        _notice("vice-check", "scoring each seed's classifier")
         return _run_check(args.cmd, vice.check_run, args.run, args.states,
                           args.goals, args.seed)
     if args.cmd == "value-check":
         from harness.checks import value
+        _notice("value-check", "rolling out each seed's policy")
         return _run_check(args.cmd, value.check_run, args.run, args.episodes,
                           args.horizon, args.seed)
     if args.cmd == "export":
         from harness import export
+        _notice("export", "restoring the run and lowering its networks")
         return _run_check(args.cmd, export.export_run, args.run, args.out, args.seed,
                           args.lane, tuple(args.platforms))
     if args.cmd == "perf-table":
@@ -334,8 +337,14 @@ def main(argv: list[str] | None = None) -> int:
     return 1
 
 
+def _notice(cmd: str, what: str) -> None:
+    """Before work whose first call compiles for long: say so (stdout, flushed)."""
+    print(f"reboot {cmd}: {what} (compiling first: a minute or more on a CPU) ...", flush=True)
+
+
 def _reference(args) -> int:
     from harness.checks import reference
+    _notice("reference", f"hold-still and random rollouts of {args.task}")
     try:
         levels = reference.reference_levels(args.task, args.episodes, args.seed,
                                             **_overrides(args.set))
@@ -366,6 +375,8 @@ def _write_new(out: pathlib.Path, record: dict) -> pathlib.Path:
 
 def _mppi(args) -> int:
     from harness.checks import mppi, reference
+    print(f"reboot mppi: planning {args.episodes} episode(s) of {args.task} with C MuJoCo "
+          "(minutes) ...", flush=True)
     try:
         cfg = mppi.MPPIConfig(args.samples, args.horizon, args.noise, args.temperature)
         levels = mppi.mppi_levels(args.task, args.episodes, args.seed, cfg,

@@ -146,6 +146,9 @@ def main(args, overrides) -> int:
     w = args.what
     kw = {"out_dir": args.out or bench.DEFAULT_OUT}
     env = overrides(args.set) if hasattr(args, "set") else {}
+    if w != "robot":
+        print(f"reboot bench {w}: measuring (each size compiles first: minutes on a CPU) ...",
+              flush=True)
     try:
         if w == "physics":
             path = bench.physics(args.task, args.sizes, args.steps, **kw, **env)
