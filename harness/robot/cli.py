@@ -107,7 +107,10 @@ def _deploy(args) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):  # the e-stop: no command after this
         signal.signal(sig, r.estop)
     for i in range(args.episodes):
-        s = r.episode(i, seed=args.seed + i)
+        try:
+            s = r.episode(i, seed=args.seed + i)
+        except ConnectionError as e:  # the logs written so far stay
+            return _fail("deploy", e)
         ev = {k: v for k, v in s["events"].items() if v}
         reward = "-" if s["reward"] is None else f"{s['reward']:.2f}"
         print(f"episode {i + 1}/{args.episodes}: {s['steps']} steps, reward {reward}, "

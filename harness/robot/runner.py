@@ -150,6 +150,9 @@ class Runner:
         if self.client.request("reset", timeout_s=10.0, seed=int(seed)) is None:
             raise ConnectionError(f"{self.client.address}: no reply to reset in 10 s")
         first = self.client.request("observe", timeout_s=2.0, frames=False)
+        if first is None or not first.get("ok"):
+            raise ConnectionError(f"{self.client.address}: no observation after the reset "
+                                  f"({'no reply in 2 s' if first is None else first['error']})")
         last = np.asarray(first["finger_targets"], np.float64)
         path = self.log_dir / f"episode-{index:04d}.mcap"
         counts = {k: 0 for k in HOLD_EVENTS + ("nonfinite_action", "action_clipped",
@@ -188,29 +191,31 @@ class Runner:
                     else:
                         target, extra = safe_targets(action, last, self.lo, self.hi, a["mode"],
                                                      a["delta_scale"], self.cfg.max_step)
-                        for c, f in frames.items():
-                            ep.image(c, now, f)
-                        ep.record("/joints", now, {"step": k, "finger_qpos": q,
-                                                   "wrist_qpos": w})
-                        if self.arts.classifier is not None:
-                            out = self.arts.classifier({c: f[None] for c, f in frames.items()})
-                            r, logit = float(out["reward"][0]), float(out["logit"][0])
-                            rewards.append(r)
-                            successes.append(logit > 0)
-                            ep.record("/classifier", now, {"step": k, "logit": logit,
-                                                           "reward": r, "success": logit > 0})
-                for e in ([event] if event else []) + extra:
-                    counts[e] += 1
-                    ep.record("/safety", time.time_ns(), {"step": k, "event": e})
                 if self.stopped:
                     continue  # the e-stop came during the step: nothing more goes out
+                # the command goes out first; logging and the classifier come after it
                 sent = self.client.request("command", timeout_s=self.link_timeout,
                                            finger_targets=target.tolist())
-                if sent is not None and sent.get("ok"):
+                delivered = sent is not None and bool(sent.get("ok"))
+                if delivered:
                     last = target
                 ep.record("/command", time.time_ns(), {"step": k, "finger_targets": target,
                                                        "hold": event is not None,
-                                                       "delivered": sent is not None})
+                                                       "delivered": delivered})
+                for e in ([event] if event else []) + extra:
+                    counts[e] += 1
+                    ep.record("/safety", time.time_ns(), {"step": k, "event": e})
+                if event is None:
+                    for c, f in frames.items():
+                        ep.image(c, now, f)
+                    ep.record("/joints", now, {"step": k, "finger_qpos": q, "wrist_qpos": w})
+                    if self.arts.classifier is not None:
+                        out = self.arts.classifier({c: f[None] for c, f in frames.items()})
+                        r, logit = float(out["reward"][0]), float(out["logit"][0])
+                        rewards.append(r)
+                        successes.append(logit > 0)
+                        ep.record("/classifier", now, {"step": k, "logit": logit,
+                                                       "reward": r, "success": logit > 0})
                 # everything is logged before the wait: a chunk's compression after the
                 # deadline would start the next step late
                 late = time.monotonic() - deadline
