@@ -72,7 +72,7 @@ class Twin:
         self._rng = np.random.default_rng(cfg.seed)
         self._reset_fn = jax.jit(self.env.reset)
         self._mjx, self._get_data = mjx, mjx.get_data
-        self._render = self._make_renderer()
+        self._render = None  # made on the camera thread: an OpenGL context is per thread
         self._frames: dict = {}
         self._lock = threading.Lock()
         self.stopped = False
@@ -132,6 +132,8 @@ class Twin:
         replies send the latest at once (a dropped frame keeps the last one and its old
         stamp). Runs on the camera thread; physics is only locked for the state copy."""
         import copy
+        if self._render is None:
+            self._render = self._make_renderer()
         with self._lock:
             snapshot = copy.copy(self.data)
         now = time.time_ns()
@@ -205,9 +207,10 @@ def serve(cfg: TwinConfig, address: str = "tcp://127.0.0.1:5555", log=print,
     import zmq
 
     twin = Twin(cfg)
-    twin.capture()  # compiles the renderer before the first client waits on it
     done = until or (lambda: False)
     threading.Thread(target=twin.camera_loop, args=(camera_hz, done), daemon=True).start()
+    while len(twin.frames()) < len(cfg.cameras) and not done():
+        time.sleep(0.05)  # the first frames compile the renderer: ready only after them
     sock = zmq.Context.instance().socket(zmq.REP)
     sock.setsockopt(zmq.LINGER, 0)
     sock.bind(address)
