@@ -92,7 +92,7 @@ def _parser() -> argparse.ArgumentParser:
 
     sub.add_parser("tasks", help="list the tasks")
 
-    bench_cli.add_parser(sub, envs.TASKS, envs.OVERRIDES)
+    bench_cli.add_parser(sub, envs.TASKS, envs.OVERRIDES, hconfig.PRESETS)
 
     r = sub.add_parser("render", help="save overhead | palm images of random states (PNG)")
     r.add_argument("--task", required=True, choices=envs.TASKS)

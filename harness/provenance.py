@@ -14,10 +14,9 @@ def _cpu_name() -> str:
     """'CPU <model> (<n> cores)': on a CPU backend the device kind is just "cpu"."""
     model = platform.processor() or platform.machine()
     try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
+        with open("/proc/cpuinfo") as f:
+            names = [ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")]
+        model = names[0] if names else model
     except OSError:
         pass
     return f"CPU {model} ({os.cpu_count()} cores)"

@@ -8,9 +8,7 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
-import sys
 import threading
 import time
 
@@ -18,29 +16,15 @@ import numpy as np
 import pytest
 import zmq
 
-from harness.robot import artifacts, log, protocol, runner
+from harness.robot import artifacts, log, protocol, runner, simtwin
 
 SIZE = 32  # the smoke run's image size
-REBOOT = [sys.executable, "-c", "import sys; from harness.cli import main; sys.exit(main())"]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
 def twin():
-    port = _free_port()
-    proc = subprocess.Popen(REBOOT + ["simtwin", "--port", str(port), "--image-size", str(SIZE)],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    deadline = time.monotonic() + 240
-    for line in proc.stdout:  # the twin says when its cameras are compiled
-        if "simtwin ready" in line or time.monotonic() > deadline:
-            break
-    assert proc.poll() is None, "the sim twin exited"
-    yield proc, f"tcp://127.0.0.1:{port}"
+    proc, address = simtwin.spawn(image_size=SIZE)
+    yield proc, address
     proc.terminate()
     proc.wait(timeout=30)
 
@@ -119,9 +103,10 @@ def test_twin_rejects_malformed_messages_and_keeps_serving(twin):
 def test_estop_stops_commands_at_once(exported, twin, tmp_path):
     _, art = exported
     _, address = twin
-    proc = subprocess.Popen(REBOOT + ["deploy", str(art), "--robot", address, "--episodes", "3",
-                                      "--steps", "400", "--log", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
+    proc = subprocess.Popen(simtwin.REBOOT + ["deploy", str(art), "--robot", address,
+                                              "--episodes", "3", "--steps", "400", "--log",
+                                              str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     path = tmp_path / "episode-0000.mcap"
     deadline = time.monotonic() + 120
     while not path.exists() and time.monotonic() < deadline:

@@ -17,7 +17,7 @@ def _int_tuple(text: str) -> tuple[int, ...]:
                                          "e.g. 2,1,1,1") from None
 
 
-def add_parser(sub, tasks, overrides) -> None:
+def add_parser(sub, tasks, overrides, presets) -> None:
     b = sub.add_parser("bench", help="benchmarks; each writes JSON under analysis/benchmarks "
                                      "(`reboot bench NAME --help`)")
     bs = b.add_subparsers(dest="what", required=True, metavar="NAME")
@@ -120,7 +120,7 @@ def add_parser(sub, tasks, overrides) -> None:
     p.add_argument("--image-sizes", type=int, nargs="+", default=[64],
                    help="with --pixels: the first value is the image size (default: 64)")
     p.add_argument("--steps", type=int, default=3, help="timed iterations (default: 3)")
-    p.add_argument("--preset", default="small", choices=["smoke", "small", "paper"],
+    p.add_argument("--preset", default="small", choices=presets,
                    help="the training preset whose iteration is timed (default: small)")
     p.add_argument("--envs-per-seed", type=int, nargs="+", default=[1], metavar="E",
                    help="envs each seed's agent acts in (default: 1)")

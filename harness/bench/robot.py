@@ -11,9 +11,6 @@ Targets (issue 36): inference p99 <= 5 ms, jitter p99 <= 2 ms.
 from __future__ import annotations
 
 import pathlib
-import socket
-import subprocess
-import sys
 import tempfile
 import time
 
@@ -21,9 +18,6 @@ import jax
 import numpy as np
 
 from harness.bench.record import DEFAULT_OUT, Record
-
-REBOOT = [sys.executable, "-c", "import sys; from harness.cli import main; sys.exit(main())"]
-
 
 def _artifacts(task: str, image_size: int, out: pathlib.Path):
     from harness import config, export, lanes
@@ -54,7 +48,7 @@ def _latency(fn, obs, calls: int) -> dict:
 
 def robot(task: str = "valve_pose_a", image_size: int = 64, calls: int = 500,
           seconds: float = 60.0, out_dir=DEFAULT_OUT, log=print) -> pathlib.Path:
-    from harness.robot import artifacts, log as robot_log, protocol, runner
+    from harness.robot import artifacts, log as robot_log, protocol, runner, simtwin
 
     if calls < 10 or seconds <= 0:
         raise ValueError(f"calls={calls}, seconds={seconds}: allowed calls >= 10, seconds > 0")
@@ -78,19 +72,11 @@ def robot(task: str = "valve_pose_a", image_size: int = 64, calls: int = 500,
             rec.add(entry)
             log(f"robot {name} inference ({image_size}px, cpu): p50 {entry['p50_ms']:.2f} ms, "
                 f"p99 {entry['p99_ms']:.2f} ms")
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        twin = subprocess.Popen(REBOOT + ["simtwin", "--port", str(port), "--task", task,
-                                          "--image-size", str(image_size)],
-                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        twin, address = simtwin.spawn(task, image_size)
         try:
-            for line in twin.stdout:
-                if "simtwin ready" in line:
-                    break
             hz = arts.manifest["robot"]["control_hz"]
             steps = int(round(seconds * hz))
-            r = runner.Runner(arts, protocol.Client(f"tcp://127.0.0.1:{port}"),
+            r = runner.Runner(arts, protocol.Client(address),
                               runner.RunnerConfig(episode_steps=steps), tmp, log=log)
             summary = r.episode(0)
             timing = [m for t, _, m in robot_log.read(summary["log"]) if t == "/timing"]

@@ -74,9 +74,10 @@ def check_run(run_dir, states: int = 256, goals: int = 100, seed: int = 1,
         if not (isinstance(v, int) and v >= 2):
             raise ValueError(f"{name}={v!r}: allowed an int >= 2")
     run_dir = pathlib.Path(run_dir)
-    if (run_dir / "config.yaml").exists() and rundir.load_config(run_dir).run.reward != "vice":
-        raise ValueError(f"run.reward={rundir.load_config(run_dir).run.reward!r}: allowed "
-                         "'vice' (a classifier to check)")
+    reward = ((run_dir / "config.yaml").exists()
+              and rundir.load_config(run_dir).run.reward)  # checked before any restore
+    if reward and reward != "vice":
+        raise ValueError(f"run.reward={reward!r}: allowed 'vice' (a classifier to check)")
     run = rundir.restore(run_dir, need="a classifier")
     cfg, c, ln, chunk, carry = run.cfg, run.compiled, run.lanes, run.chunk, run.carry
     n_seeds = len(ln.seeds)

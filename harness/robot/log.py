@@ -10,10 +10,12 @@ every complete chunk on disk; `recover` copies them into a well-formed file.
 
 from __future__ import annotations
 
+import base64
 import json
 import pathlib
 from typing import Iterator
 
+import cv2
 import numpy as np
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
@@ -88,9 +90,6 @@ class EpisodeLog:
 
     def image(self, camera: str, t_ns: int, rgb: np.ndarray) -> None:
         """An RGB uint8 frame [H, W, 3] -> /camera/<camera> as JPEG."""
-        import base64
-
-        import cv2
         ok, jpg = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]),
                                [cv2.IMWRITE_JPEG_QUALITY, self._quality])
         if not ok:
@@ -132,9 +131,6 @@ def metadata(path) -> dict:
 
 def decode_image(msg: dict) -> np.ndarray:
     """A CompressedImage message -> RGB uint8 [H, W, 3]."""
-    import base64
-
-    import cv2
     buf = np.frombuffer(base64.b64decode(msg["data"]), np.uint8)
     return cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1]
 

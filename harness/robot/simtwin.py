@@ -12,6 +12,9 @@ the twin may use `envs`: it plays the world, so it reuses the env's scene and st
 from __future__ import annotations
 
 import dataclasses
+import socket
+import subprocess
+import sys
 import threading
 import time
 import warnings
@@ -228,3 +231,25 @@ def serve(cfg: TwinConfig, address: str = "tcp://127.0.0.1:5555", log=print,
                 twin.advance()
     finally:
         sock.close(linger=0)
+
+
+REBOOT = [sys.executable, "-c", "import sys; from harness.cli import main; sys.exit(main())"]
+
+
+def spawn(task: str = "valve_pose_a", image_size: int = 64,
+          timeout_s: float = 240.0) -> tuple[subprocess.Popen, str]:
+    """`reboot simtwin` in its own process on a free local port, returned once it says it is
+    ready (its cameras compiled): -> (process, address). The caller terminates it."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen(REBOOT + ["simtwin", "--port", str(port), "--task", task,
+                                      "--image-size", str(image_size)],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    deadline = time.monotonic() + timeout_s
+    for line in proc.stdout:
+        if "simtwin ready" in line or time.monotonic() > deadline:
+            break
+    if proc.poll() is not None:
+        raise RuntimeError(f"reboot simtwin exited with {proc.returncode} before it was ready")
+    return proc, f"tcp://127.0.0.1:{port}"
