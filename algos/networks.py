@@ -180,6 +180,15 @@ def check_encoder_kwargs(cfg) -> None:
         raise ValueError(f"{type(cfg).__name__}.encoder_kwargs={kwargs!r}: must be a tuple "
                          "of (name, value) pairs")
     kw = dict(kwargs)
+    module = ENCODERS.get(cfg.encoder)
+    if module is not None:
+        import dataclasses
+        allowed = sorted(f.name for f in dataclasses.fields(module)
+                         if f.name not in ("parent", "name"))
+        unknown = sorted(set(kw) - set(allowed))
+        if unknown:
+            raise ValueError(f"{type(cfg).__name__}.encoder_kwargs {unknown}: not options of "
+                             f"encoder={cfg.encoder!r}; allowed {allowed}")
     for key in ("conv", "dtype"):
         if key in kw and cfg.encoder != "conv":
             raise ValueError(f"{type(cfg).__name__}.encoder_kwargs {key}={kw[key]!r}: allowed "

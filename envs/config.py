@@ -92,10 +92,42 @@ class EnvConfig:
 FIELDS = tuple(f.name for f in dataclasses.fields(EnvConfig))
 
 
+_DEFAULTS = EnvConfig()
+
+
+def misfit(value, default, annotation: str = "") -> str | None:
+    """What a field whose default is `default` allows, when `value` is not of that kind
+    (a float field takes an int; a None default is an optional number, or an optional list
+    where the field's `annotation` says tuple; a list field also takes a mapping; floats
+    must be finite); None when it fits. Checked before any range check, which could otherwise
+    trip over comparing, say, a string with a number."""
+    import math
+
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if isinstance(default, bool):
+        return None if isinstance(value, bool) else "true or false"
+    if isinstance(default, int):
+        return None if number and isinstance(value, int) else "an integer"
+    if default is None and "tuple" in str(annotation):
+        return None if value is None or isinstance(value, (list, tuple)) else "a list or null"
+    if isinstance(default, float) or default is None:
+        if (value is None and default is None) or (number and math.isfinite(value)):
+            return None
+        return "a finite number" + (" or null" if default is None else "")
+    if isinstance(default, str):
+        return None if isinstance(value, str) else "a string"
+    if isinstance(default, tuple):
+        return None if isinstance(value, (list, tuple, dict)) else "a list"
+    return None
+
+
 def make_config(**overrides: Any) -> EnvConfig:
     unknown = sorted(set(overrides) - set(FIELDS))
     if unknown:
         raise ValueError(f"unknown env override(s) {unknown}; allowed: {', '.join(FIELDS)}")
+    for field, value in overrides.items():
+        if field != "reward_scales" and (kind := misfit(value, getattr(_DEFAULTS, field))):
+            raise ValueError(f"{field}={value!r}; allowed: {kind}")
     scales = overrides.get("reward_scales")
     if isinstance(scales, dict):
         scales = sorted(scales.items())

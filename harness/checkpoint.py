@@ -6,11 +6,16 @@ and is replaced atomically only after orbax has finished writing, so a run kille
 moment resumes from the last complete checkpoint and, the programs being deterministic,
 ends with exactly the parameters and results of an uninterrupted run. Older checkpoints
 beyond `keep` are deleted after the pointer moves.
+
+Each checkpoint lists its files in `FILES.json` (size, and sha256 up to `HASHED_BYTES`),
+written before the pointer moves and checked before a restore: a file damaged on disk
+since (truncated, emptied, deleted, overwritten) is named in one line instead of surfacing
+as whatever the array store's reader raises, or not at all.
 """
 
 from __future__ import annotations
 
-import dataclasses
+import hashlib
 import json
 import pathlib
 import shutil
@@ -33,6 +38,47 @@ def _storable(x) -> np.ndarray:
     return np.zeros((), x.dtype) if _empty(x) else x
 
 
+HASHED_BYTES = 64 << 20  # larger files (a pixel run's replay ring) are checked by size
+FILES = "FILES.json"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint on disk that cannot be read as written (the message names the file)."""
+
+
+def _listing(path: pathlib.Path) -> dict:
+    out = {}
+    for p in sorted(path.rglob("*")):
+        if p.is_file() and p.name != FILES:
+            size = p.stat().st_size
+            digest = (hashlib.sha256(p.read_bytes()).hexdigest() if size <= HASHED_BYTES
+                      else None)
+            out[str(p.relative_to(path))] = {"bytes": size, "sha256": digest}
+    return out
+
+
+def verify(path: pathlib.Path) -> None:
+    """Raise CheckpointError naming the first file of checkpoint `path` that differs from
+    its FILES.json."""
+    listing = path / FILES
+    if not listing.exists():
+        raise CheckpointError(f"{listing}: missing (the checkpoint's file list)")
+    try:
+        want = json.loads(listing.read_text())
+        assert isinstance(want, dict)
+    except (ValueError, AssertionError):
+        raise CheckpointError(f"{listing}: unreadable (not the JSON file list "
+                              "save wrote)") from None
+    have = _listing(path)
+    for name, w in want.items():
+        h = have.get(name)
+        if h is None:
+            raise CheckpointError(f"{path / name}: missing from the checkpoint")
+        if h["bytes"] != w.get("bytes") or (w.get("sha256") and h["sha256"] != w["sha256"]):
+            raise CheckpointError(f"{path / name}: changed since it was written "
+                                  f"({h['bytes']} bytes, written {w.get('bytes')})")
+
+
 def _dir(run_dir) -> pathlib.Path:
     return pathlib.Path(run_dir) / "ckpt"
 
@@ -41,7 +87,11 @@ def latest(run_dir) -> int | None:
     pointer = _dir(run_dir) / "LATEST"
     if not pointer.exists():
         return None
-    return int(pointer.read_text().strip())
+    text = pointer.read_text(errors="replace").strip()
+    if not text.isdigit():
+        raise CheckpointError(f"{pointer}: {text[:20]!r} is not a checkpoint number (the "
+                              "pointer save writes)")
+    return int(text)
 
 
 def save(run_dir, chunk: int, carry, rows: list[dict], keep: int = 2) -> pathlib.Path:
@@ -54,6 +104,7 @@ def save(run_dir, chunk: int, carry, rows: list[dict], keep: int = 2) -> pathlib
     ckptr.save(path, jax.tree.map(_storable, carry))
     ckptr.wait_until_finished()
     (path / "rows.json").write_text(json.dumps(rows))
+    (path / FILES).write_text(json.dumps(_listing(path)))
     atomic.write_text(root / "LATEST", str(chunk))
     done = sorted(int(p.name) for p in root.iterdir() if p.name.isdigit())
     for old in done[:-keep]:
@@ -62,53 +113,25 @@ def save(run_dir, chunk: int, carry, rows: list[dict], keep: int = 2) -> pathlib
     return path
 
 
-# carry fields added after checkpoints were already on disk, in the order they were added,
-# and the placeholder value an older run holds in them (a run that uses the field for more
-# was written after it existed): envs (run.auto_reset), hp (run.lanes, 2026-12-18)
-ADDED_FIELDS = {"envs": (), "hp": ()}
-
-
-def _restore_older(path, target, like):
-    """A checkpoint written before some of the added fields existed (the newest ones, as
-    they were added in order), restored into `like` with their placeholders; None when no
-    such reading fits (the caller re-raises)."""
-    if not dataclasses.is_dataclass(like):
-        return None
-    fields = {f.name: getattr(target, f.name) for f in dataclasses.fields(target)}
-    added = [k for k, shape in ADDED_FIELDS.items() if k in fields and
-             getattr(getattr(like, k), "shape", None) == like.key.shape[:1] + shape]
-    # a field's placeholder only stands in for it if every later field is missing too
-    for first in range(len(added) - 1, -1, -1):
-        missing = added[first:]
-        if missing != list(ADDED_FIELDS)[len(ADDED_FIELDS) - len(missing):]:
-            continue
-        kept = {k: v for k, v in fields.items() if k not in missing}
-        try:
-            restored = ocp.StandardCheckpointer().restore(path, kept)
-        except ValueError:
-            continue
-        return target.replace(**restored, **{k: np.zeros(getattr(like, k).shape,
-                                                         getattr(like, k).dtype)
-                                             for k in missing})
-    return None
-
-
 def restore(run_dir, like):
     """-> (chunk, carry shaped like `like` (arrays or shapes), rows) from the newest complete
-    checkpoint."""
+    checkpoint, its files checked against their list first."""
     chunk = latest(run_dir)
     if chunk is None:
         raise FileNotFoundError(f"{run_dir}: no checkpoint")
     path = (_dir(run_dir) / f"{chunk:06d}").resolve()
+    if not path.is_dir():
+        raise CheckpointError(f"{path}: missing (ckpt/LATEST names it)")
+    verify(path)
     target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(() if _empty(x) else x.shape, x.dtype)
                           if hasattr(x, "shape") else x, like)
     try:
         carry = ocp.StandardCheckpointer().restore(path, target)
-    except ValueError:  # written before a field of `ADDED_FIELDS` existed?
-        carry = _restore_older(path, target, like)
-        if carry is None:
-            raise
-    rows = json.loads((path / "rows.json").read_text())
+        rows = json.loads((path / "rows.json").read_text())
+    except Exception as e:  # noqa: BLE001 - intact files that are not this run's carry
+        what = " ".join(str(e).split())[:160] or type(e).__name__
+        raise CheckpointError(f"{path}: does not restore into this run's training state "
+                              f"({what})") from None
     carry = jax.tree.map(lambda x, ref: np.zeros(ref.shape, ref.dtype) if _empty(ref) else x,
                          carry, like)
     return chunk, carry, rows

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import pathlib
 import sys
 
@@ -74,16 +73,18 @@ def _train(args) -> int:
     return 0
 
 
-def _parser() -> argparse.ArgumentParser:
+def _parser():
+    """-> the `reboot` parser (harness.cli_parser.Parser: bad arguments are one line)."""
     import envs
     import sweeps
     from harness import config as hconfig
     from harness.bench import cli as bench_cli
     from harness.checks.mppi import MPPIConfig
+    from harness.cli_parser import Parser
     from harness.robot import cli as robot_cli
 
     mppi_defaults = MPPIConfig()
-    p = argparse.ArgumentParser(prog="reboot", description=__doc__)
+    p = Parser(prog="reboot", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
 
     q = sub.add_parser("quickstart", help="random-policy rollout of every task (CPU ok)")

@@ -18,6 +18,7 @@ from algos import rlpd, vice
 from algos.bc import BCConfig
 from algos.rlpd import RLPDConfig
 from algos.vice import VICEConfig
+from envs.config import misfit
 
 REWARDS = ("vice", "ground_truth")
 VICE_TERMINALS = ("absorbing", "zero")
@@ -212,7 +213,10 @@ class TrainConfig:
         _need(self.reset.oracle or not self.run.auto_reset, "run", "auto_reset",
               self.run.auto_reset, "False with BC pick-up resets (reset.oracle=False): an "
               "env is reset inside the step loop only by the oracle")
-        env = self.env_config  # unknown keys / bad values raise here
+        try:
+            env = self.env_config  # unknown keys / bad values raise here
+        except ValueError as e:
+            raise ValueError(f"env: {e}") from None
         # the loop vmaps seeds, evaluation episodes and reset programs at different sizes;
         # a Warp render context holds one fixed batch
         _need(env.renderer == "jax", "env", "renderer", env.renderer, "'jax' in training runs")
@@ -229,21 +233,8 @@ class TrainConfig:
 
     @property
     def run_id(self) -> str:
-        d = self.to_dict()
-        for (section, key), default in _ID_DEFAULTS.items():
-            if d[section][key] == default:
-                del d[section][key]
-        text = json.dumps(d, sort_keys=True)
+        text = json.dumps(self.to_dict(), sort_keys=True)
         return f"{self.task}-{hashlib.sha256(text.encode()).hexdigest()[:10]}"
-
-
-# fields added after runs were already on disk: left out of the run id at their default, so
-# those runs keep their ids and resume (any other value is another program: another id).
-# run.vice_terminal is not among them: its default changed what VICE runs compute (and the
-# drop charge what ground-truth in-hand runs do), so every id changed with it, 2026-12-17.
-_ID_DEFAULTS = {("run", "seed_batch"): 0, ("run", "envs_per_seed"): 1,
-                ("run", "auto_reset"): False, ("run", "lanes"): [],
-                ("agent", "ensemble_input"): "shared"}
 
 
 def lane_arms(cfg: TrainConfig) -> list[dict]:
@@ -290,7 +281,11 @@ _SECTIONS = {"agent": RLPDConfig, "vice": VICEConfig, "reset": ResetConfig, "run
 
 
 def from_dict(d: dict) -> TrainConfig:
-    """Inverse of `to_dict` (YAML round trip); unknown keys raise with the allowed ones."""
+    """Inverse of `to_dict` (YAML round trip); unknown keys, and values of another type
+    than the field's default, raise naming the field and what it allows."""
+    if not isinstance(d, dict):
+        raise ValueError(f"config={type(d).__name__}: allowed a mapping of task, env and "
+                         f"the sections {sorted(_SECTIONS)}")
     allowed = {f.name for f in dataclasses.fields(TrainConfig)}
     unknown = sorted(set(d) - allowed)
     if unknown:
@@ -309,6 +304,8 @@ def from_dict(d: dict) -> TrainConfig:
 
 def _section(cls, values: dict, name: str):
     fields = {f.name: f for f in dataclasses.fields(cls)}
+    if not isinstance(values, dict):
+        raise ValueError(f"{name}={values!r}: allowed a mapping of {sorted(fields)}")
     unknown = sorted(set(values) - set(fields))
     if unknown:
         raise ValueError(f"config.{name}: unknown key(s) {unknown}; allowed {sorted(fields)}")
@@ -319,7 +316,8 @@ def _section(cls, values: dict, name: str):
             out[k] = v if dataclasses.is_dataclass(v) else _section(type(default), v,
                                                                      f"{name}.{k}")
             continue
-        default = getattr(cls(), k) if k in fields else None
+        if kind := misfit(v, default, fields[k].type):
+            raise ValueError(f"{name}.{k}={v!r}: allowed {kind}")
         out[k] = _tupled(v) if isinstance(default, tuple) or isinstance(v, list) else v
     return cls(**out)
 

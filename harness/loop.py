@@ -68,6 +68,12 @@ from harness.relabel import make_relabel
 from harness.seed_groups import in_groups
 
 TASK_IDS = {name: i for i, name in enumerate(envs.TASKS)}
+# what the iteration counts of the non-finite values it kept out of the buffers and the
+# parameters (per seed, summed over the iteration's steps): physics restarts (the env's
+# own), policy actions replaced by the zero action, transitions not stored, agent updates
+# not applied (the step's state kept), classifier updates not applied
+FAULTS = ("nan_resets", "nonfinite_actions", "nonfinite_transitions", "skipped_updates",
+          "skipped_vice_updates")
 
 
 @flax.struct.dataclass
@@ -179,37 +185,51 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
     def learn_from(agent_state, vice_state, batch, key, hp):
         batch, mean_reward = relabel(vice_state, batch)
         new_agent, m = agent.update(agent_state, batch, key, hp)
-        return new_agent, (m["critic_loss"], m["q"], mean_reward)
+        new_agent, ok = keep_if_finite(new_agent, agent_state)
+        return new_agent, (m["critic_loss"], m["q"], mean_reward,
+                           (~ok).astype(jnp.float32))
 
     grouped_learn = in_groups(learn_from, r.seed_batch)
     # the classifier's conv gradients (and its gradient penalty's) likewise
     vice_update = in_groups(vice.update, r.seed_batch) if use_vice else None
 
     def no_step(agent_state, buf, k_samp, k_upd, alive):
-        return agent_state, (jnp.zeros(()), jnp.zeros(()), jnp.zeros(()))
+        return agent_state, (jnp.zeros(()),) * 4
 
     def advance(agent_state, buf, state, alive, key, learn, learn_steps):
         """One control step of the seed's E envs: act (policy, or uniform when warming
         up), step, store the live envs' transitions, one agent update per live env.
-        -> (agent, ring, next env states, `last` per env, update metrics, any env alive)"""
+        -> (agent, ring, next env states, `last` per env, update metrics, any env alive,
+        the step's `FAULTS` counts but the classifier's)
+
+        Nothing non-finite goes on: an action that is not (a policy whose input was) is
+        replaced by the zero action, a transition with a non-finite value is not stored,
+        and an update whose result is not finite is not applied."""
         k_act, k_rand, k_samp, k_upd = jax.random.split(key, 4)
         obs = state.obs
         policy_a = agent.act(agent_state, obs, k_act)
         random_a = jax.random.uniform(k_rand, (E, A), minval=-1.0, maxval=1.0)
         action = jnp.where(learn, policy_a, random_a)
+        bad_action = ~jnp.all(jnp.isfinite(action), axis=-1)
+        action = jnp.where(bad_action[:, None], 0.0, action)
         nxt = step_envs(state, action)
         tr = transition(obs, action, nxt, L, (object_states(state.pipeline_state),
                                                object_states(nxt.pipeline_state)))
         last = tr["last"]
+        stored = finite_rows(tr)
         # an env that is not alive (its episode has ended, or its seed sits out) idles: its
         # ring row is not written
-        buf = online.add(buf, tr, mask=alive)
+        buf = online.add(buf, tr, mask=alive & stored)
         any_alive = jnp.any(alive)
-        new_agent, m = jax.lax.cond(learn, learn_steps, no_step, agent_state, buf, k_samp,
-                                    k_upd, alive)
+        new_agent, (closs, q, brew, skipped) = jax.lax.cond(
+            learn, learn_steps, no_step, agent_state, buf, k_samp, k_upd, alive)
         agent_state = jax.tree.map(lambda a, b: jnp.where(any_alive, a, b), new_agent,
                                    agent_state)
-        return agent_state, buf, nxt, last, m, any_alive
+        count = lambda m: jnp.sum(m & alive).astype(jnp.float32)
+        faults = {"nan_resets": count(nxt.metrics["nan_reset"] > 0),
+                  "nonfinite_actions": count(bad_action), "nonfinite_transitions":
+                  count(~stored), "skipped_updates": skipped * any_alive}
+        return agent_state, buf, nxt, last, (closs, q, brew), any_alive, faults
 
     def continuing(carry: Carry, key, keys, reset_keys, learn, learn_steps, active):
         """run.auto_reset: exactly L control steps of every env. An env whose episode ends
@@ -223,7 +243,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         def step(c, ks):
             agent_state, buf, state, ret, sums = c
             k, k_reset = ks
-            agent_state, buf, nxt, last, (closs, q, brew), _ = advance(
+            agent_state, buf, nxt, last, (closs, q, brew), _, faults = advance(
                 agent_state, buf, state, alive, k, learn, learn_steps)
             ret = ret + nxt.reward
             ended = last & alive
@@ -232,7 +252,8 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
                     "q": sums["q"] + q * tick, "batch_reward": sums["batch_reward"] + brew * tick,
                     "return_gt": sums["return_gt"] + ret * on,
                     "success_end": sums["success_end"] + nxt.metrics["success"] * on,
-                    "ended": sums["ended"] + ended.astype(jnp.int32)}
+                    "ended": sums["ended"] + ended.astype(jnp.int32),
+                    "faults": add_faults(sums["faults"], faults)}
             # reset only on a step where some env (of any seed) has ended: unbatched, so
             # under the seed vmap `cond` runs one branch (late in training, most steps none)
             reset_now = jnp.any(ended)
@@ -249,7 +270,8 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         zeros = jnp.zeros((E,), f32)
         sums0 = {"critic_loss": jnp.zeros((), f32), "q": jnp.zeros((), f32),
                  "batch_reward": jnp.zeros((), f32), "return_gt": zeros,
-                 "success_end": zeros, "ended": jnp.zeros((E,), jnp.int32)}
+                 "success_end": zeros, "ended": jnp.zeros((E,), jnp.int32),
+                 "faults": no_faults()}
         # per seed from the start, so the body is traced once under the seed vmap
         sums0 = batching.per_lane(sums0, carry.episodes)
         c0 = (carry.agent, carry.online, carry.envs["state"], carry.envs["return"], sums0)
@@ -266,7 +288,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         summary = {"episode_steps": taken, "loop_steps": L * active.astype(jnp.int32),
                    "episodes_ended": ended,
                    "episode_success_end": jnp.sum(sums["success_end"]) / n,
-                   "episode_return_gt": jnp.sum(sums["return_gt"]) / n,
+                   "episode_return_gt": jnp.sum(sums["return_gt"]) / n, **sums["faults"],
                    **{k: sums[k] / L for k in ("critic_loss", "q", "batch_reward")}}
         return carry, summary
 
@@ -301,7 +323,9 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
             agent_state, ms = jax.lax.scan(one, agent_state, (
                 jax.random.split(k_samp, E), jax.random.split(k_upd, E), alive))
             w = alive.astype(jnp.float32) / jnp.maximum(jnp.sum(alive), 1)
-            return agent_state, jax.tree.map(lambda m: jnp.sum(m * w), ms)
+            *means, skipped = ms  # the losses averaged over live envs, skips counted
+            return agent_state, (*(jnp.sum(m * w) for m in means),
+                                 jnp.sum(skipped * alive))
 
         keys = jax.random.split(k_ep, L)
         if r.auto_reset:
@@ -312,13 +336,14 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         def step(c):
             # leaves of `state`, `alive` and the per-env sums lead with the seed's E envs
             t, agent_state, buf, state, alive, taken, ticks, sums = c
-            agent_state, buf, nxt, last, (closs, q, brew), any_alive = advance(
+            agent_state, buf, nxt, last, (closs, q, brew), any_alive, faults = advance(
                 agent_state, buf, state, alive, keys[t], learn, learn_steps)
             on, tick = alive.astype(jnp.float32), any_alive.astype(jnp.float32)
             sums = {"critic_loss": sums["critic_loss"] + closs * tick,
                     "q": sums["q"] + q * tick, "batch_reward": sums["batch_reward"] + brew * tick,
                     "return_gt": sums["return_gt"] + nxt.reward * on,
-                    "success_end": jnp.where(alive, nxt.metrics["success"], sums["success_end"])}
+                    "success_end": jnp.where(alive, nxt.metrics["success"], sums["success_end"]),
+                    "faults": add_faults(sums["faults"], faults)}
             state = jax.tree.map(lambda a, b: jnp.where(rows_of(alive, a), a, b), nxt, state)
             return (t + 1, agent_state, buf, state, alive & ~last,
                     taken + jnp.sum(alive).astype(jnp.int32), ticks + any_alive, sums)
@@ -334,7 +359,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
 
         zero, zeros = jnp.zeros((), jnp.float32), jnp.zeros((E,), jnp.float32)
         sums0 = {"critic_loss": zero, "q": zero, "batch_reward": zero, "return_gt": zeros,
-                 "success_end": zeros}
+                 "success_end": zeros, "faults": no_faults()}
         # the step counter stays shared by the seeds; the rest is per seed from the start
         # (agent and ring already are), so the loop body is traced once under the seed vmap
         count0 = jnp.zeros((), jnp.int32)
@@ -352,37 +377,39 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         # env steps over the seed's envs, and the loop trips it was alive for
         summary = {"episode_steps": taken, "loop_steps": ticks, "episodes_ended": E * active,
                    "episode_success_end": jnp.mean(sums["success_end"]),
-                   "episode_return_gt": jnp.mean(sums["return_gt"]),
+                   "episode_return_gt": jnp.mean(sums["return_gt"]), **sums["faults"],
                    **{k: sums[k] / n for k in ("critic_loss", "q", "batch_reward")}}
         return carry, summary
 
     def vice_step(carry: Carry, goals, learn, active):
         if not use_vice:
-            return carry, {}
+            return carry, {"skipped_vice_updates": jnp.zeros(())}
         key, k_g, k_n, k_u = jax.random.split(carry.key, 4)
 
         def one(vstate, ks):
             goal = sample_goals(goals, ks[0], cfg.vice.batch_size)
             neg = online.sample(carry.online, ks[1], cfg.vice.batch_size)["obs"]
-            vstate, m = vice_update(vstate, goal, {c: neg[c] for c in goal}, ks[2],
-                                    lane_hp(carry, "vice"))
-            return vstate, (m["accuracy"], m["loss"])
+            new, m = vice_update(vstate, goal, {c: neg[c] for c in goal}, ks[2],
+                                 lane_hp(carry, "vice"))
+            new, ok = keep_if_finite(new, vstate)
+            return new, (m["accuracy"], m["loss"], (~ok).astype(jnp.float32))
 
         def do(vstate):
             """One classifier step per episode: E in turn with E envs a seed."""
             if E == 1:
                 return one(vstate, (k_g, k_n, k_u))
-            vstate, ms = jax.lax.scan(one, vstate, tuple(
+            vstate, (acc, loss, skipped) = jax.lax.scan(one, vstate, tuple(
                 jax.random.split(k, E) for k in (k_g, k_n, k_u)))
-            return vstate, jax.tree.map(jnp.mean, ms)
+            return vstate, (jnp.mean(acc), jnp.mean(loss), jnp.sum(skipped))
 
         def skip(vstate):
-            return vstate, (jnp.zeros(()), jnp.zeros(()))
+            return vstate, (jnp.zeros(()),) * 3
 
-        vstate, (acc, loss) = jax.lax.cond(learn, do, skip, carry.vice)
+        vstate, (acc, loss, skipped) = jax.lax.cond(learn, do, skip, carry.vice)
         keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(active, a, b), new, old)
         return (carry.replace(vice=keep(vstate, carry.vice), key=keep(key, carry.key)),
-                {"vice_accuracy": acc, "vice_loss": loss})
+                {"vice_accuracy": acc, "vice_loss": loss,
+                 "skipped_vice_updates": skipped * active})
 
     def iteration(carry, prior_state, goals, learn, resets, use_prior=True, until=None):
         """Algorithm 1, one iteration (`learn=False`: a warm-up episode, nothing trained).
@@ -425,6 +452,33 @@ def transition(obs, action: jax.Array, nxt, episode_length: int, objects=None) -
         after = jnp.where(nan[:, None], before, after)
         row[OBJECT_FIELD] = jnp.concatenate([before, after], axis=-1)
     return row
+
+
+def keep_if_finite(new, old):
+    """-> (`new` if every float leaf of it is finite, else `old`; whether it was): an
+    update that met a NaN or inf (in a batch, a loss, a gradient) is not applied."""
+    leaves = [x for x in jax.tree.leaves(new) if jnp.issubdtype(x.dtype, jnp.inexact)]
+    ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves])) if leaves \
+        else jnp.ones((), bool)
+    return jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, old), ok
+
+
+def finite_rows(row: dict) -> jax.Array:
+    """-> [E] whether every float value of each env's replay row is finite."""
+    ok = None
+    for x in jax.tree.leaves(row):
+        if jnp.issubdtype(x.dtype, jnp.inexact):
+            f = jnp.all(jnp.isfinite(x).reshape(x.shape[0], -1), axis=-1)
+            ok = f if ok is None else ok & f
+    return ok
+
+
+def no_faults() -> dict:
+    return {k: jnp.zeros((), jnp.float32) for k in FAULTS if k != "skipped_vice_updates"}
+
+
+def add_faults(sums: dict, step: dict) -> dict:
+    return {k: sums[k] + step[k] for k in sums}
 
 
 def env_keys(key: jax.Array, n: int) -> jax.Array:

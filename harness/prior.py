@@ -49,7 +49,7 @@ def load_sources(paths, task_ids) -> list[dict]:
 
 # 2: each transition also keeps the object's state before and after it (OBJECT_FIELD)
 FORMAT_VERSION = 2
-READABLE_FORMATS = (1, 2)
+READABLE_FORMATS = (2,)  # 1 (no object states) ended with RUN_DIR format 2
 # the replay field of the object's state before and after each step (5 + 5:
 # `HandEnv.object_state`), from which a ground-truth run rewards same-object rows anew
 OBJECT_FIELD = "object"
@@ -88,8 +88,6 @@ def build_prior(sources: list[dict], num_transitions: int | None, seed: int = 0,
     offsets = np.cumsum([0] + [len(p) for p in pools])
     pieces = {"valid": []}
     for s, pool, lo, hi in zip(sources, pools, offsets[:-1], offsets[1:]):
-        if OBJECT_FIELD not in s:  # format 1: no object states (ground truth keeps its reward)
-            s = {**s, OBJECT_FIELD: np.full(s["valid"].shape + (10,), np.nan, np.float32)}
         pick = chosen[(chosen >= lo) & (chosen < hi)] - lo
         if pick.size == 0:
             continue

@@ -59,9 +59,8 @@ def ground_truth_rewards(task_reward, batch: dict, ids) -> tuple[dict, jax.Array
 
     Prior rows of a task in `ids` (`ground_truth_ids`) get `task_reward` (the run's own
     in-hand reward, `envs.rewards.inhand_reward` bound to its task) of their stored object
-    states, exactly as VICE relabels them with its classifier; rows whose source stored no
-    object state (NaN: prior data saved before it was kept) and other prior rows keep their
-    static reward; online rows keep the env's."""
+    states, exactly as VICE relabels them with its classifier; rows whose stored object state
+    is not finite and other prior rows keep their static reward; online rows keep the env's."""
     obj = batch.get(OBJECT_FIELD)
     if task_reward is None or obj is None:
         return batch, jnp.mean(batch["reward"])

@@ -7,7 +7,8 @@ RUN_DIR layout:
   goals.npz           the goal images the classifier trains on (appendix E procedure)
   demos.npz           the scripted pick-up demos the BC reset policies learn from
   bc_params.msgpack   the two trained BC pick-up policies (multi-object, this object)
-  results.parquet     one row per evaluation per lane (also results.jsonl, same rows)
+  results.parquet     one row per evaluation per lane (also results.jsonl, same rows);
+                      the chunk's non-finite values kept out (harness.loop.FAULTS) too
   ckpt/               orbax checkpoints of the whole carry (harness/checkpoint.py)
   buffer-seed<k>.npz  each lane's final online buffer with its static rewards (prior data);
                       with run.envs_per_seed > 1 one file per env row (-env<e> added)
@@ -16,6 +17,7 @@ RUN_DIR layout:
 
 from __future__ import annotations
 
+import contextlib
 import json
 import pathlib
 from typing import Any, NamedTuple
@@ -28,27 +30,61 @@ import yaml
 from harness import atomic, checkpoint
 from harness import lanes as lanes_lib
 from harness.config import TrainConfig, from_dict
+from harness.loop import FAULTS
 
 RESULT_COLUMNS = ("run_id", "seed", "arm", "lane", "env_step", "robot_hours", "success", "return",
                   "success_steps", "drop_rate", "final_error", "vice_accuracy", "vice_reward",
-                  "episodes", "wall_s")
+                  "episodes", "wall_s") + FAULTS
+
+# RUN_DIR format: 2 from 2026-12-19 (checkpoints list their files; run ids hash the whole
+# config). Directories written before carry no `format` and are refused, not converted.
+FORMAT = 2
+
 
 class RunError(ValueError):
     """A RUN_DIR that cannot be used as asked (message says why and what to do)."""
 
 
+@contextlib.contextmanager
+def reading(path):
+    """Whatever a file's parser raises on a damaged file (numpy, zip, YAML, msgpack, orbax
+    each have their own errors) becomes one RunError naming the file."""
+    try:
+        yield
+    except RunError:
+        raise
+    except FileNotFoundError:
+        raise RunError(f"{path}: missing") from None
+    except Exception as e:  # noqa: BLE001 - a parser's error on damaged bytes, any type
+        what = " ".join(str(e).split())[:160] or type(e).__name__
+        raise RunError(f"{path}: unreadable ({what})") from None
+
+
+def read_meta(out) -> dict:
+    """RUN_DIR/config.yaml, checked to be this format's."""
+    path = pathlib.Path(out) / "config.yaml"
+    with reading(path):
+        old = yaml.safe_load(path.read_text())
+    if not isinstance(old, dict) or not isinstance(old.get("config"), dict):
+        raise RunError(f"{path}: not a run's metadata (a mapping with its config)")
+    if old.get("format") != FORMAT:
+        raise RunError(f"{out}: written by an older harness (RUN_DIR format "
+                       f"{old.get('format', 1)}; this version reads format {FORMAT}, from "
+                       "2026-12-19): train it again into a new --out")
+    return old
+
+
 def meta(cfg: TrainConfig, priors, init_transitions, finetune_from) -> dict:
-    return {"config": cfg.to_dict(), "run_id": cfg.run_id,
+    return {"format": FORMAT, "config": cfg.to_dict(), "run_id": cfg.run_id,
             "prior": [str(p) for p in priors], "init_transitions": init_transitions,
             "finetune_from": str(finetune_from) if finetune_from else None}
 
 
 def check(out: pathlib.Path, meta: dict) -> bool:
     """-> True when `out` holds this run unfinished (resume); raises when it holds another."""
-    cfg_path = out / "config.yaml"
-    if not cfg_path.exists():
+    if not (out / "config.yaml").exists():
         return False
-    old = yaml.safe_load(cfg_path.read_text())
+    old = read_meta(out)
     if not same_run(old, meta):
         state = "a finished" if (out / "DONE").exists() else "an unfinished"
         raise RunError(f"{out} holds {state} run with another config ({differences(old, meta)})"
@@ -57,8 +93,8 @@ def check(out: pathlib.Path, meta: dict) -> bool:
 
 
 def same_run(old: dict, meta: dict) -> bool:
-    """The stored meta against this run's, the config with its defaults filled in: a
-    RUN_DIR written before a config field existed lacks its key, and ran its default."""
+    """The stored meta against this run's, the stored config read back through the
+    config tree (so a key left at its default compares equal)."""
     if not isinstance(old, dict) or set(old) != set(meta):
         return False
     try:
@@ -99,8 +135,11 @@ def write_results(out: pathlib.Path, rows: list[dict], columns=RESULT_COLUMNS) -
 
 
 def load_config(out) -> TrainConfig:
-    meta = yaml.safe_load((pathlib.Path(out) / "config.yaml").read_text())
-    return from_dict(meta["config"])
+    config = read_meta(out)["config"]
+    try:
+        return from_dict(config)
+    except ValueError as e:
+        raise RunError(f"{pathlib.Path(out) / 'config.yaml'}: {e}") from None
 
 
 def read_results(out) -> list[dict]:
@@ -108,7 +147,11 @@ def read_results(out) -> list[dict]:
     path = pathlib.Path(out) / "results.jsonl"
     if not path.exists():
         return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    with reading(path):
+        rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        if not all(isinstance(r, dict) for r in rows):
+            raise ValueError("a line that is not a row")
+    return rows
 
 
 BC_PARAMS = "bc_params.msgpack"
@@ -122,7 +165,11 @@ def save_bc_params(out, params: dict) -> None:
 
 
 def load_bc_params(out) -> dict:
-    raw = flax.serialization.msgpack_restore((pathlib.Path(out) / BC_PARAMS).read_bytes())
+    path = pathlib.Path(out) / BC_PARAMS
+    with reading(path):
+        raw = flax.serialization.msgpack_restore(path.read_bytes())
+        if not (isinstance(raw, dict) and {"multi", "single"} <= set(raw)):
+            raise ValueError("not the two BC policies' parameters")
     return jax.tree.map(jax.numpy.asarray, raw)
 
 

@@ -17,18 +17,19 @@ from __future__ import annotations
 import pathlib
 import sys
 import time
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import yaml
 
-from envs import TASK_SPECS, batching
+from envs import batching
 from harness import atomic, checkpoint, lanes as lanes_lib, prior as prior_lib, rundir
 from harness.config import TrainConfig
 from harness.lanes import Compiled, arm_names, compiled, eval_keys, initial_carry
 from harness.rundir import RunError, write_results
-from harness.loop import TASK_IDS, Carry
+from harness.loop import FAULTS, TASK_IDS, Carry
 
 ROBOT_STEPS_PER_HOUR = 36_000  # 10 Hz
 
@@ -36,7 +37,7 @@ ROBOT_STEPS_PER_HOUR = 36_000  # 10 Hz
 def _goals(cfg: TrainConfig, out: pathlib.Path) -> dict:
     path = out / "goals.npz"
     if path.exists():
-        with np.load(path) as f:
+        with rundir.reading(path), np.load(path) as f:
             return {k: f[k] for k in ("overhead", "palm")}
     from envs import goals
     g = goals.collect(cfg.task, cfg.run.goal_images, cfg.run.image_size, seed=cfg.run.seed,
@@ -89,31 +90,26 @@ def _prior_state(cfg, priors, init_transitions):
     paths, tids = [], []
     for run in priors:
         run = pathlib.Path(run)
-        meta = yaml.safe_load((run / "config.yaml").read_text()) if (run / "config.yaml"
-                                                                        ).exists() else None
         files = sorted(run.glob("buffer-seed*.npz"))
-        if meta is None or not files or not (run / "DONE").exists():
+        if not (run / "config.yaml").exists() or not files or not (run / "DONE").exists():
             raise RunError(f"--prior {run}: not a finished run directory (needs config.yaml, "
                            "DONE and buffer-seed*.npz)")
-        if meta["config"]["run"]["image_size"] != cfg.run.image_size or \
-                meta["config"]["run"]["pixels"] != cfg.run.pixels:
+        meta = rundir.read_meta(run)
+        src_run = rundir.load_config(run).run
+        if src_run.image_size != cfg.run.image_size or src_run.pixels != cfg.run.pixels:
             raise RunError(f"--prior {run}: observations differ (pixels/image_size "
-                           f"{meta['config']['run']['pixels']}/"
-                           f"{meta['config']['run']['image_size']}, this run "
+                           f"{src_run.pixels}/{src_run.image_size}, this run "
                            f"{cfg.run.pixels}/{cfg.run.image_size})")
-        src_run = meta["config"]["run"]
-        if src_run.get("reward", "vice") != cfg.run.reward:
-            raise RunError(f"--prior {run}: its rewards are run.reward="
-                           f"{src_run.get('reward')!r}, this run's {cfg.run.reward!r}; "
-                           "prior data must carry rewards of the same kind")
-        if cfg.run.reward == "ground_truth" and "vice_terminal" not in src_run and \
-                TASK_SPECS[meta["config"]["task"]].kind == "inhand":
-            raise RunError(f"--prior {run}: written before the drop charge became -100 "
-                           "(2026-12-17; its config has no run.vice_terminal), so its stored "
-                           "rewards charge a drop -20; run it again for prior data")
+        if src_run.reward != cfg.run.reward:
+            raise RunError(f"--prior {run}: its rewards are run.reward={src_run.reward!r}, "
+                           f"this run's {cfg.run.reward!r}; prior data must carry rewards of "
+                           "the same kind")
         paths += files
         tids += [TASK_IDS[meta["config"]["task"]]] * len(files)
-    sources = prior_lib.load_sources(paths, tids)
+    sources = []
+    for path, tid in zip(paths, tids):
+        with rundir.reading(path):
+            sources += prior_lib.load_sources([path], [tid])
     return prior_lib.build_prior(sources, init_transitions, seed=cfg.run.seed,
                                  capacity=cfg.run.prior_capacity)
 
@@ -140,12 +136,24 @@ def _finetune(carry: Carry, source: pathlib.Path) -> Carry:
     return carry.replace(agent=agent)
 
 
-class _Progress:
-    """One status line: steps/s, success, ETA (stderr, so stdout stays parseable)."""
+class ProgressBar:
+    """The default `progress` of `train`: one status line (steps/s, success, ETA) on
+    stderr, so stdout stays parseable."""
 
-    def __init__(self, total: int, stream=sys.stderr, done: int = 0):
-        self.total, self.t0, self.stream = total, time.perf_counter(), stream
-        self.first, self.success = done, float("nan")  # a resumed run's rate counts anew
+    def __init__(self, stream=sys.stderr):
+        self.stream, self.total, self.first, self.t0 = stream, 1, 0, time.perf_counter()
+        self.success = float("nan")
+
+    def __call__(self, event: str, info: dict) -> None:
+        if event == "start":  # a resumed run's rate counts anew
+            self.total, self.first = info["total_env_steps"], info["env_steps"]
+            self.t0 = time.perf_counter()
+        elif event == "iteration":
+            self.update(info["env_steps"])
+        elif event == "chunk":
+            self.update(info["env_steps"], info["success"])
+        elif event == "end":
+            print(file=self.stream)
 
     def update(self, done: int, success: float | None = None, extra: str = ""):
         """`success` from the latest evaluation; None keeps the last one shown."""
@@ -161,13 +169,23 @@ class _Progress:
               f"success {shown}  ETA {eta:,.0f} s {extra}", end="", file=self.stream,
               flush=True)
 
-    def close(self):
-        print(file=self.stream)
-
 
 def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
-          finetune_from=None, log=print, max_chunks: int | None = None) -> list[dict]:
-    """Run (or resume) to the end; -> results rows. `max_chunks` stops early (tests)."""
+          finetune_from=None, log=print, max_chunks: int | None = None,
+          progress: Callable[[str, dict], None] | None = None) -> list[dict]:
+    """Run (or resume) to the end; -> results rows. `max_chunks` stops early (tests).
+
+    `progress(event, info)` (default: a `ProgressBar`), as Brax's `progress_fn`, is told
+    where the run is, each event before the work it names unless it says otherwise:
+      start       {total_env_steps, env_steps (mean over seeds, a resumed run's so far),
+                   chunk (the first to run)}
+      iteration   {chunk, env_steps} after an iteration is queued (the steps of the one
+                   before it: reading them waits only for work already done)
+      evaluate    {chunk}                  checkpoint  {chunk}
+      chunk       {chunk, env_steps, success, rows (this chunk's)} after its checkpoint
+      buffers     {}  the prior-data buffers being saved, then DONE
+      end         {}
+    """
     out = pathlib.Path(out)
     priors = [pathlib.Path(p) for p in priors]
     if finetune_from is not None and not (pathlib.Path(finetune_from) / "DONE").exists():
@@ -179,8 +197,12 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     meta = rundir.meta(cfg, priors, init_transitions, finetune_from)
     resume = rundir.check(out, meta)
     if resume and (out / "DONE").exists():
+        rows = rundir.read_results(out)
+        if not rows:
+            raise RunError(f"{out}: finished (DONE) but its results.jsonl is missing or "
+                           "empty")
         log(f"{out}: run {cfg.run_id} already finished")
-        return rundir.read_results(out)
+        return rows
     # the prior data is checked (and its ring, whose shape is static, built) before
     # anything is written, so a bad --prior / --init-transitions leaves no half-made RUN_DIR
     prior_state = _prior_state(cfg, priors, init_transitions)
@@ -226,7 +248,9 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
         carry, rows, start = like, [], 0
         if finetune_from is not None:
             carry = _finetune(carry, pathlib.Path(finetune_from))
-    bar = _Progress(r.total_env_steps, done=int(np.mean(np.asarray(carry.env_steps))))
+    progress = ProgressBar() if progress is None else progress
+    progress("start", {"total_env_steps": r.total_env_steps, "chunk": start,
+                       "env_steps": int(np.mean(np.asarray(carry.env_steps)))})
     if start < n_chunks and (max_chunks is None or max_chunks > 0):
         took = "minutes" if jax.default_backend() == "cpu" else "about a minute"
         log(f"compiling the training iteration for {n_seeds} lane(s) ({took}; "
@@ -240,6 +264,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
         target = min((chunk + 1) * r.eval_every, r.total_env_steps)
         until = jnp.full((n_seeds,), target, jnp.int32)
         metrics, queued, e = {}, None, 0
+        faults = {k: jnp.zeros((n_seeds,), jnp.float32) for k in FAULTS}  # this chunk's
         while (behind := target - int(np.min(np.asarray(carry.env_steps)))) > 0:
             # as many episodes as the seed furthest behind needs if none drops, queued
             # without waiting; then look again
@@ -248,6 +273,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
                 carry, m = iteration(carry, prior_state, goals, jnp.asarray(learn), resets,
                                      use_prior, until)
                 e += 1
+                faults = {k: faults[k] + m[k] for k in FAULTS}
                 if learn:  # each seed keeps the metrics of the last episode it ran
                     metrics = m if not metrics else jax.tree.map(
                         lambda new, old: jnp.where(m["active"], new, old), m, metrics)
@@ -255,8 +281,10 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
                 # step count waits only for work already done and the device queue stays
                 # full (a copy: the next iteration donates the carry, deleting its arrays)
                 if queued is not None:
-                    bar.update(int(np.mean(np.asarray(queued))))
+                    progress("iteration", {"chunk": chunk,
+                                           "env_steps": int(np.mean(np.asarray(queued)))})
                 queued = jnp.copy(carry.env_steps)
+        progress("evaluate", {"chunk": chunk})
         ev = evaluate(carry.agent, carry.vice, eval_keys(keys, chunk), resets)
         ev = jax.tree.map(np.asarray, ev)
         env_steps = np.asarray(carry.env_steps)
@@ -272,13 +300,18 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
                 if "vice_accuracy" in metrics else None,
                 "vice_reward": float(ev["vice_reward"][i]) if "vice_reward" in ev else None,
                 "episodes": int(np.asarray(carry.episodes)[i]),
+                **{k: int(np.asarray(faults[k])[i]) for k in FAULTS},
                 "wall_s": time.perf_counter() - t_start})
         write_results(out, rows)
+        progress("checkpoint", {"chunk": chunk})
         checkpoint.save(out, chunk, carry, rows)
-        bar.update(int(np.mean(env_steps)), float(np.mean(ev["success"])))
-    bar.close()
+        progress("chunk", {"chunk": chunk, "env_steps": int(np.mean(env_steps)),
+                           "success": float(np.mean(ev["success"])),
+                           "rows": rows[-n_seeds:]})
     if max_chunks is None or n_chunks - start <= max_chunks:
+        progress("buffers", {})
         _finish(cfg, c, carry, out)
+    progress("end", {})
     return rows
 
 

@@ -74,8 +74,18 @@ def first_run(tmp_path_factory, smoke):
     exports it (one xdist group, so one worker trains it once)."""
     from harness import train
     out = tmp_path_factory.mktemp("runs") / "pose_a"
-    rows = train.train(smoke, out)
+    events = []
+    rows = train.train(smoke, out, progress=lambda e, info: events.append((e, info)))
+    _FIRST_RUN_EVENTS[:] = events
     return out, rows
+
+
+_FIRST_RUN_EVENTS: list = []  # what `first_run` told its progress callback, in order
+
+
+@pytest.fixture(scope="session")
+def first_run_events(first_run):
+    return list(_FIRST_RUN_EVENTS)
 
 
 @pytest.fixture(scope="session")

@@ -147,39 +147,29 @@ def test_the_carried_episodes_survive_a_checkpoint(run, tmp_path):
     assert all(jax.tree.leaves(same))
 
 
-@pytest.mark.parametrize("missing", [("envs", "hp"), ("hp",)])
-def test_checkpoint_from_before_an_added_field_restores(tmp_path, missing):
-    """A run checkpointed before `Carry.envs` (and `Carry.hp`) existed, or after envs but
-    before hp, resumes: the missing fields get their placeholders; any other mismatch still
-    raises."""
-    import dataclasses
-
-    import orbax.checkpoint as ocp
-
-    cfg = config.build("smoke", "valve_pose_a", {k: v for k, v in SETS.items()
-                                                 if k != "run.auto_reset"})
-    c = lanes_lib.compiled(cfg, 4)
-    like = jax.eval_shape(c.init, jax.ShapeDtypeStruct((SEEDS, 2), jnp.uint32))
-    carry = jax.tree.map(lambda s: np.ones(s.shape, s.dtype), like)
-    path = (tmp_path / "ckpt" / "000003").resolve()
-    old = {f.name: getattr(carry, f.name) for f in dataclasses.fields(carry)
-           if f.name not in missing}
-    ckptr = ocp.StandardCheckpointer()
-    ckptr.save(path, old)
-    ckptr.wait_until_finished()
-    (path / "rows.json").write_text("[]")
-    (tmp_path / "ckpt" / "LATEST").write_text("3")
-    chunk, back, rows = checkpoint.restore(tmp_path, jax.tree.map(
-        lambda s: np.zeros(s.shape, s.dtype), like))
-    assert chunk == 3 and rows == []
-    np.testing.assert_array_equal(np.asarray(back.env_steps), 1)
-    for f in ("envs", "hp"):  # stored ones, or placeholders of zeros
-        np.testing.assert_array_equal(np.asarray(getattr(back, f)), 0 if f in missing else 1)
-        assert np.asarray(getattr(back, f)).shape == (SEEDS,)
-    auto = jax.eval_shape(lanes_lib.compiled(config.build("smoke", "valve_pose_a", SETS), 4).init,
+def test_a_damaged_or_foreign_checkpoint_is_refused_naming_it(run, tmp_path):
+    """A checkpoint of another program's carry (no carried episodes) does not restore; a
+    file changed on disk since it was written is named before orbax reads anything."""
+    _, carry, _, _ = run
+    checkpoint.save(tmp_path, 0, carry, [])
+    plain = config.build("smoke", "valve_pose_a", {k: v for k, v in SETS.items()
+                                                   if k != "run.auto_reset"})
+    like = jax.eval_shape(lanes_lib.compiled(plain, 4).init,
                           jax.ShapeDtypeStruct((SEEDS, 2), jnp.uint32))
-    with pytest.raises(ValueError):  # an auto-reset run cannot take it (envs differ)
-        checkpoint.restore(tmp_path, auto)
+    with pytest.raises(checkpoint.CheckpointError, match="does not restore into this run"):
+        checkpoint.restore(tmp_path, like)
+    ckpt = tmp_path / "ckpt" / "000000"
+    victim = max((p for p in ckpt.rglob("*") if p.is_file() and p.name != checkpoint.FILES),
+                 key=lambda p: p.stat().st_size)
+    victim.write_bytes(victim.read_bytes()[:-1])
+    with pytest.raises(checkpoint.CheckpointError, match=f"{victim.name}: changed since"):
+        checkpoint.restore(tmp_path, carry)
+    victim.unlink()
+    with pytest.raises(checkpoint.CheckpointError, match=f"{victim.name}: missing"):
+        checkpoint.restore(tmp_path, carry)
+    (tmp_path / "ckpt" / "LATEST").write_text("zero")
+    with pytest.raises(checkpoint.CheckpointError, match="not a checkpoint number"):
+        checkpoint.latest(tmp_path)
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import yaml
 
-from harness import checkpoint, config, lanes as lanes_lib, train
+from harness import checkpoint, config, lanes as lanes_lib, loop as loop_lib, train
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
@@ -39,8 +39,10 @@ def test_run_dir_contents(first_run, smoke):
     import pyarrow.parquet as pq
     table = pq.read_table(out / "results.parquet").to_pydict()
     for col in ("run_id", "seed", "env_step", "robot_hours", "success", "return",
-                "vice_accuracy"):
+                "vice_accuracy") + loop_lib.FAULTS:
         assert col in table, col
+    for col in loop_lib.FAULTS:  # counts of what was kept out of buffers and parameters
+        assert all(isinstance(v, int) and v >= 0 for v in table[col]), (col, table[col])
     r = smoke.run
     n_evals = -(-r.total_env_steps // r.eval_every)
     assert len(table["env_step"]) == n_evals * r.seeds
@@ -89,6 +91,27 @@ def test_bad_override_names_field(capsys):
                "--set", "run.vice_terminal=none"])
     err = capsys.readouterr().err
     assert rc == 2 and "run.vice_terminal='none'" in err and "absorbing" in err
+
+
+def test_a_run_dir_of_an_older_format_is_refused(first_run, smoke, tmp_path, capsys):
+    """RUN_DIRs written before format 2 (no `format` in config.yaml) are refused by every
+    reader in one line, not converted."""
+    from harness import rundir
+    from harness.cli import main
+    old = tmp_path / "old"
+    shutil.copytree(first_run[0], old)
+    meta = yaml.safe_load((old / "config.yaml").read_text())
+    assert meta.pop("format") == rundir.FORMAT
+    (old / "config.yaml").write_text(yaml.safe_dump(meta))
+    before = sorted(p.name for p in old.iterdir())
+    for argv in (["train", "--task", "valve_pose_a", "--preset", "smoke", "--out", str(old)],
+                 ["export", str(old), "--out", str(tmp_path / "art")],
+                 ["train", "--task", "valve_pose_a", "--preset", "smoke", "--out",
+                  str(tmp_path / "new"), "--prior", str(old)]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "older harness (RUN_DIR format 1" in err, err
+    assert sorted(p.name for p in old.iterdir()) == before
 
 
 def test_resume_after_kill_matches_uninterrupted(first_run, smoke, tmp_path):
@@ -183,14 +206,15 @@ def test_vice_check_scores_each_seed_from_the_checkpoint(first_run):
 
 
 def test_progress_line_counts_a_resumed_runs_rate_anew(monkeypatch):
-    clock = iter([100.0, 110.0, 120.0, 130.0, 140.0, 4140.0])
+    clock = iter([0.0, 100.0, 110.0, 120.0, 130.0, 140.0, 4140.0])
     monkeypatch.setattr(train.time, "perf_counter", lambda: next(clock))
     stream = io.StringIO()
-    bar = train._Progress(10_000, stream=stream, done=4_000)  # resumed at 4,000 steps
-    bar.update(5_000)  # per episode: no evaluation yet this session
+    bar = train.ProgressBar(stream=stream)  # train's default `progress`
+    bar("start", {"total_env_steps": 10_000, "env_steps": 4_000, "chunk": 2})  # resumed
+    bar("iteration", {"chunk": 2, "env_steps": 5_000})  # no evaluation yet this session
     assert "5,000/10,000 env steps  100 steps/s  success -  ETA 50 s" in stream.getvalue()
-    bar.update(6_000, 0.25)
-    bar.update(7_000)  # the evaluation's success stays on the line until the next one
+    bar("chunk", {"chunk": 2, "env_steps": 6_000, "success": 0.25, "rows": []})
+    bar("iteration", {"chunk": 3, "env_steps": 7_000})  # success stays until the next one
     assert stream.getvalue().endswith("7,000/10,000 env steps  100 steps/s  success 0.25  "
                                       "ETA 30 s ")
     bar.update(10_040)  # the last episode ran past the total: full bar, nothing left
@@ -198,6 +222,23 @@ def test_progress_line_counts_a_resumed_runs_rate_anew(monkeypatch):
                                       "steps/s  success 0.25  ETA 0 s ")
     bar.update(5_000)  # slow: under 10 steps/s the rate keeps two digits, not "0"
     assert "5,000/10,000 env steps  0.25 steps/s" in stream.getvalue()
+
+
+def test_progress_events_name_each_phase_in_order(first_run_events, smoke):
+    """train's `progress` callback: start, the iterations, then per chunk evaluate ->
+    checkpoint -> chunk (with that chunk's rows), then buffers and end."""
+    names = [e for e, _ in first_run_events]
+    n_chunks = -(-smoke.run.total_env_steps // smoke.run.eval_every)
+    assert names[0] == "start" and names[-2:] == ["buffers", "end"]
+    phases = [e for e in names if e in ("evaluate", "checkpoint", "chunk")]
+    assert phases == ["evaluate", "checkpoint", "chunk"] * n_chunks
+    assert names.index("iteration") < names.index("evaluate")
+    chunks = [info for e, info in first_run_events if e == "chunk"]
+    assert [c["chunk"] for c in chunks] == list(range(n_chunks))
+    assert all(len(c["rows"]) == smoke.run.seeds and c["rows"][0]["chunk"] == c["chunk"]
+               for c in chunks)
+    steps = [info["env_steps"] for e, info in first_run_events if e == "iteration"]
+    assert steps == sorted(steps) and first_run_events[0][1]["env_steps"] == 0
 
 
 def test_evaluation_keys_are_a_stream_of_their_own():

@@ -138,6 +138,25 @@ def add_parser(sub, tasks, overrides, presets) -> None:
     p.add_argument("--seconds", type=float, default=60.0,
                    help="seconds of the loop against the sim twin (default: 60)")
 
+    p = bench("kill-resume", "smoke training runs SIGKILLed at random points and resumed: "
+                             "how many end identical to an uninterrupted run", task=False)
+    p.add_argument("--trials", type=int, default=20,
+                   help="kills, each in a fresh run (default: 20)")
+    p.add_argument("--seed", type=int, default=0, help="draws the kill points (default: 0)")
+    p.add_argument("--work", type=pathlib.Path, default=None, metavar="DIR",
+                   help="where the runs go (default: a new temporary folder)")
+
+    p = bench("bad-input", "generated malformed command lines, configs and damaged run and "
+                           "export files: how many get one clear line, a non-zero exit and "
+                           "leave the files as they were", task=False)
+    p.add_argument("--cases", type=int, default=1000, help="cases drawn (default: 1000)")
+    p.add_argument("--seed", type=int, default=0, help="draws the cases (default: 0)")
+    p.add_argument("--timeout", type=float, default=120.0,
+                   help="seconds a case may take before it counts as a hang (default: 120)")
+    p.add_argument("--work", type=pathlib.Path, default=None, metavar="DIR",
+                   help="where the fixture run, its export and the damaged copies go "
+                        "(default: a new temporary folder; reusing one keeps the fixtures)")
+
 
 def main(args, overrides) -> int:
     """Run the parsed `reboot bench NAME`; bad values are one line and exit 2."""
@@ -146,7 +165,7 @@ def main(args, overrides) -> int:
     w = args.what
     kw = {"out_dir": args.out or bench.DEFAULT_OUT}
     env = overrides(args.set) if hasattr(args, "set") else {}
-    if w != "robot":
+    if w not in ("robot", "kill-resume", "bad-input"):
         print(f"reboot bench {w}: measuring (each size compiles first: minutes on a CPU) ...",
               flush=True)
     try:
@@ -182,6 +201,17 @@ def main(args, overrides) -> int:
                               args.pixels, args.image_sizes[0], args.steps, args.preset,
                               envs_per_seed=tuple(args.envs_per_seed), memory=args.memory,
                               auto_resets=tuple(a == "on" for a in args.auto_reset), **kw)
+        elif w == "kill-resume":
+            from harness.bench import kill_resume
+            print(f"bench kill-resume: two uninterrupted smoke runs, then {args.trials} "
+                  "killed and resumed (minutes each on a CPU) ...", flush=True)
+            path = kill_resume.measure(args.trials, args.seed, work_dir=args.work, **kw)
+        elif w == "bad-input":
+            from harness.bench import bad_input
+            print(f"bench bad-input: {args.cases} cases, each in a worker process (the "
+                  "first ones compile: minutes on a CPU) ...", flush=True)
+            path = bad_input.measure(args.cases, args.seed, work_dir=args.work,
+                                     timeout_s=args.timeout, **kw)
         else:
             from harness.bench import robot
             print("bench robot: exporting the small preset's networks, then the loop "

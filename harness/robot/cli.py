@@ -3,11 +3,12 @@ them imports neither MJX nor the env (`reboot --help` lists them through `add_pa
 
 from __future__ import annotations
 
-import argparse
 import json
 import pathlib
 import signal
 import sys
+
+from harness.cli_parser import Parser
 
 COMMANDS = ("simtwin", "deploy", "logs")
 
@@ -60,7 +61,7 @@ def _fail(cmd: str, e: Exception) -> int:
 
 
 def main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="reboot")
+    p = Parser(prog="reboot")
     add_parsers(p.add_subparsers(dest="cmd", required=True))
     args = p.parse_args(argv)
     if args.cmd == "simtwin":
