@@ -42,6 +42,8 @@ def _rows(record: dict) -> list[list[str]]:
     where = f"{env['card']} ({env['date']}, jax {env['jax']}, mujoco {env['mujoco']}"
     where += f", XLA_FLAGS {env['xla_flags']})" if env.get("xla_flags") else ")"
     settings = _settings(record)
+    if kind == "reliability":  # one row for the whole record, not one per trial or case
+        return [_reliability_row(record, where)]
     rows = []
     for e in record["entries"]:
         if kind == "physics":
@@ -162,6 +164,20 @@ def _loop_memory_row(record: dict, e: dict, where: str) -> list[list[str]]:
         return []
     return [[name, size, f"{e['program_bytes'] / gib:.2f} GiB (scratch "
              f"{e['program_temp_bytes'] / gib:.2f} GiB)", "-", where, record["_file"]]]
+
+
+def _reliability_row(record: dict, where: str) -> list[str]:
+    done = len(record["entries"])
+    if record["what"] == "kill_resume":
+        kinds = sorted({e["event"] for e in record["entries"]})
+        return [f"kill -9 + resume, `{record['preset']}` run", f"{done} kills ({', '.join(kinds)})",
+                f"{record.get('identical', 0)} of {done} end identical (rows, carry, buffers)",
+                "-", where, record["_file"]]
+    tally = record.get("tally", {})
+    per = ", ".join(f"{f} {t['ok']}/{t['cases']}" for f, t in tally.items() if t["cases"])
+    return ["bad input (CLI, config, damaged RUN_DIR / export files)", f"{done} cases",
+            f"{record.get('ok', 0)} of {done} one line, exit != 0, files kept ({per})", "-",
+            where, record["_file"]]
 
 
 def table(bench_dir=BENCH_DIR) -> str:

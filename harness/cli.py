@@ -161,6 +161,14 @@ def _parser():
                     metavar="JSON", help="`reboot reference` files: each policy's level of "
                     "--y as a dashed line")
 
+    rp = sub.add_parser("report", help="a sweep's figures in the paper's form and each of "
+                                       "the paper's claims read against its rows")
+    rp.add_argument("sweep", type=pathlib.Path, help="SWEEP_DIR written by `reboot sweep`")
+    rp.add_argument("--out", type=pathlib.Path, required=True, metavar="REPORT_DIR",
+                    help="where report.md, claims.json and the figures go (required)")
+    rp.add_argument("--spec", default=None, choices=list(sweeps.SPECS),
+                    help="the sweep spec (default: the one whose run names the rows hold)")
+
     rf = sub.add_parser("reference", help="what policies that learn nothing (hold still, "
                                           "random) score: reference lines for curves")
     rf.add_argument("--task", required=True, choices=envs.TASKS)
@@ -300,6 +308,15 @@ def main(argv: list[str] | None = None) -> int:
         return _plot(args)
     if args.cmd == "reference":
         return _reference(args)
+    if args.cmd == "report":
+        from analysis import report
+        try:
+            path = report.report(args.sweep, args.out, args.spec)
+        except (ValueError, FileNotFoundError) as e:
+            print(f"reboot report: {e}", file=sys.stderr)
+            return 2
+        print(f"wrote {path}")
+        return 0
     if args.cmd == "mppi":
         return _mppi(args)
     if args.cmd == "vice-check":

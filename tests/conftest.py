@@ -106,7 +106,8 @@ def exported(first_run, tmp_path_factory):
 _SHARED_GROUPS = {"test_env_smoke": "envs", "test_physics": "envs", "test_render": "envs",
                   "test_envs_per_seed": "loop_two_envs", "test_seed_groups": "loop_two_envs",
                   "test_scratch_arm": "loop_two_envs", "test_gt_prior_rewards": "envs",
-                  "test_export": "test_train", "test_robot": "test_train"}
+                  "test_export": "test_train", "test_robot": "test_train",
+                  "test_bad_input": "test_train"}
 
 
 # The longest groups, longest first (seconds of one worker, `make test`, 2026-12-18 on an

@@ -23,10 +23,14 @@ def _check(out, rows):
     assert last["robot_hours"] * 36_000 == pytest.approx(last["env_step"] + 10 * last["episodes"])
 
 
+@pytest.mark.slow
 def test_bc_reset_mode_runs_state(tmp_path):
     """Two seeds, whose barely trained pick-ups drop the object at different times: each
     seed is evaluated once it has taken its eval_every env steps (not after a fixed number
-    of episodes), the one that gets there first waiting for the other."""
+    of episodes), the one that gets there first waiting for the other. Four to five minutes
+    on 2 cores (demos, BC training, the pick-up env's compile): REBOOT_SLOW=1. In CI the BC
+    reset iteration is traced by tests/test_envs_per_seed.py and the reset policies are
+    trained and scored by tests/test_bc.py."""
     cfg = config.build("smoke", "valve_pose_a", {**RESET, "run.pixels": False,
                                                  "run.reward": "ground_truth",
                                                  "env.privileged": True, "run.seeds": 2})

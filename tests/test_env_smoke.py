@@ -9,7 +9,13 @@ import envs
 from tests.conftest import BATCH
 
 
-@pytest.mark.parametrize("task", envs.TASKS)
+# one task of each kind in CI (in-hand, pick-up, reposition); the other objects' scenes
+# cost a compile each (~30 s on 2 cores) and run with REBOOT_SLOW=1
+FAST_TASKS = ("valve_pose_a", "pickup_valve", "reposition_valve", "football")
+
+
+@pytest.mark.parametrize("task", [
+    t if t in FAST_TASKS else pytest.param(t, marks=pytest.mark.slow) for t in envs.TASKS])
 def test_reset_step_shapes_and_finite(task, get_compiled):
     env, reset, step = get_compiled(task)
     state = reset(jax.random.split(jax.random.PRNGKey(0), BATCH))

@@ -9,7 +9,9 @@ STARTS = 12
 THRESHOLD = {"pickup_valve": 0.8, "pickup_tpipe": 0.8, "pickup_football": 0.6}
 
 
-@pytest.mark.parametrize("task", sorted(THRESHOLD))
+# the valve in CI; the other objects (~45 s each on 2 cores) with REBOOT_SLOW=1
+@pytest.mark.parametrize("task", [t if t == "pickup_valve" else pytest.param(
+    t, marks=pytest.mark.slow) for t in sorted(THRESHOLD)])
 def test_expert_picks_up(task):
     final, (obs, actions, success) = run_expert(task, STARTS, seed=0)
     success = np.asarray(success)

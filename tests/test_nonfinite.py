@@ -4,8 +4,9 @@ the iteration's metrics (the run's results rows: harness.loop.FAULTS).
 
 The injections wrap the env and the agent the training loop is built from: the physics
 state gets NaN joint positions at one step of each episode, an observation inf at another,
-and at random about one action in four is NaN and one update result in four inf. State-only ground truth, two
-seeds, one env each: the iteration compiles in about a minute on a CPU.
+and at random about one action in four is NaN and one update result in four inf.
+State-only ground truth, two seeds, one env each: the iteration compiles in about a minute
+on a CPU.
 """
 
 from __future__ import annotations

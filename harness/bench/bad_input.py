@@ -38,6 +38,7 @@ import traceback
 from harness.bench.record import DEFAULT_OUT, Record
 
 FAMILIES = ("cli", "range", "config", "run_dir", "artifacts")
+ROBOT_UNREACHED = "no hello reply"  # deploy's error once the artifacts have loaded
 MODES = ("delete", "empty", "truncate", "garbage")
 
 
@@ -103,8 +104,8 @@ def cli_cases(parser) -> list[Case]:
         cases.append(Case("cli", cmd + tuple(argv()) + ("--no-such-option", "1"),
                           note="unknown option"))
         for a, _ in base:
-            cases.append(Case("cli", cmd + tuple(argv(skip=a)),
-                              note=f"missing {a.option_strings[0] if a.option_strings else a.dest}"))
+            name = a.option_strings[0] if a.option_strings else a.dest
+            cases.append(Case("cli", cmd + tuple(argv(skip=a)), note=f"missing {name}"))
         for a in sub._actions:
             if not a.option_strings or isinstance(a, argparse._HelpAction) or a.nargs == 0:
                 continue
@@ -331,8 +332,10 @@ def run_dir_cases(run_dir: pathlib.Path) -> list[Case]:
                     corrupt.append(("DONE", "delete"))
                 cases.append(Case("run_dir", _READER_ARGV[reader], tuple(corrupt), "run",
                                   note=f"{rel} {mode} -> {reader}"))
-    for text in ("run: [1, 2]", "config: {run: {seeds: abc}}", "config: 5",
-                 "config: {task: valve_pose_a, nope: 1}", "just a string"):
+    for text in ("format: 2\nrun: [1, 2]", "format: 2\nconfig: {run: {seeds: abc}}",
+                 "format: 2\nconfig: 5", "format: 2\nconfig: {task: valve_pose_a, nope: 1}",
+                 "format: 2\nconfig: {task: nope}", "format: 2\nconfig: {run: 7}",
+                 "just a string", "format: 1\nconfig: {}"):
         for reader in ("export", "resume", "prior"):
             corrupt = [("config.yaml", "yaml:" + text)]
             if reader == "resume":
@@ -437,8 +440,13 @@ def run_case(case: Case, fixtures: dict, scratch: pathlib.Path, seed: int = 0) -
     created = sorted(k for k in after if k not in before)
     lines = [ln for ln in err.getvalue().splitlines() if ln.strip()]
     traceback_seen = escaped is not None or any("Traceback" in ln for ln in lines)
-    ok = (rc not in (0, None) and len(lines) == 1 and not traceback_seen and not changed)
+    # a damaged export that deploy loads anyway fails only at the robot it cannot reach:
+    # not detected
+    undetected = case.family == "artifacts" and any(ROBOT_UNREACHED in ln for ln in lines)
+    ok = (rc not in (0, None) and len(lines) == 1 and not traceback_seen and not changed
+          and not undetected)
     return {"ok": ok, "rc": rc, "stderr_lines": len(lines), "traceback": traceback_seen,
+            "undetected": undetected,
             "escaped": escaped, "changed": changed, "created": created[:5],
             "message": lines[0][:300] if len(lines) == 1 else None,
             "stderr_tail": None if ok else err.getvalue()[-600:]}
@@ -447,7 +455,10 @@ def run_case(case: Case, fixtures: dict, scratch: pathlib.Path, seed: int = 0) -
 def _worker(conn, fixtures: dict, scratch: str) -> None:
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
     while True:
-        job = conn.recv()
+        try:
+            job = conn.recv()
+        except EOFError:  # the measuring process is gone
+            return
         if job is None:
             return
         i, case = job
@@ -538,8 +549,9 @@ def measure(cases: int = 1000, seed: int = 0, out_dir=DEFAULT_OUT, work_dir=None
                          "message": result.get("message")}
             rec.add(entry, tally=tally)
             if not result["ok"]:
-                log(f"bad-input: case {i} ({case.family}: {case.note}) failed: "
-                    f"{ {k: result.get(k) for k in ('rc', 'stderr_lines', 'traceback', 'changed', 'timed_out', 'escaped')} }")
+                shown = {k: result.get(k) for k in ("rc", "stderr_lines", "traceback", "changed",
+                                                     "timed_out", "escaped")}
+                log(f"bad-input: case {i} ({case.family}: {case.note}) failed: {shown}")
             if (i + 1) % 50 == 0:
                 log(f"bad-input: {i + 1}/{len(picked)} cases, "
                     f"{sum(t['ok'] for t in tally.values())} ok")

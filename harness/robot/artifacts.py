@@ -30,6 +30,11 @@ class Artifacts(NamedTuple):
     resets: dict  # "multi" / "single" -> BC pick-up policy (empty for oracle-reset runs)
 
 
+# what `reboot export` writes into manifest.json (format 1)
+MANIFEST_KEYS = ("format", "created", "versions", "run", "robot", "reset_robot", "reset",
+                 "reward", "episode_length", "artifacts")
+
+
 def _read_manifest(art_dir: pathlib.Path) -> dict:
     path = art_dir / "manifest.json"
     if not path.exists():
@@ -39,9 +44,18 @@ def _read_manifest(art_dir: pathlib.Path) -> dict:
         manifest = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise ArtifactError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(manifest, dict):
+        raise ArtifactError(f"{path}: not a manifest (a JSON object)")
     if manifest.get("format") != FORMAT:
         raise ArtifactError(f"{path}: format {manifest.get('format')!r}; this loader reads "
                             f"format {FORMAT} (export the run again with this harness)")
+    missing = [k for k in MANIFEST_KEYS if k not in manifest]
+    if missing:
+        raise ArtifactError(f"{path}: lacks {', '.join(missing)} (format {FORMAT} has "
+                            f"{', '.join(MANIFEST_KEYS)}); export again")
+    if not isinstance(manifest["artifacts"], dict) or "policy" not in manifest["artifacts"]:
+        raise ArtifactError(f"{path}: artifacts={manifest['artifacts']!r}; allowed a mapping "
+                            "with at least 'policy'")
     return manifest
 
 

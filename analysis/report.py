@@ -1,0 +1,218 @@
+"""`reboot report SWEEP_DIR`: each sweep's figure in the paper's form and each of the
+paper's claims read against what the sweep measured.
+
+A claim compares runs of one spec (sweeps.SPECS) on a per-seed statistic:
+  auc      the mean of the metric over the evaluations both runs have (area under the
+           curve, normalised: sample efficiency over the whole run)
+  final    the mean over the last quarter of those evaluations (where the run ends up)
+  time     env steps until the seed's EMA-0.9 curve first reaches the target (a seed that
+           never does counts as the last step measured: a lower bound, said in the report)
+The difference of the two runs' seed means gets a 95% bootstrap interval (seeds resampled
+within each run). Verdict: `agrees` when the interval lies on the claimed side of zero,
+`disagrees` when it lies on the other side, `inconclusive` otherwise, with a rough count of
+seeds a run that would make an effect of the measured size clear (a normal approximation
+at 80% power, two-sided 5%), or "no effect measured" when the difference is ~0.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+
+import numpy as np
+
+from analysis import curves
+
+# (spec, claim id): the paper's claim, runs compared (better first), statistic, metric and
+# for `time` the target; `factor`: the paper's ratio (b's time / a's), reported beside ours
+CLAIMS = [
+    {"spec": "fig5_pose_b", "id": "prior_2x_faster",
+     "text": "pose B with pose A's data reaches the target about 2x faster than pose A "
+             "from scratch (fig. 5a)",
+     "a": "pose_b_reboot", "b": "pose_a", "stat": "time", "target": 0.5, "factor": 2.0},
+    {"spec": "fig5_pose_b", "id": "prior_beats_scratch",
+     "text": "pose B with prior data is more sample-efficient than pose B from scratch",
+     "a": "pose_b_reboot", "b": "pose_b_scratch", "stat": "auc"},
+    {"spec": "ablation_buffer_size", "id": "60k_beats_30k",
+     "text": "60K initial transitions beat 30K (fig. 10)",
+     "a": "pose_b_60k", "b": "pose_b_30k", "stat": "auc"},
+    {"spec": "ablation_task_order", "id": "same_object_best",
+     "text": "prior data of the same object (pose A) beats the football's (fig. 9)",
+     "a": "pose_b_from_pose_a", "b": "pose_b_from_football", "stat": "auc"},
+    {"spec": "ablation_task_order", "id": "football_over_tpipe",
+     "text": "the football's data beats the T-pipe's (fig. 9)",
+     "a": "pose_b_from_football", "b": "pose_b_from_tpipe", "stat": "auc"},
+    {"spec": "ablation_task_order", "id": "tpipe_over_none",
+     "text": "the T-pipe's data beats none (fig. 9)",
+     "a": "pose_b_from_tpipe", "b": "pose_b_none", "stat": "auc"},
+    {"spec": "ablation_finetune", "id": "buffer_init_over_finetune",
+     "text": "initialising the buffer beats fine-tuning a longer-trained agent (fig. 11)",
+     "a": "pose_b_reboot", "b": "pose_b_finetune", "stat": "auc"},
+    {"spec": "appendix_d_long", "id": "utd4_prior_more_efficient",
+     "text": "UTD 4 with 60K prior transitions is more sample-efficient than UTD 1 from "
+             "scratch over 500K steps (fig. 13)",
+     "a": "reboot", "b": "baseline_utd1", "stat": "auc", "metric": "return"},
+    {"spec": "appendix_d_long", "id": "utd4_prior_ends_higher",
+     "text": "... and ends higher (more stable late in training, fig. 13)",
+     "a": "reboot", "b": "baseline_utd1", "stat": "final", "metric": "return"},
+]
+STATS = ("auc", "final", "time")
+
+
+def per_seed(df, run: str, metric: str, stat: str, upto: float, target=None) -> np.ndarray:
+    """One value a seed of `run` (its own arm 'scratch' or 'prior' rows, whichever it has)
+    over evaluations at env steps <= `upto`."""
+    g = df[(df["run"] == run) & (df["env_step"] <= upto)]
+    out = []
+    for _, s in g.groupby("seed"):
+        s = s.sort_values("env_step")
+        y = s[metric].to_numpy(np.float64)
+        if stat == "auc":
+            out.append(y.mean())
+        elif stat == "final":
+            out.append(y[-max(1, len(y) // 4):].mean())
+        else:
+            smooth = curves.ema(y, 0.9)
+            hit = np.flatnonzero(smooth >= target)
+            out.append(float(s["env_step"].iloc[hit[0]]) if len(hit)
+                       else float(s["env_step"].iloc[-1]))
+    return np.asarray(out, np.float64)
+
+
+def diff_ci(a: np.ndarray, b: np.ndarray, level: float = 0.95, n_boot: int = 4000,
+            seed: int = 0) -> tuple[float, float, float]:
+    """mean(a) - mean(b) and its percentile bootstrap interval (seeds resampled within each
+    run; with one seed a run, the interval is the point)."""
+    d = float(a.mean() - b.mean())
+    if len(a) < 2 or len(b) < 2:
+        return d, d, d
+    rng = np.random.default_rng(seed)
+    ma = a[rng.integers(0, len(a), (n_boot, len(a)))].mean(1)
+    mb = b[rng.integers(0, len(b), (n_boot, len(b)))].mean(1)
+    q = (1.0 - level) / 2.0
+    return d, float(np.quantile(ma - mb, q)), float(np.quantile(ma - mb, 1.0 - q))
+
+
+def seeds_to_decide(a: np.ndarray, b: np.ndarray, d: float) -> int | None:
+    """Seeds a run at which a difference of size `d` with these spreads would be clear
+    (normal approximation, 80% power, two-sided 5%); None when nothing can be said."""
+    sd = math.sqrt((np.var(a, ddof=1) if len(a) > 1 else 0.0)
+                   + (np.var(b, ddof=1) if len(b) > 1 else 0.0))
+    if abs(d) < 1e-12 or sd == 0.0 or len(a) < 2 or len(b) < 2:
+        return None
+    return int(math.ceil(((1.96 + 0.84) * sd / abs(d)) ** 2))
+
+
+def judge(claim: dict, df) -> dict:
+    """One claim against the rows of its spec's runs."""
+    metric = claim.get("metric", "success")
+    runs = set(df["run"])
+    missing = [r for r in (claim["a"], claim["b"]) if r not in runs]
+    base = {k: claim[k] for k in ("spec", "id", "text", "a", "b", "stat")}
+    if missing:
+        return {**base, "verdict": "not run", "why": f"no rows of {', '.join(missing)}"}
+    upto = min(df[df["run"] == r]["env_step"].max() for r in (claim["a"], claim["b"]))
+    a = per_seed(df, claim["a"], metric, claim["stat"], upto, claim.get("target"))
+    b = per_seed(df, claim["b"], metric, claim["stat"], upto, claim.get("target"))
+    seeds = [len(a), len(b)]
+    if claim["stat"] == "time":  # fewer steps is better: b - a, claimed > 0
+        a, b = b, a
+    d, lo, hi = diff_ci(a, b)
+    if lo > 0:
+        verdict = "agrees"
+    elif hi < 0:
+        verdict = "disagrees"
+    else:
+        verdict = "inconclusive"
+    out = {**base, "metric": metric, "upto_env_step": float(upto), "seeds": seeds,
+           "difference": d, "ci": [lo, hi], "verdict": verdict}
+    if claim["stat"] == "time":
+        ta, tb = b.mean(), a.mean()  # (swapped above) a's and b's mean steps to target
+        out["steps_to_target"] = [float(ta), float(tb)]
+        out["ratio"] = float(tb / ta) if ta > 0 else None
+        out["paper_ratio"] = claim.get("factor")
+    if verdict == "inconclusive":
+        n = seeds_to_decide(a, b, d)
+        out["why"] = (f"about {n} seeds a run would make a difference this size clear"
+                      if n is not None else "no effect measured at this size")
+    return out
+
+
+def _rows(sweep_dir: pathlib.Path):
+    import pandas as pd
+
+    path = sweep_dir / "results.jsonl"
+    if not path.exists():
+        raise FileNotFoundError(f"{sweep_dir}: no results.jsonl (not a sweep directory, or "
+                                "no run has evaluated yet)")
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    df = pd.DataFrame(rows)
+    for col in ("run", "seed", "env_step"):
+        if col not in df:
+            raise ValueError(f"{path}: rows lack {col!r} (not a sweep's rows)")
+    if "arm" not in df:
+        df["arm"] = "scratch"
+    if "task" not in df:
+        df["task"] = None
+    return df
+
+
+def spec_of(df) -> str | None:
+    """The spec whose runs these rows hold (the one with the most of its run names)."""
+    import sweeps
+    names = set(df["run"])
+    best = max(sweeps.SPECS, key=lambda s: len(names & set(sweeps.SPECS[s]["runs"])))
+    return best if names & set(sweeps.SPECS[best]["runs"]) else None
+
+
+def report(sweep_dir, out_dir, spec: str | None = None) -> pathlib.Path:
+    """Figures (PNG and PDF, each x axis the spec names, EMA 0.9 as the paper) and
+    report.md with each claim's verdict -> the report's path."""
+    import sweeps
+
+    sweep_dir, out_dir = pathlib.Path(sweep_dir), pathlib.Path(out_dir)
+    df = _rows(sweep_dir)
+    spec = spec or spec_of(df)
+    if spec not in sweeps.SPECS:
+        raise ValueError(f"spec={spec!r}: the rows match no sweep spec; allowed "
+                         f"{', '.join(sweeps.SPECS)}")
+    s = sweeps.SPECS[spec]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    metric = s["metric"]
+    figures = []
+    for x in s["x"]:
+        agg = curves.aggregate(df, metric, x, smooth=0.9)
+        for ext in ("png", "pdf"):
+            path = curves.plot(agg, out_dir / f"{spec}-{metric}-{x}.{ext}", metric, x,
+                               title=f"{spec} (fig. {s['figure']}), EMA 0.9, 95% bands")
+            figures.append(path.name)
+    judged = [judge(c, df) for c in CLAIMS if c["spec"] == spec]
+    lines = [f"# {spec} (paper fig. {s['figure']})", "",
+             f"Rows: {sweep_dir / 'results.jsonl'}; seeds per run: "
+             + ", ".join(f"{r} {df[df['run'] == r]['seed'].nunique()}"
+                         for r in dict.fromkeys(df["run"])), ""]
+    lines += [f"![{f}]({f})" for f in figures if f.endswith(".png")] + ["", "## Claims", ""]
+    for j in judged:
+        lines.append(f"- **{j['verdict']}**: {j['text']}.")
+        if "difference" in j:
+            what = {"auc": f"mean {j['metric']} over the run",
+                    "final": f"{j['metric']} over the last quarter",
+                    "time": "env steps to the target (fewer is better)"}[j["stat"]]
+            pair = (f"{j['b']} - {j['a']}" if j["stat"] == "time"  # > 0: a got there first
+                    else f"{j['a']} - {j['b']}")
+            lines.append(f"  {pair}, {what}, up to {j['upto_env_step']:,.0f} "
+                         f"env steps: {j['difference']:+.3g} (95% CI {j['ci'][0]:+.3g} .. "
+                         f"{j['ci'][1]:+.3g}), seeds {j['seeds'][0]} / {j['seeds'][1]}.")
+            if j.get("ratio") is not None:
+                lines.append(f"  Ratio of steps to target {j['ratio']:.2f} (paper "
+                             f"~{j['paper_ratio']:g}); a seed that never reached it counts "
+                             "as the last step measured.")
+        if j.get("why"):
+            lines.append(f"  {j['why'][0].upper()}{j['why'][1:]}.")
+    if not judged:
+        lines.append("- (the paper states no comparison for this spec)")
+    (out_dir / "claims.json").write_text(json.dumps(judged, indent=2) + "\n")
+    path = out_dir / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path

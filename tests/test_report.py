@@ -1,0 +1,90 @@
+"""`reboot report`: each claim's verdict from a sweep's rows (synthetic curves whose answer
+is known), the figures, and one-line refusals."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from analysis import report
+from harness import cli
+
+STEPS = np.arange(1, 21) * 6000
+
+
+def _curve(rate: float, seed: int, noise: float = 0.02):
+    """Success rising like 1 - exp(-rate * step / 120K), plus a little noise."""
+    rng = np.random.default_rng(seed)
+    y = 1 - np.exp(-rate * STEPS / 120_000) + rng.normal(0, noise, len(STEPS))
+    return np.clip(y, 0, 1)
+
+
+def _write(sweep_dir, runs: dict, seeds: int = 4):
+    rows = []
+    for run, rate in runs.items():
+        for s in range(seeds):
+            for step, y in zip(STEPS, _curve(rate, 100 * sum(map(ord, run)) + s)):
+                rows.append({"run": run, "seed": s, "arm": "scratch", "task": "valve_pose_b",
+                             "env_step": int(step), "robot_hours": step / 36_000,
+                             "success": float(y), "return": float(10 * y)})
+    sweep_dir.mkdir(parents=True, exist_ok=True)
+    (sweep_dir / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def test_verdicts_follow_the_curves(tmp_path):
+    # bootstrapped twice as fast as pose A from scratch; scratch pose B as slow as pose A
+    _write(tmp_path / "sw", {"pose_a": 1.0, "pose_b_scratch": 1.0, "pose_b_reboot": 2.0,
+                             "pose_b_scratch_utd1": 0.5})
+    path = report.report(tmp_path / "sw", tmp_path / "rep")
+    claims = {c["id"]: c for c in json.loads((tmp_path / "rep" / "claims.json").read_text())}
+    assert claims["prior_beats_scratch"]["verdict"] == "agrees"
+    faster = claims["prior_2x_faster"]
+    assert faster["verdict"] == "agrees" and 1.5 < faster["ratio"] < 2.7, faster
+    text = path.read_text()
+    assert "**agrees**: pose B with pose A's data reaches the target" in text
+    for x in ("env_step", "robot_hours"):  # fig. 5a: both axes, PNG and PDF
+        for ext in ("png", "pdf"):
+            assert (tmp_path / "rep" / f"fig5_pose_b-success-{x}.{ext}").stat().st_size > 0
+
+
+def test_a_reversed_effect_disagrees_and_no_effect_is_inconclusive(tmp_path):
+    _write(tmp_path / "sw", {"pose_a": 1.0, "pose_b_30k": 2.0, "pose_b_60k": 1.0})
+    (c,) = [c for c in map(lambda p: report.judge(p, report._rows(tmp_path / "sw")),
+                           report.CLAIMS) if c["id"] == "60k_beats_30k"]
+    assert c["verdict"] == "disagrees" and c["ci"][1] < 0
+    _write(tmp_path / "same", {"pose_a": 1.0, "pose_b_30k": 1.0, "pose_b_60k": 1.0},
+           seeds=3)
+    claim = next(c for c in report.CLAIMS if c["id"] == "60k_beats_30k")
+    c = report.judge(claim, report._rows(tmp_path / "same"))
+    assert c["verdict"] == "inconclusive", c
+    assert "seeds a run" in c["why"] or "no effect" in c["why"]
+
+
+def test_missing_runs_say_not_run(tmp_path):
+    _write(tmp_path / "sw", {"pose_a": 1.0, "pose_b_scratch": 1.0})
+    report.report(tmp_path / "sw", tmp_path / "rep", spec="fig5_pose_b")
+    claims = json.loads((tmp_path / "rep" / "claims.json").read_text())
+    assert {c["verdict"] for c in claims} == {"not run"}
+    assert "pose_b_reboot" in claims[0]["why"]
+
+
+def test_seeds_to_decide_shrinks_with_the_effect():
+    a, b = np.array([1.0, 1.2, 0.8, 1.1]), np.array([0.9, 1.1, 0.7, 1.0])
+    assert report.seeds_to_decide(a, b, 0.1) > report.seeds_to_decide(a, b, 0.5) >= 1
+    assert report.seeds_to_decide(a, b, 0.0) is None
+
+
+def test_cli_refuses_a_directory_without_rows(tmp_path, capsys):
+    assert cli.main(["report", str(tmp_path), "--out", str(tmp_path / "rep")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no results.jsonl" in err
+    assert not (tmp_path / "rep").exists()
+
+
+@pytest.mark.parametrize("spec", ["bogus"])
+def test_cli_names_the_allowed_specs(tmp_path, capsys, spec):
+    with pytest.raises(SystemExit):
+        cli.main(["report", str(tmp_path), "--out", str(tmp_path / "r"), "--spec", spec])
+    assert "fig5_pose_b" in capsys.readouterr().err
