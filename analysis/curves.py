@@ -34,7 +34,16 @@ def load(*run_dirs) -> "pandas.DataFrame":
         if not path.exists():
             raise FileNotFoundError(f"run_dirs: {d} has no results.jsonl (not a run directory, "
                                     "or no evaluation finished yet)")
-        rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        rows = []
+        for i, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
+            if not line.strip():
+                continue
+            try:
+                rows.append(json.loads(line))
+            except ValueError as e:
+                raise ValueError(f"{path}: line {i} is not a JSON row ({e})") from None
+        if not all(isinstance(r, dict) for r in rows) or not rows:
+            raise ValueError(f"{path}: no result rows (JSON objects, one a line)")
         df = pd.DataFrame(rows)
         if "run" not in df:
             df["run"] = d.name

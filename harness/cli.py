@@ -10,7 +10,7 @@ def _overrides(pairs: list[str]) -> dict:
     out = {}
     for pair in pairs or []:
         if "=" not in pair:
-            raise SystemExit(f"--set {pair!r}: expected KEY=VALUE (env override)")
+            raise ValueError(f"--set {pair!r}: expected KEY=VALUE")
         key, value = pair.split("=", 1)
         for cast in (int, float):
             try:
@@ -26,7 +26,8 @@ def _overrides(pairs: list[str]) -> dict:
                 try:
                     value = yaml.safe_load(value)
                 except yaml.YAMLError:
-                    raise SystemExit(f"--set {pair!r}: not a list (e.g. [[conv,gemm]])")
+                    raise ValueError(f"--set {pair!r}: not a list (e.g. [[conv,gemm]])") \
+                        from None
         out[key] = value
     return out
 
@@ -266,7 +267,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.cmd == "quickstart":
         from harness.quickstart import quickstart
-        quickstart(num_envs=args.envs, steps=args.steps)
+        try:
+            quickstart(num_envs=args.envs, steps=args.steps)
+        except ValueError as e:
+            print(f"reboot quickstart: {e}", file=sys.stderr)
+            return 2
         return 0
     if args.cmd == "render":
         from harness.render_sheet import contact_sheet

@@ -119,6 +119,10 @@ def export_run(run_dir, out, seed: int | None = None, lane: str | None = None,
     bad = [p for p in platforms if p not in PLATFORMS]
     if bad or not platforms:
         raise ValueError(f"--platforms {' '.join(bad)}: allowed {', '.join(PLATFORMS)}")
+    out = pathlib.Path(out)
+    if (out / "config.yaml").exists() or out.resolve() == pathlib.Path(run_dir).resolve():
+        raise ValueError(f"--out {out}: a run directory; the artifacts go to a folder of "
+                         "their own")
     run = rundir.restore(run_dir, need="networks")
     cfg, programs = run.cfg, run.compiled.programs
     i = pick_lane(run.lanes, seed, lane)

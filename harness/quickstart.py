@@ -11,6 +11,9 @@ from harness.rollout import make_random_rollout
 
 
 def quickstart(num_envs: int = 8, steps: int = 20, tasks=envs.TASKS, log=print) -> dict:
+    for name, v in (("envs", num_envs), ("steps", steps)):
+        if not (isinstance(v, int) and v >= 1):
+            raise ValueError(f"--{name} {v!r}: allowed an int >= 1")
     log(f"jax {jax.__version__} on {jax.default_backend()}; {num_envs} envs x {steps} "
         f"control steps (0.1 s each) per task, random actions")
     results = {}

@@ -25,6 +25,9 @@ def make_random_rollout(env, num_envs: int, steps: int) -> Callable:
     reset = jax.vmap(env.reset)
     step = jax.vmap(env.step)
 
+    for name, v in (("num_envs", num_envs), ("steps", steps)):
+        if not (isinstance(v, int) and v >= 1):
+            raise ValueError(f"{name}={v!r}: allowed an int >= 1")
     def rollout(key):
         key, k0 = jax.random.split(key)
         first = reset(jax.random.split(k0, num_envs))

@@ -87,7 +87,7 @@ def test_set_values_parse_lists_and_refuse_bad_encoder_options(tmp_path, capsys)
                            "agent.utd=1", "run.pixels=false"])
     assert sets == {"agent.encoder_kwargs": [["conv", "gemm"], ["dtype", "bfloat16"]],
                     "agent.utd": 1, "run.pixels": False}
-    with pytest.raises(SystemExit, match="not a list"):
+    with pytest.raises(ValueError, match="not a list"):
         cli._overrides(["agent.encoder_kwargs=[[conv,"])
     assert cli.main(["bench", "update", "--conv", "fft", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()

@@ -203,8 +203,11 @@ RANGE = [
 
 
 def range_cases() -> list[Case]:
-    return [Case("range", tuple(a), fixture="run" if "{run}" in a else
-                 "art" if "{art}" in a else "", note=" ".join(a[:2])) for a in RANGE]
+    def fixture(argv) -> str:
+        text = " ".join(argv)
+        return "run" if "{run}" in text else "art" if "{art}" in text else ""
+
+    return [Case("range", tuple(a), fixture=fixture(a), note=" ".join(a[:3])) for a in RANGE]
 
 
 # ---- config: train --set -----------------------------------------------------------------
@@ -223,7 +226,7 @@ CONFIG_BAD = [
     "agent.encoder_kwargs=[[nope,1]]", "vice.lr=0", "vice.batch_size=0",
     "vice.mixup_alpha=-1", "vice.label_smoothing=2", "vice.feature_dropout=1.5",
     "vice.encoder=nope", "vice.cameras=[wrist]", "reset.p_multi=2", "reset.pickup_steps=0",
-    "reset.roll_steps=0", "reset.demos=[[cube,3]]", "reset.bc.steps=0", "reset.bc.lr=0",
+    "reset.roll_steps=0", "reset.demos=[[cube,3]]", "reset.bc.steps=-1", "reset.bc.lr=0",
     "env.timestep=0.03", "env.ctrl_dt=0", "env.solver_iterations=0", "env.ls_iterations=500",
     "env.max_contacts=9999", "env.palm_height=1", "env.reset_offset=1",
     "env.finger_noise=3", "env.table_extent=1", "env.wrist_step=0", "env.action_mode=velocity",
@@ -299,7 +302,7 @@ def config_cases() -> list[Case]:
 _RUN_READERS = {
     "config.yaml": ["resume", "export", "value", "vice", "prior", "finetune"],
     "results.jsonl": ["plot", "finished"],
-    "goals.npz": ["resume"],
+    "goals.npz": ["resume"],  # deleted, it is collected again (same seed): not an error
     "buffer-seed0.npz": ["prior"],
     "DONE": ["prior", "finetune"],
     "ckpt/LATEST": ["export", "value", "vice", "finetune", "resume"],
@@ -324,8 +327,9 @@ def run_dir_cases(run_dir: pathlib.Path) -> list[Case]:
     cases = []
     for rel, readers in files.items():
         for mode in MODES:
-            if rel == "DONE" and mode != "delete":
-                continue  # its contents are not read
+            if (rel == "DONE" and mode != "delete") or (rel == "goals.npz" and
+                                                        mode == "delete"):
+                continue  # DONE's contents are not read; missing goals are collected again
             for reader in readers:
                 corrupt = [(rel, mode)]
                 if reader == "resume":
@@ -384,7 +388,9 @@ def _damage(path: pathlib.Path, mode: str, rng: random.Random) -> None:
         path.write_bytes(b"")
     elif mode == "truncate":
         data = path.read_bytes()
-        path.write_bytes(data[: len(data) // 2])
+        cut = len(data) // 2
+        cut -= data[cut - 1:cut] == b"\n"  # mid-line: half of a line-based file is no file
+        path.write_bytes(data[:cut])
     elif mode == "garbage":
         path.write_bytes(bytes(rng.randrange(256) for _ in range(max(path.stat().st_size,
                                                                       64) // 4 or 16)))

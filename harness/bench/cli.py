@@ -164,7 +164,11 @@ def main(args, overrides) -> int:
 
     w = args.what
     kw = {"out_dir": args.out or bench.DEFAULT_OUT}
-    env = overrides(args.set) if hasattr(args, "set") else {}
+    try:
+        env = overrides(args.set) if hasattr(args, "set") else {}
+    except ValueError as e:
+        print(f"reboot bench {w}: {e}", file=sys.stderr)
+        return 2
     if w not in ("robot", "kill-resume", "bad-input"):
         print(f"reboot bench {w}: measuring (each size compiles first: minutes on a CPU) ...",
               flush=True)

@@ -125,14 +125,20 @@ def _final(run_dir: pathlib.Path) -> dict:
     return {"rows": rows, "carry": carry, "buffers": buffers, "done": (run_dir / "DONE").exists()}
 
 
+def _same(x: np.ndarray, y: np.ndarray) -> bool:
+    x, y = np.asarray(x), np.asarray(y)
+    if x.shape != y.shape or x.dtype != y.dtype:
+        return False
+    return bool(np.array_equal(x, y, equal_nan=np.issubdtype(x.dtype, np.inexact)))
+
+
 def compare(a: dict, b: dict) -> dict:
     same_buffers = a["buffers"].keys() == b["buffers"].keys() and all(
-        a["buffers"][n].keys() == b["buffers"][n].keys() and all(
-            np.array_equal(a["buffers"][n][k], b["buffers"][n][k], equal_nan=True)
-            for k in a["buffers"][n]) for n in a["buffers"])
+        a["buffers"][n].keys() == b["buffers"][n].keys()
+        and all(_same(a["buffers"][n][k], b["buffers"][n][k]) for k in a["buffers"][n])
+        for n in a["buffers"])
     same_carry = len(a["carry"]) == len(b["carry"]) and all(
-        x.shape == y.shape and np.array_equal(x, y, equal_nan=True)
-        for x, y in zip(a["carry"], b["carry"]))
+        _same(x, y) for x, y in zip(a["carry"], b["carry"]))
     out = {"rows_equal": a["rows"] == b["rows"], "carry_equal": bool(same_carry),
            "buffers_equal": bool(same_buffers), "done": a["done"] and b["done"]}
     out["identical"] = all(out.values())
@@ -155,12 +161,17 @@ def measure(trials: int = 20, seed: int = 0, out_dir=DEFAULT_OUT, work_dir=None,
                  what="kill_resume", preset=PRESET, task=TASK, trials=trials, seed=seed)
     refs = []
     for name in ("warm-up", "reference"):
-        run = work / name
+        run, events = work / name, work / f"{name}.events"
+        if (run / "DONE").exists() and events.exists() and \
+                _read_events(events)[-1]["event"] == "end":  # from an earlier call
+            t0 = _read_events(events)
+            refs.append((run, t0[-1]["t"] - t0[0]["t"]))
+            continue
         shutil.rmtree(run, ignore_errors=True)
         log(f"kill-resume: uninterrupted {name} run ...")
         t = time.perf_counter()
-        (work / f"{name}.events").unlink(missing_ok=True)
-        _run_child(run, work / f"{name}.events", env)
+        events.unlink(missing_ok=True)
+        _run_child(run, events, env)
         refs.append((run, time.perf_counter() - t))
     ref = _final(refs[1][0])
     agree = compare(_final(refs[0][0]), ref)

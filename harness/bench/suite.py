@@ -107,6 +107,9 @@ def stability(tasks=("valve_pose_a",), num_envs: int = 256, steps: int = 10_000,
     envs, per task. The envs are independent, so where one program may not vmap them all
     (the CPU, envs/batching.py) they run as equal groups with their own keys, one group's
     program after another: the same count of env trajectories, each `steps` long."""
+    for name, v in (("envs", num_envs), ("steps", steps)):
+        if int(v) < 1:
+            raise ValueError(f"--{name} {v}: allowed an int >= 1")
     group = batching.max_batch(num_envs)
     groups = -(-num_envs // group)
     rec = Record(out_dir, "stability", benchmark="stability",
@@ -214,6 +217,9 @@ def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_
             raise ValueError(f"--encoder-strides: {e}") from None
     if any(g < 1 for g in seed_batches):
         raise ValueError(f"--seed-batch {' '.join(map(str, seed_batches))}: each must be >= 1")
+    for name, vals in (("seeds", seeds), ("memory-seeds", memory_seeds), ("steps", (iters,))):
+        if any(int(v) < 1 for v in vals):
+            raise ValueError(f"--{name} {' '.join(map(str, vals))}: allowed ints >= 1")
     rec = Record(out_dir, "update", benchmark="update", memory=[])
     result = bench_update.run(tuple(seeds), tuple(kinds), iters, tuple(memory_seeds), log=log,
                               on_entry=rec.add, on_memory=lambda m: rec.save(memory=m),

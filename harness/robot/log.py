@@ -135,12 +135,19 @@ def decode_image(msg: dict) -> np.ndarray:
     return cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1]
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # the first 8 bytes of every MCAP file (its spec)
+
+
 def recover(path, out=None) -> tuple[pathlib.Path, int]:
     """Salvage a file whose writer died (no summary, maybe a torn last record): every schema,
     channel, metadata record and message of every complete chunk goes into `out` (default
     `<name>.recovered.mcap`), a well-formed file. -> (out, messages salvaged)."""
     path = pathlib.Path(path)
     out = pathlib.Path(out) if out else path.with_suffix(".recovered.mcap")
+    with open(path, "rb") as f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise ValueError(f"{path}: not an MCAP file (it does not start with MCAP's magic "
+                             "bytes)")
     schemas, channels, n = {}, {}, 0
     with open(path, "rb") as f, open(out, "wb") as g:
         w = Writer(g, compression=CompressionType.ZSTD)

@@ -72,7 +72,12 @@ class Client:
             self._sock.close(linger=0)
         self._sock = self._ctx.socket(zmq.REQ)
         self._sock.setsockopt(zmq.LINGER, 0)
-        self._sock.connect(self.address)
+        try:
+            self._sock.connect(self.address)
+        except zmq.ZMQError as e:
+            self._sock.close(linger=0)
+            raise ValueError(f"robot address {self.address!r}: {e} (allowed a ZeroMQ "
+                             "endpoint such as tcp://HOST:PORT)") from None
 
     def request(self, op: str, timeout_s: float | None = None, **fields) -> dict | None:
         self._sock.send(pack({"op": op, **fields}))
