@@ -218,6 +218,8 @@ def import_files(src, bench_dir=BENCH_DIR) -> list[tuple[str, str]]:
     is never overwritten); a file whose content is already on record is skipped.
     -> [(source name, name written or "already on record")]."""
     bench_dir = pathlib.Path(bench_dir)
+    if not pathlib.Path(src).is_dir():
+        raise ValueError(f"--import {src}: no such folder")
     files = []
     for path in sorted(pathlib.Path(src).glob("*.json")):  # all checked before any is copied
         data = path.read_bytes()

@@ -1,7 +1,7 @@
 """`reboot report SWEEP_DIR`: each sweep's figure in the paper's form and each of the
 paper's claims read against what the sweep measured.
 
-A claim compares runs of one spec (sweeps.SPECS) on a per-seed statistic:
+A claim compares runs of one spec (sweeps.SPECS, handed in by the CLI) on a per-seed statistic:
   auc      the mean of the metric over the evaluations both runs have (area under the
            curve, normalised: sample efficiency over the whole run)
   final    the mean over the last quarter of those evaluations (where the run ends up)
@@ -158,26 +158,24 @@ def _rows(sweep_dir: pathlib.Path):
     return df
 
 
-def spec_of(df) -> str | None:
+def spec_of(df, specs: dict) -> str | None:
     """The spec whose runs these rows hold (the one with the most of its run names)."""
-    import sweeps
     names = set(df["run"])
-    best = max(sweeps.SPECS, key=lambda s: len(names & set(sweeps.SPECS[s]["runs"])))
-    return best if names & set(sweeps.SPECS[best]["runs"]) else None
+    best = max(specs, key=lambda s: len(names & set(specs[s]["runs"])))
+    return best if names & set(specs[best]["runs"]) else None
 
 
-def report(sweep_dir, out_dir, spec: str | None = None) -> pathlib.Path:
+def report(sweep_dir, out_dir, specs: dict, spec: str | None = None) -> pathlib.Path:
     """Figures (PNG and PDF, each x axis the spec names, EMA 0.9 as the paper) and
-    report.md with each claim's verdict -> the report's path."""
-    import sweeps
-
+    report.md with each claim's verdict -> the report's path. `specs`: `sweeps.SPECS`
+    (handed in: analysis reads rows, it does not import the experiments)."""
     sweep_dir, out_dir = pathlib.Path(sweep_dir), pathlib.Path(out_dir)
     df = _rows(sweep_dir)
-    spec = spec or spec_of(df)
-    if spec not in sweeps.SPECS:
+    spec = spec or spec_of(df, specs)
+    if spec not in specs:
         raise ValueError(f"spec={spec!r}: the rows match no sweep spec; allowed "
-                         f"{', '.join(sweeps.SPECS)}")
-    s = sweeps.SPECS[spec]
+                         f"{', '.join(specs)}")
+    s = specs[spec]
     out_dir.mkdir(parents=True, exist_ok=True)
     metric = s["metric"]
     figures = []

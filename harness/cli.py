@@ -314,9 +314,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "reference":
         return _reference(args)
     if args.cmd == "report":
+        import sweeps
         from analysis import report
         try:
-            path = report.report(args.sweep, args.out, args.spec)
+            path = report.report(args.sweep, args.out, sweeps.SPECS, args.spec)
         except (ValueError, FileNotFoundError) as e:
             print(f"reboot report: {e}", file=sys.stderr)
             return 2

@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+import sweeps
 from analysis import report
 from harness import cli
 
@@ -37,7 +38,7 @@ def test_verdicts_follow_the_curves(tmp_path):
     # bootstrapped twice as fast as pose A from scratch; scratch pose B as slow as pose A
     _write(tmp_path / "sw", {"pose_a": 1.0, "pose_b_scratch": 1.0, "pose_b_reboot": 2.0,
                              "pose_b_scratch_utd1": 0.5})
-    path = report.report(tmp_path / "sw", tmp_path / "rep")
+    path = report.report(tmp_path / "sw", tmp_path / "rep", sweeps.SPECS)
     claims = {c["id"]: c for c in json.loads((tmp_path / "rep" / "claims.json").read_text())}
     assert claims["prior_beats_scratch"]["verdict"] == "agrees"
     faster = claims["prior_2x_faster"]
@@ -64,7 +65,7 @@ def test_a_reversed_effect_disagrees_and_no_effect_is_inconclusive(tmp_path):
 
 def test_missing_runs_say_not_run(tmp_path):
     _write(tmp_path / "sw", {"pose_a": 1.0, "pose_b_scratch": 1.0})
-    report.report(tmp_path / "sw", tmp_path / "rep", spec="fig5_pose_b")
+    report.report(tmp_path / "sw", tmp_path / "rep", sweeps.SPECS, spec="fig5_pose_b")
     claims = json.loads((tmp_path / "rep" / "claims.json").read_text())
     assert {c["verdict"] for c in claims} == {"not run"}
     assert "pose_b_reboot" in claims[0]["why"]

@@ -331,6 +331,8 @@ def run_dir_cases(run_dir: pathlib.Path) -> list[Case]:
                                                         mode == "delete"):
                 continue  # DONE's contents are not read; missing goals are collected again
             for reader in readers:
+                if (rel, mode, reader) == ("ckpt/LATEST", "delete", "resume"):
+                    continue  # no checkpoint yet: the run starts from the beginning
                 corrupt = [(rel, mode)]
                 if reader == "resume":
                     corrupt.append(("DONE", "delete"))

@@ -66,6 +66,8 @@ def main(argv: list[str]) -> int:
     args = p.parse_args(argv)
     if args.cmd == "simtwin":
         from harness.robot import simtwin
+        if not 1 <= args.port <= 65535:
+            return _fail("simtwin", ValueError(f"--port {args.port}: allowed 1..65535"))
         try:
             cfg = simtwin.TwinConfig(args.task, args.image_size, latency_ms=args.latency_ms,
                                      drop_frames=args.drop_frames, joint_noise=args.joint_noise,

@@ -39,7 +39,8 @@ class TwinConfig:
         if self.task not in envs.TASK_SPECS:
             raise ValueError(f"--task {self.task!r}: allowed {', '.join(envs.TASK_SPECS)}")
         for name, v, ok, allowed in (
-                ("image-size", self.image_size, self.image_size >= 8, "an int >= 8"),
+                ("image-size", self.image_size, 32 <= self.image_size <= 256,
+                 "32..256 (what an export can be)"),
                 ("latency-ms", self.latency_ms, self.latency_ms >= 0, ">= 0"),
                 ("drop-frames", self.drop_frames, 0 <= self.drop_frames <= 1, "0..1"),
                 ("joint-noise", self.joint_noise, self.joint_noise >= 0, ">= 0 (rad)")):
