@@ -200,6 +200,8 @@ def table(bench_dir=BENCH_DIR) -> str:
 
 def update_readme(readme: pathlib.Path, bench_dir=BENCH_DIR) -> bool:
     """Rewrites the table between the markers; -> True when the file changed."""
+    if not pathlib.Path(readme).is_file():
+        raise ValueError(f"--write {readme}: no such file (a README with the table markers)")
     text = readme.read_text()
     if BEGIN not in text or END not in text:
         raise ValueError(f"{readme} lacks the markers {BEGIN} ... {END}")

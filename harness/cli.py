@@ -350,7 +350,11 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"reboot perf-table: {e}", file=sys.stderr)
                 return 2
         if args.write:
-            changed = benchmarks.update_readme(args.write)
+            try:
+                changed = benchmarks.update_readme(args.write)
+            except ValueError as e:
+                print(f"reboot perf-table: {e}", file=sys.stderr)
+                return 2
             print(f"{args.write}: {'updated' if changed else 'already current'}")
         else:
             print(benchmarks.table())

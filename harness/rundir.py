@@ -83,6 +83,11 @@ def meta(cfg: TrainConfig, priors, init_transitions, finetune_from) -> dict:
 def check(out: pathlib.Path, meta: dict) -> bool:
     """-> True when `out` holds this run unfinished (resume); raises when it holds another."""
     if not (out / "config.yaml").exists():
+        kept = [n for n in ("ckpt", "results.jsonl", "DONE", BC_PARAMS) if (out / n).exists()]
+        kept += [p.name for p in out.glob("buffer-seed*.npz")][:1]
+        if kept:  # a run's files without its config: training here would overwrite them
+            raise RunError(f"{out} holds a run's files ({', '.join(kept)}) but no config.yaml;"
+                           " choose a new --out")
         return False
     old = read_meta(out)
     if not same_run(old, meta):

@@ -391,7 +391,8 @@ def _damage(path: pathlib.Path, mode: str, rng: random.Random) -> None:
     elif mode == "truncate":
         data = path.read_bytes()
         cut = len(data) // 2
-        cut -= data[cut - 1:cut] == b"\n"  # mid-line: half of a line-based file is no file
+        if data[cut - 1:cut] == b"\n":  # into the line: whole lines would still be a file
+            cut -= 2
         path.write_bytes(data[:cut])
     elif mode == "garbage":
         path.write_bytes(bytes(rng.randrange(256) for _ in range(max(path.stat().st_size,
