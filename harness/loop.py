@@ -9,7 +9,9 @@ prior rows), then one VICE step (goal images vs replay observations).
 With VICE rewards (log p <= 0) the transition of a drop is valued as an absorbing state,
 its frame's reward (and the entropy bonus) for ever (`run.vice_terminal`): a zero value
 after it would make dropping the object the cheapest way out of an episode. A NaN restart
-is stored as a truncation, not as a drop (`transition`).
+is stored as a truncation, not as a drop (`transition`). No NaN or inf reaches the ring or
+a parameter: a non-finite action becomes the zero action, a non-finite row is not stored, a
+non-finite update is not applied, and each is counted (`FAULTS`, in the results rows).
 
 Episodes end early when the object leaves the palm (the env's `done`). The episode is a
 `while_loop` that runs until every seed's episode has ended (at most `episode_length` steps):

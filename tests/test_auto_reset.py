@@ -196,7 +196,7 @@ def test_train_runs_resumes_and_reports(cfg, finished, tmp_path):
 def test_auto_reset_needs_the_oracle():
     with pytest.raises(ValueError, match=r"run.auto_reset=True: allowed False with BC"):
         config.build("smoke", "valve_pose_a", {**SETS, "reset.oracle": False})
-    with pytest.raises(ValueError, match=r"run.auto_reset='yes': allowed True/False"):
+    with pytest.raises(ValueError, match=r"run.auto_reset='yes': allowed true or false"):
         config.build("smoke", "valve_pose_a", {**SETS, "run.auto_reset": "yes"})
     assert config.build("smoke", "valve_pose_a", {"run.auto_reset": True}).run_id != \
         config.preset("smoke").run_id

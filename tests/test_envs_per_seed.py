@@ -67,14 +67,15 @@ def test_run_saves_each_env_row_as_prior_data(cfg, tmp_path):
         train.TASK_IDS["valve_pose_a"]}
 
 
-@pytest.mark.parametrize("value", [0, 3, 2.5])
-def test_bad_envs_per_seed_names_the_field(value):
-    with pytest.raises(ValueError, match=r"run.envs_per_seed=.*allowed an int >= 1 dividing"):
+@pytest.mark.parametrize("value,allowed", [(0, "an int >= 1 dividing"),
+                                           (3, "an int >= 1 dividing"), (2.5, "an integer")])
+def test_bad_envs_per_seed_names_the_field(value, allowed):
+    with pytest.raises(ValueError, match=rf"run.envs_per_seed=.*allowed {allowed}"):
         config.build("smoke", "valve_pose_a", {**SETS, "run.envs_per_seed": value})
 
 
-def test_default_keeps_run_ids():
-    assert config.preset("smoke").run_id == "valve_pose_a-4770f758a2"  # see test_seed_groups
+def test_envs_per_seed_is_part_of_the_run_id():
+    assert config.preset("smoke").run_id == "valve_pose_a-bb3b8a9c47"  # see test_seed_groups
     assert config.build("smoke", "valve_pose_a", {"run.envs_per_seed": 2}).run_id != \
         config.preset("smoke").run_id
 

@@ -1,8 +1,8 @@
 """run.seed_batch: agent updates of vmapped seeds run in groups one after another
 (harness/seed_groups.py). The grouped schedule must compute what the plain vmap computes,
-in the wrapper alone and in the training loop; run ids and RUN_DIRs of runs made before
-the field (and agent.ensemble_input) existed must keep working. Also `reboot bench loop`,
-which times the same compiled iteration (one file: one worker, one compile)."""
+in the wrapper alone and in the training loop; the field is part of the run id. Also
+`reboot bench loop`, which times the same compiled iteration (one file: one worker, one
+compile)."""
 
 from __future__ import annotations
 
@@ -46,15 +46,14 @@ def test_negative_group_is_refused():
         in_groups(_f, -1)
 
 
-def test_seed_batch_validated_and_kept_out_of_old_run_ids():
+def test_seed_batch_validated_and_part_of_the_run_id():
     with pytest.raises(ValueError, match=r"run.seed_batch=-2: allowed"):
         config.build("smoke", "valve_pose_a", {"run.seed_batch": -2})
-    # the ids these configs have had since run.vice_terminal (2026-12-17; it and the -100
-    # drop charge changed what runs compute, so earlier RUN_DIRs refuse rather than resume
-    # into another algorithm); later fields left at their default keep them
-    assert config.preset("smoke").run_id == "valve_pose_a-4770f758a2"
+    # RUN_DIR format 2 (2026-12-19): a run id hashes the whole config; these are pinned so
+    # an id never changes by accident (a changed id makes every existing RUN_DIR refuse)
+    assert config.preset("smoke").run_id == "valve_pose_a-bb3b8a9c47"
     assert config.build("small", "reposition_valve", STATE_GT).run_id == \
-        "reposition_valve-24478db928"
+        "reposition_valve-3bb98caf6a"
     one = config.build("smoke", "valve_pose_a", {"run.seed_batch": 1})
     assert one.run_id != config.preset("smoke").run_id
     assert config.build("smoke", "valve_pose_a", {"agent.ensemble_input": "broadcast"}

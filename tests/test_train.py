@@ -157,7 +157,7 @@ def test_prior_and_finetune_runs(first_run, smoke, tmp_path):
     with pytest.raises(ValueError, match="init_transitions"):
         train.train(smoke, tmp_path / "too_many", priors=[src], init_transitions=10**6)
     assert not (tmp_path / "too_many").exists()  # refused before anything was written
-    # prior data whose rewards are of another kind, or charge a drop the old -20
+    # prior data whose rewards are of another kind
     fake = tmp_path / "gt_run"
     fake.mkdir()
     for f in ("DONE", "buffer-seed0.npz"):
@@ -167,12 +167,14 @@ def test_prior_and_finetune_runs(first_run, smoke, tmp_path):
     (fake / "config.yaml").write_text(yaml.safe_dump(old))
     with pytest.raises(ValueError, match="run.reward='ground_truth', this run's 'vice'"):
         train.train(smoke, tmp_path / "mixed", priors=[fake])
-    del old["config"]["run"]["vice_terminal"]
+    # prior data from a RUN_DIR of an older format (e.g. one whose stored rewards charge a
+    # drop the old -20): refused, not read
+    del old["format"]
     old["config"]["run"]["pixels"] = False
     (fake / "config.yaml").write_text(yaml.safe_dump(old))
     gt = config.build("smoke", "valve_pose_a", {"run.pixels": False, "env.privileged": True,
                                                 "run.reward": "ground_truth"})
-    with pytest.raises(ValueError, match="charge a drop -20"):
+    with pytest.raises(ValueError, match="older harness"):
         train.train(gt, tmp_path / "old_drop", priors=[fake])
     assert not (tmp_path / "mixed").exists() and not (tmp_path / "old_drop").exists()
     # fine-tuning starts from the source's actor and critics, with fresh optimisers
