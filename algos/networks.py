@@ -180,6 +180,14 @@ def check_encoder_kwargs(cfg) -> None:
         raise ValueError(f"{type(cfg).__name__}.encoder_kwargs={kwargs!r}: must be a tuple "
                          "of (name, value) pairs")
     kw = dict(kwargs)
+    for key in ("conv", "dtype"):
+        if key in kw and cfg.encoder != "conv":
+            raise ValueError(f"{type(cfg).__name__}.encoder_kwargs {key}={kw[key]!r}: allowed "
+                             f"only with encoder='conv' (got {cfg.encoder!r})")
+    for key, allowed in (("conv", CONV_IMPLS), ("dtype", tuple(COMPUTE_DTYPES))):
+        if key in kw and kw[key] not in allowed:
+            raise ValueError(f"{type(cfg).__name__}.encoder_kwargs {key}={kw[key]!r}: must be "
+                             f"one of {allowed}")
     module = ENCODERS.get(cfg.encoder)
     if module is not None:
         import dataclasses
@@ -189,14 +197,6 @@ def check_encoder_kwargs(cfg) -> None:
         if unknown:
             raise ValueError(f"{type(cfg).__name__}.encoder_kwargs {unknown}: not options of "
                              f"encoder={cfg.encoder!r}; allowed {allowed}")
-    for key in ("conv", "dtype"):
-        if key in kw and cfg.encoder != "conv":
-            raise ValueError(f"{type(cfg).__name__}.encoder_kwargs {key}={kw[key]!r}: allowed "
-                             f"only with encoder='conv' (got {cfg.encoder!r})")
-    for key, allowed in (("conv", CONV_IMPLS), ("dtype", tuple(COMPUTE_DTYPES))):
-        if key in kw and kw[key] not in allowed:
-            raise ValueError(f"{type(cfg).__name__}.encoder_kwargs {key}={kw[key]!r}: must be "
-                             f"one of {allowed}")
     if cfg.encoder != "conv":
         return
     layers = {}

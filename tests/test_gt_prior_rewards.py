@@ -5,6 +5,7 @@ rewards on half of every batch)."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import envs
 from envs import rewards
@@ -77,12 +78,10 @@ def test_relabel_touches_only_same_object_in_hand_prior_rows():
     np.testing.assert_array_equal(same["reward"], batch["reward"])
 
 
-def test_format_1_prior_sources_load_without_object_states():
-    C = 8
-    src = {"obs/state": np.zeros((C, 3), np.float32), "action": np.zeros((C, 2), np.float32),
-           "reward": np.arange(C, dtype=np.float32), "terminal": np.zeros(C, bool),
-           "valid": np.array([1, 1, 1, 1, 0, 0, 0, 0], bool), "ptr": np.asarray(4),
-           "task_id": np.zeros(C, np.int32)}
-    state = prior.build_prior([src], None)
-    obj = np.asarray(state.data[prior.OBJECT_FIELD])
-    assert obj.shape == (1, 1024, 10) and np.isnan(obj[0, :5]).all()
+def test_format_1_prior_sources_are_refused(tmp_path):
+    """Prior files of format 1 (no object states) ended with RUN_DIR format 2: refused with
+    the formats this harness reads, not filled in."""
+    path = tmp_path / "buffer-seed0.npz"
+    np.savez(path, format_version=1, task="valve_pose_a", valid=np.ones(4, bool))
+    with pytest.raises(ValueError, match="prior format 1; allowed: 2"):
+        prior.load_sources([path], [0])
