@@ -13,7 +13,9 @@ ART_DIR:
   policy.jaxexport     in-hand policy: obs -> actions in [-1, 1] (deterministic)
   classifier.jaxexport VICE: camera frames -> {"logit", "reward" = log p(goal | frames)}
   reset_multi.jaxexport / reset_single.jaxexport   BC pick-up policies (where the run has
-                       them): pick-up obs (with "phase") -> actions in [-1, 1]
+                       them): pick-up obs (with "phase") -> actions in [-1, 1]; the
+                       manifest's `reset_robot` and `reset` then say how the robot runs
+                       the reset (pick-up observation and action, phase clock, roll)
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from __future__ import annotations
 import datetime
 import hashlib
 import json
+import math
 import pathlib
 
 import jax
@@ -30,7 +33,7 @@ from jax import export as jax_export
 from harness import atomic, rundir
 from harness.provenance import environment
 
-FORMAT = 1
+FORMAT = 2  # 2: `reset` says how to run the learned reset on a robot
 MANIFEST = "manifest.json"
 PLATFORMS = ("cpu", "cuda")
 
@@ -124,29 +127,58 @@ def export_run(run_dir, out, seed: int | None = None, lane: str | None = None,
         raise ValueError(f"--out {out}: a run directory; the artifacts go to a folder of "
                          "their own")
     run = rundir.restore(run_dir, need="networks")
-    cfg, programs = run.cfg, run.compiled.programs
     i = pick_lane(run.lanes, seed, lane)
+    has_bc = (run.compiled.programs.bc is not None
+              and (pathlib.Path(run_dir) / rundir.BC_PARAMS).exists())
+    return export_lane(run, i, out, platforms,
+                       rundir.load_bc_params(run_dir) if has_bc else None, log,
+                       source=pathlib.Path(run_dir).resolve())
+
+
+def export_lane(run: rundir.Restored, i: int, out, platforms=PLATFORMS,
+                bc_params: dict | None = None, log=print, source=None) -> pathlib.Path:
+    """Write ART_DIR for lane `i` of a restored run; `bc_params` ({"multi", "single"}, for
+    a run with learned resets) adds the pick-up policies and what the robot needs to run the
+    REBOOT reset (the pick-up's observation and action, its phase clock, the roll);
+    `source`: the RUN_DIR, recorded in the manifest."""
+    cfg, programs = run.cfg, run.compiled.programs
     robot = programs.env.robot_spec()
     if robot["privileged"]:
         raise ValueError("env.privileged=true: the policy reads the object's simulated pose, "
                          "which a robot does not observe; export a run without it")
     at = lambda tree: jax.tree.map(lambda x: x[i], tree)
-    has_bc = programs.bc is not None and (pathlib.Path(run_dir) / rundir.BC_PARAMS).exists()
+    has_bc = programs.bc is not None and bc_params is not None
     nets = networks(programs, at(run.carry.agent), at(run.carry.vice),
-                    rundir.load_bc_params(run_dir) if has_bc else None)
+                    bc_params if has_bc else None)
     rows = [r for r in run.rows if int(r.get("seed", -1)) == int(run.lanes.seeds[i])
             and r.get("lane", "") == run.lanes.label[i]]
     header = {
-        "run": {"run_dir": str(pathlib.Path(run_dir).resolve()), "run_id": cfg.run_id,
-                "task": cfg.task, "seed": int(run.lanes.seeds[i]), "lane": run.lanes.label[i],
-                "chunk": run.chunk, "env_step": rows[-1]["env_step"] if rows else None,
+        "run": {"run_dir": None if source is None else str(source), "run_id": cfg.run_id, "task": cfg.task, "seed": int(run.lanes.seeds[i]),
+                "lane": run.lanes.label[i], "chunk": run.chunk,
+                "env_step": rows[-1]["env_step"] if rows else None,
                 "success": rows[-1]["success"] if rows else None},
-        "robot": robot, "reset_robot": _pickup_robot_spec(cfg) if has_bc else None,
-        "reset": None if cfg.reset.oracle else {
-            "p_multi": cfg.reset.p_multi, "pickup_steps": cfg.reset.pickup_steps,
-            "roll_steps": cfg.reset.roll_steps},
+        "robot": robot, "reset_robot": None, "reset": None,
         "reward": cfg.run.reward, "episode_length": cfg.run.episode_length}
+    if has_bc:
+        pickup = _pickup_robot_spec(cfg)
+        if pickup["privileged"]:
+            raise ValueError("the run's pick-up policies read the object's simulated pose "
+                             "(a state-only run); a robot needs a run with run.pixels=true")
+        header["reset_robot"], header["reset"] = pickup, reset_spec(cfg, programs.env)
     return write(out, nets, platforms, header, log)
+
+
+def reset_spec(cfg, inhand_env) -> dict:
+    """What a robot loop needs to run appendix F's reset as training did: which BC policy
+    (p_multi), the pick-up's length and phase clock, and the scripted roll's schedule."""
+    from envs import demos
+    from harness.resets import ROLL_FRACTION
+
+    r = cfg.reset
+    return {"p_multi": r.p_multi, "pickup_steps": r.pickup_steps, "roll_steps": r.roll_steps,
+            "roll_moving_steps": max(1, int(round(ROLL_FRACTION * r.roll_steps))),
+            "wrist_goal": [0.0, 0.0, float(inhand_env.config.palm_height), math.pi],
+            "phase": {"horizon": float(demos.PHASE_HORIZON), "freqs": int(demos.PHASE_FREQS)}}
 
 
 def _pickup_robot_spec(cfg) -> dict:

@@ -253,3 +253,115 @@ def test_preprocess_is_rgb_and_area_resized():
     assert tuple(out[0, 1]) == (0, 0, 0)
     with pytest.raises(ValueError, match="need uint8"):
         camera.preprocess(np.zeros((4, 4), np.uint8), 2)
+
+
+# --- the learned (REBOOT) reset on the robot ----------------------------------------------
+PICKUP, ROLL = 6, 4
+
+
+@pytest.fixture(scope="module")
+def exported_with_resets(exported, tmp_path_factory):
+    """The smoke run's lane 0 exported with two fresh (untrained) BC pick-up policies for
+    its pixel pick-up env, as `reboot export` writes a run trained with reset.oracle=false:
+    the mechanics of the reset on the robot, not a grasp."""
+    import dataclasses
+
+    import jax
+
+    from harness import export, loop, rundir
+
+    run_dir, _ = exported
+    run = rundir.restore(run_dir)
+    cfg = dataclasses.replace(run.cfg, reset=dataclasses.replace(
+        run.cfg.reset, oracle=False, pickup_steps=PICKUP, roll_steps=ROLL))
+    programs = run.compiled.programs
+    bc, _ = loop.bc_reset_program(cfg, programs.env)
+    params = {k: bc.init(jax.random.PRNGKey(i)).params for i, k in enumerate(("multi",
+                                                                                 "single"))}
+    run = run._replace(cfg=cfg, compiled=run.compiled._replace(
+        programs=programs._replace(bc=bc)))
+    art = tmp_path_factory.mktemp("art") / "with_resets"
+    export.export_lane(run, 0, art, ["cpu"], params, log=lambda s: None)
+    return art
+
+
+def test_pickup_clock_and_roll_follow_the_training_reset():
+    """The runner's numpy copies of the pick-up policy's phase clock and the roll schedule
+    give what envs.demos and harness.resets compute."""
+    from envs import demos
+
+    for t in (0, 1, 5, 35, 69, 70, 89):
+        np.testing.assert_allclose(
+            runner.phase_features(t, demos.PHASE_HORIZON, demos.PHASE_FREQS),
+            np.asarray(demos.phase_features(t)), rtol=0, atol=2e-6)
+    goal, cur, n = np.array([0.0, 0.0, 0.25, np.pi]), np.array([0.1, -0.05, 0.4, 0.0]), 12
+    path = []
+    for j in range(20):
+        cur = runner.roll_target(cur, goal, j, n)
+        path.append(cur)
+    path = np.array(path)
+    # harness/resets.py: equal steps from the start to the goal, reached at step n, then held
+    np.testing.assert_allclose(np.diff(path[:n], axis=0), np.diff(path[:n], axis=0)[:1]
+                               .repeat(n - 1, 0), atol=1e-12)
+    np.testing.assert_allclose(path[n - 1:], goal[None].repeat(20 - n + 1, 0), atol=1e-12)
+
+
+def test_pickup_observation_matches_the_pickup_env():
+    """What the runner builds for the BC policy from a robot's readings of the table start
+    equals `envs.demos.policy_obs` of the pick-up env's own observation there."""
+    import jax
+
+    import envs
+    from envs import demos
+
+    twin = simtwin.Twin(simtwin.TwinConfig(image_size=SIZE))
+    twin.reset(3, start="table")
+    reply = twin.handle({"op": "observe", "frames": False})
+    env = envs.make("pickup_valve", pixels=False)
+    want = demos.policy_obs(env.reset(jax.random.PRNGKey(3)).obs, 0)["state"]
+    layout = [e for e in env.robot_spec()["state_layout"]
+              if not e[0].startswith("previous_action")]
+    got = runner.state_vector(layout, reply["finger_qpos"], reply["wrist_qpos"], None)
+    np.testing.assert_allclose(got, np.asarray(want), rtol=0, atol=1e-5)
+    targets = np.asarray(reply["wrist_targets"])
+    assert targets.shape == (4,) and targets[2] > reply["wrist_qpos"][2] - 0.05  # above
+    with pytest.raises(ValueError, match="start='wall': allowed palm, table"):
+        twin.reset(0, start="wall")
+
+
+def test_learned_reset_picks_up_rolls_and_hands_over(exported, exported_with_resets, twin,
+                                                     tmp_path):
+    art = exported_with_resets
+    _, address = twin
+    arts = artifacts.load(art)
+    assert set(arts.resets) == {"multi", "single"}
+    m = arts.manifest
+    r = runner.Runner(arts, protocol.Client(address), runner.RunnerConfig(episode_steps=5),
+                      tmp_path, log=lambda s: None)
+    s = r.episode(0, seed=4)
+    assert s["reset"]["mode"] == "learned" and s["reset"]["policy"] in ("multi", "single")
+    assert s["reset"]["steps"] == {"pickup": PICKUP, "roll": ROLL} and s["steps"] == 5
+    cmds = _messages(s["log"], "/command")
+    assert [c["phase"] for c in cmds] == ["pickup"] * PICKUP + ["roll"] * ROLL + ["inhand"] * 5
+    assert [c["step"] for c in cmds] == list(range(PICKUP + ROLL + 5))
+    wrist = np.array([c["wrist_targets"] for c in cmds[:PICKUP + ROLL]])
+    step = m["reset_robot"]["action"]["wrist_step"]
+    moves = np.abs(np.diff(wrist[:PICKUP, :3], axis=0))
+    assert np.all(moves <= step + 1e-9)  # the BC moves the wrist by at most wrist_step
+    goal = np.array(m["reset"]["wrist_goal"])
+    np.testing.assert_allclose(wrist[-1], goal, atol=1e-9)  # the roll ends palm-up
+    held = np.array([c["finger_targets"] for c in cmds[PICKUP - 1:PICKUP + ROLL]])
+    np.testing.assert_array_equal(held, held[:1].repeat(len(held), 0))  # grasp held
+    assert all("wrist_targets" not in c for c in cmds[PICKUP + ROLL:])
+    # the classifier scores the in-hand steps only
+    assert [c["step"] for c in _messages(s["log"], "/classifier")] == \
+        [c["step"] for c in cmds[PICKUP + ROLL:] if not c["hold"]]
+    seen = protocol.Client(address, timeout_s=5).request("observe", frames=False)
+    np.testing.assert_allclose(seen["wrist_targets"], goal, atol=1e-6)
+    assert log.metadata(s["log"])["episode"]["reset"]["mode"] == "learned"
+    # a robot start is still there to ask for; an export without pick-ups cannot learn one
+    assert r.episode(1, seed=0, reset="robot")["reset"] == {"mode": "robot", "steps": {}}
+    plain = runner.Runner(artifacts.load(exported[1]), protocol.Client(address),
+                          runner.RunnerConfig(episode_steps=2), tmp_path, log=lambda s: None)
+    with pytest.raises(ValueError, match="^reset='learned': this ART_DIR has no pick-up"):
+        plain.episode(2, reset="learned")

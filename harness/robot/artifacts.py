@@ -16,7 +16,7 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-FORMAT = 1  # the manifest format this loader reads (harness/export.py writes it)
+FORMAT = 2  # the manifest format this loader reads (harness/export.py writes it)
 
 
 class ArtifactError(ValueError):
@@ -30,7 +30,7 @@ class Artifacts(NamedTuple):
     resets: dict  # "multi" / "single" -> BC pick-up policy (empty for oracle-reset runs)
 
 
-# what `reboot export` writes into manifest.json (format 1)
+# what `reboot export` writes into manifest.json (format 2)
 MANIFEST_KEYS = ("format", "created", "versions", "run", "robot", "reset_robot", "reset",
                  "reward", "episode_length", "artifacts")
 

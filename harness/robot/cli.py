@@ -48,6 +48,11 @@ def add_parsers(sub) -> None:
                          "frames: a device index or a video file, e.g. palm=0 (default: none)")
     dp.add_argument("--seed", type=int, default=0,
                     help="first episode's reset seed, +1 per episode (default: 0)")
+    dp.add_argument("--reset", choices=["learned", "robot"], default=None,
+                    help="how an episode starts: learned = the object on the table, the "
+                         "exported BC pick-up and the roll to palm-up (the paper's reset); "
+                         "robot = the robot's own in-hand start (default: learned when the "
+                         "export has pick-up policies, else robot)")
 
     lg = sub.add_parser("logs", help="robot episode logs: `recover FILE` salvages a file "
                                      "whose logger died")
@@ -111,12 +116,15 @@ def _deploy(args) -> int:
         signal.signal(sig, r.estop)
     for i in range(args.episodes):
         try:
-            s = r.episode(i, seed=args.seed + i)
-        except ConnectionError as e:  # the logs written so far stay
+            s = r.episode(i, seed=args.seed + i, reset=args.reset)
+        except (ConnectionError, ValueError) as e:  # the logs written so far stay
             return _fail("deploy", e)
         ev = {k: v for k, v in s["events"].items() if v}
         reward = "-" if s["reward"] is None else f"{s['reward']:.2f}"
-        print(f"episode {i + 1}/{args.episodes}: {s['steps']} steps, reward {reward}, "
+        rs = s["reset"]
+        how = (f"reset {rs['policy']} pick-up {rs['steps'].get('pickup', 0)} + roll "
+               f"{rs['steps'].get('roll', 0)} steps, " if rs["mode"] == "learned" else "")
+        print(f"episode {i + 1}/{args.episodes}: {how}{s['steps']} steps, reward {reward}, "
               f"classifier success {s['classifier_success']}, overruns "
               f"{s['events']['overrun']}, events {json.dumps(ev)} -> {s['log']}", flush=True)
         if r.stopped:

@@ -16,15 +16,18 @@ from __future__ import annotations
 import dataclasses
 import pathlib
 import time
+from typing import NamedTuple
 
 import numpy as np
 
 from harness.robot import protocol
-from harness.robot.artifacts import Artifacts, check_robot
+from harness.robot.artifacts import ArtifactError, Artifacts, check_robot
 from harness.robot.camera import preprocess
 from harness.robot.log import EpisodeLog
 
 HOLD_EVENTS = ("link_stale", "camera_stale", "policy_overrun", "bad_reply")
+RESETS = ("learned", "robot")
+RESET_TIMEOUT_S = 30.0  # a reset may take a robot (or a person) a while
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,7 +105,33 @@ class Runner:
         self.lo = np.array([r[0] for r in self.spec["finger_target_range"]])
         self.hi = np.array([r[1] for r in self.spec["finger_target_range"]])
         self.stopped = False
+        self.pickup_spec = self.pickup_layout = None
+        if arts.resets:
+            self._check_reset(hello["robot"])
         self._warm_up()
+
+    def _check_reset(self, robot: dict):
+        """The learned reset's spec: in the manifest, matching the robot and the pick-up
+        policies' inputs (a mismatch is one ArtifactError line before anything moves)."""
+        m = self.arts.manifest
+        if not m.get("reset") or not m.get("reset_robot"):
+            raise ArtifactError("reset: the manifest has pick-up policies but no reset spec; "
+                                "export again")
+        check_robot(m, robot, key="reset_robot")
+        self.pickup_spec = m["reset_robot"]
+        # the BC policy's view drops the previous action (envs.demos.policy_obs)
+        self.pickup_layout = [e for e in self.pickup_spec["state_layout"]
+                              if not e[0].startswith("previous_action")]
+        for name in self.arts.resets:
+            ins = m["artifacts"][f"reset_{name}"]["inputs"]
+            size = sum(n for _, n in self.pickup_layout)
+            if ins["state"]["shape"] != [size]:
+                raise ArtifactError(f"reset_{name}: reads a state of {ins['state']['shape']}, "
+                                    f"the pick-up layout gives [{size}]")
+            want = {"phase", "state", *self.pickup_spec["cameras"]}
+            if set(ins) != want:
+                raise ArtifactError(f"reset_{name}: reads {sorted(ins)}, the robot gives "
+                                    f"{sorted(want)}")
 
     def _warm_up(self):
         """Run each network once on zeros: its first call compiles (seconds), outside any
@@ -113,6 +142,8 @@ class Runner:
         self.arts.policy(zeros("policy"))
         if self.arts.classifier is not None:
             self.arts.classifier(zeros("classifier"))
+        for name, policy in self.arts.resets.items():
+            policy(zeros(f"reset_{name}"))
 
     def estop(self, *_):
         """Stop commanding now. Safe in a signal handler: it sets the flag the loop checks
@@ -144,102 +175,243 @@ class Runner:
             stale |= (now_ns - t_ns) > self.cfg.frame_timeout_s * 1e9
         return out, stale
 
-    def episode(self, index: int, seed: int = 0) -> dict:
-        """One in-hand episode from the robot's own reset (the sim twin: the env's start)."""
-        a = self.spec["action"]
-        if self.client.request("reset", timeout_s=10.0, seed=int(seed)) is None:
-            raise ConnectionError(f"{self.client.address}: no reply to reset in 10 s")
+    def episode(self, index: int, seed: int = 0, reset: str | None = None) -> dict:
+        """One episode: the reset, then `steps` in-hand control steps. reset "robot": the
+        robot's own start (the sim twin: the env's in-palm start); "learned" (the default
+        when the export has pick-up policies): the REBOOT reset of appendix F, the object
+        on the table, a BC pick-up policy, then the scripted roll to palm-up, the in-hand
+        episode starting wherever the grasp left the object."""
+        reset = reset or ("learned" if self.arts.resets else "robot")
+        if reset not in RESETS:
+            raise ValueError(f"reset={reset!r}: allowed {', '.join(RESETS)}")
+        if reset == "learned" and not self.arts.resets:
+            raise ValueError("reset='learned': this ART_DIR has no pick-up policies (export "
+                             "a run trained with reset.oracle=false)")
+        start = "table" if reset == "learned" else "palm"
+        got = self.client.request("reset", timeout_s=RESET_TIMEOUT_S, seed=int(seed),
+                                  start=start)
+        if got is None or not got.get("ok"):
+            why = f"no reply in {RESET_TIMEOUT_S:.0f} s" if got is None else got["error"]
+            raise ConnectionError(f"{self.client.address}: reset (start={start}) failed: {why}")
         first = self.client.request("observe", timeout_s=2.0, frames=False)
         if first is None or not first.get("ok"):
             raise ConnectionError(f"{self.client.address}: no observation after the reset "
                                   f"({'no reply in 2 s' if first is None else first['error']})")
-        last = np.asarray(first["finger_targets"], np.float64)
+        self._last_f = np.asarray(first["finger_targets"], np.float64)
+        self._last_w = (np.asarray(first["wrist_targets"], np.float64)
+                        if first.get("wrist_targets") is not None else None)
         path = self.log_dir / f"episode-{index:04d}.mcap"
-        counts = {k: 0 for k in HOLD_EVENTS + ("nonfinite_action", "action_clipped",
-                                                "step_clamped", "overrun", "estop")}
-        infer_ms, loop_ms, rewards, successes = [], [], [], []
+        tally = _Tally()
+        phases = [("inhand", self.steps, self._inhand_control(), True)]
+        info = {"mode": reset}
+        if reset == "learned":
+            if self._last_w is None:
+                raise ConnectionError(f"{self.client.address}: observe replies carry no "
+                                      "wrist_targets, which the learned reset needs "
+                                      "(PROTOCOL.md)")
+            r = self.arts.manifest["reset"]
+            which = "multi" if np.random.default_rng(seed).random() < r["p_multi"] else "single"
+            info.update(policy=which, pickup_steps=r["pickup_steps"], roll_steps=r["roll_steps"])
+            phases = [("pickup", r["pickup_steps"], self._pickup_control(which), False),
+                      ("roll", r["roll_steps"], self._roll_control(), False)] + phases
         with EpisodeLog(path, metadata={"manifest": self.arts.manifest,
-                                        "episode": {"index": index, "seed": seed}}) as ep:
-            t0 = time.monotonic()
-            for k in range(self.steps):
-                if self.stopped:
-                    counts["estop"] += 1
-                    ep.record("/safety", time.time_ns(), {"step": k, "event": "estop"})
+                                        "episode": {"index": index, "seed": seed,
+                                                    "reset": info}}) as ep:
+            self._t0, self._k = time.monotonic(), 0
+            for name, n, control, score in phases:
+                if not self._phase(ep, name, n, control, score, tally):
                     break
-                start = time.monotonic()
-                deadline = t0 + (k + 1) * self.period
-                event, reply = None, self.client.request("observe", timeout_s=self.link_timeout)
-                now = time.time_ns()
-                if reply is None:
-                    event = "link_stale"
-                elif not reply.get("ok"):
-                    event = "bad_reply"
-                else:
-                    frames, stale = self._frames(reply, now)
-                    event = "camera_stale" if stale else None
-                target, extra = last, []
-                if event is None:
-                    q, w = reply["finger_qpos"], reply["wrist_qpos"]
-                    slot = 2.0 * (last - self.lo) / (self.hi - self.lo) - 1.0
-                    obs = {"state": state_vector(self.spec["state_layout"], q, w, slot)[None],
-                           **{c: f[None] for c, f in frames.items()}}
-                    ti = time.monotonic()
-                    action = self.arts.policy(obs)[0]
-                    infer_ms.append((time.monotonic() - ti) * 1e3)
-                    if time.monotonic() > deadline:
-                        event = "policy_overrun"
-                    else:
-                        target, extra = safe_targets(action, last, self.lo, self.hi, a["mode"],
-                                                     a["delta_scale"], self.cfg.max_step)
-                if self.stopped:
-                    continue  # the e-stop came during the step: nothing more goes out
-                # the command goes out first; logging and the classifier come after it
-                sent = self.client.request("command", timeout_s=self.link_timeout,
-                                           finger_targets=target.tolist())
-                delivered = sent is not None and bool(sent.get("ok"))
-                if delivered:
-                    last = target
-                ep.record("/command", time.time_ns(), {"step": k, "finger_targets": target,
-                                                       "hold": event is not None,
-                                                       "delivered": delivered})
-                for e in ([event] if event else []) + extra:
-                    counts[e] += 1
-                    ep.record("/safety", time.time_ns(), {"step": k, "event": e})
-                if event is None:
-                    for c, f in frames.items():
-                        ep.image(c, now, f)
-                    ep.record("/joints", now, {"step": k, "finger_qpos": q, "wrist_qpos": w})
-                    if self.arts.classifier is not None:
-                        out = self.arts.classifier({c: f[None] for c, f in frames.items()})
-                        r, logit = float(out["reward"][0]), float(out["logit"][0])
-                        rewards.append(r)
-                        successes.append(logit > 0)
-                        ep.record("/classifier", now, {"step": k, "logit": logit,
-                                                       "reward": r, "success": logit > 0})
-                # everything is logged before the wait: a chunk's compression after the
-                # deadline would start the next step late
-                late = time.monotonic() - deadline
-                ep.record("/timing", time.time_ns(), {
-                    "step": k, "work_ms": (time.monotonic() - start) * 1e3,
-                    "late_ms": max(late, 0) * 1e3,
-                    # jitter: how late the step began after its scheduled start
-                    "start_late_ms": (start - (t0 + k * self.period)) * 1e3})
-                if late > 0:
-                    counts["overrun"] += 1
-                else:
-                    wait_until(deadline)
-                loop_ms.append((time.monotonic() - start) * 1e3)
-            summary = {"episode": index, "steps": len(loop_ms), "log": str(path),
-                       "reward": float(np.sum(rewards)) if rewards else None,
-                       "classifier_success": bool(successes[-1]) if successes else None,
-                       "events": counts,
-                       "inference_ms_p50": _pct(infer_ms, 50),
-                       "inference_ms_p99": _pct(infer_ms, 99),
-                       "loop_ms_p99": _pct(loop_ms, 99),
-                       "loop_ms_histogram": np.histogram(loop_ms, bins=np.arange(
-                           0, 4 * self.period * 1e3 + 1, 5))[0].tolist() if loop_ms else []}
+            if reset == "learned":
+                info["wrist_targets_after_roll"] = (None if self._last_w is None
+                                                    else self._last_w.tolist())
+            summary = tally.summary(index, str(path), self.period, info)
             ep.record("/episode", time.time_ns(), summary)
         return summary
+
+    # --- the three controllers: (phase step j, reply, frames) -> Command ---------------------
+    def _inhand_control(self):
+        a = self.spec["action"]
+
+        def control(j, reply, frames):
+            q, w = reply["finger_qpos"], reply["wrist_qpos"]
+            slot = 2.0 * (self._last_f - self.lo) / (self.hi - self.lo) - 1.0
+            obs = {"state": state_vector(self.spec["state_layout"], q, w, slot)[None],
+                   **{c: f[None] for c, f in frames.items()}}
+            action = self.arts.policy(obs)[0]
+            fingers, events = safe_targets(action, self._last_f, self.lo, self.hi, a["mode"],
+                                           a["delta_scale"], self.cfg.max_step)
+            return Command(fingers, None, events, True)
+        return control
+
+    def _pickup_control(self, which: str):
+        """The BC pick-up policy: its observation as `envs.demos.policy_obs` builds it (the
+        pick-up state without the previous action, the phase clock), its first three
+        entries move the wrist targets by up to `wrist_step` m, the rest the fingers."""
+        spec, phase = self.pickup_spec, self.arts.manifest["reset"]["phase"]
+        a = spec["action"]
+        f0, f1 = a["finger_slice"]
+        wlo = np.array([r[0] for r in spec["wrist_target_range"]])
+        whi = np.array([r[1] for r in spec["wrist_target_range"]])
+        policy = self.arts.resets[which]
+
+        def control(j, reply, frames):
+            q, w = reply["finger_qpos"], reply["wrist_qpos"]
+            obs = {"state": state_vector(self.pickup_layout, q, w, None)[None],
+                   "phase": phase_features(j, phase["horizon"], phase["freqs"])[None],
+                   **{c: f[None] for c, f in frames.items()}}
+            action = np.asarray(policy(obs)[0], np.float64)
+            fingers, events = safe_targets(action[f0:f1], self._last_f, self.lo, self.hi,
+                                           a["mode"], a["delta_scale"], self.cfg.max_step)
+            wrist = self._last_w.copy()
+            move = action[:3]
+            if np.all(np.isfinite(move)):
+                wrist[:3] = np.clip(wrist[:3] + np.clip(move, -1, 1) * a["wrist_step"],
+                                    wlo[:3], whi[:3])
+            elif "nonfinite_action" not in events:
+                events = events + ["nonfinite_action"]
+            return Command(fingers, wrist, events, True)
+        return control
+
+    def _roll_control(self):
+        """The scripted roll (harness/resets.py): fingers hold the grasp, the wrist targets
+        move linearly to `wrist_goal` over `roll_moving_steps`, then hold there."""
+        r = self.arts.manifest["reset"]
+        goal, n = np.asarray(r["wrist_goal"], np.float64), int(r["roll_moving_steps"])
+
+        def control(j, reply, frames):
+            return Command(self._last_f, roll_target(self._last_w, goal, j, n), [], False)
+        return control
+
+    # --- one phase of control steps --------------------------------------------------------
+    def _phase(self, ep, name, n, control, score, tally) -> bool:
+        """`n` control steps of one phase on the episode's deadline grid; -> False once
+        the e-stop came."""
+        for j in range(n):
+            k = self._k
+            if self.stopped:
+                tally.count("estop")
+                ep.record("/safety", time.time_ns(), {"step": k, "phase": name,
+                                                      "event": "estop"})
+                return False
+            start = time.monotonic()
+            deadline = self._t0 + (k + 1) * self.period
+            event, reply = None, self.client.request("observe", timeout_s=self.link_timeout)
+            now = time.time_ns()
+            if reply is None:
+                event = "link_stale"
+            elif not reply.get("ok"):
+                event = "bad_reply"
+            else:
+                frames, stale = self._frames(reply, now)
+                event = "camera_stale" if stale else None
+            cmd = Command(self._last_f, None if name == "inhand" else self._last_w, [], False)
+            if event is None:
+                ti = time.monotonic()
+                out = control(j, reply, frames)
+                if out.inferred:
+                    tally.infer_ms.append((time.monotonic() - ti) * 1e3)
+                if time.monotonic() > deadline:
+                    event = "policy_overrun"
+                else:
+                    cmd = out
+            if self.stopped:
+                continue  # the e-stop came during the step: nothing more goes out
+            # the command goes out first; logging and the classifier come after it
+            fields = {"finger_targets": cmd.fingers.tolist()}
+            if cmd.wrist is not None:
+                fields["wrist_targets"] = cmd.wrist.tolist()
+            sent = self.client.request("command", timeout_s=self.link_timeout, **fields)
+            delivered = sent is not None and bool(sent.get("ok"))
+            if delivered:
+                self._last_f = cmd.fingers
+                if cmd.wrist is not None:
+                    self._last_w = cmd.wrist
+            ep.record("/command", time.time_ns(), {"step": k, "phase": name, **fields,
+                                                   "hold": event is not None,
+                                                   "delivered": delivered})
+            for e in ([event] if event else []) + list(cmd.events):
+                tally.count(e)
+                ep.record("/safety", time.time_ns(), {"step": k, "phase": name, "event": e})
+            if event is None:
+                for c, f in frames.items():
+                    ep.image(c, now, f)
+                ep.record("/joints", now, {"step": k, "phase": name,
+                                           "finger_qpos": reply["finger_qpos"],
+                                           "wrist_qpos": reply["wrist_qpos"]})
+                if score and self.arts.classifier is not None:
+                    out = self.arts.classifier({c: f[None] for c, f in frames.items()})
+                    r, logit = float(out["reward"][0]), float(out["logit"][0])
+                    tally.rewards.append(r)
+                    tally.successes.append(logit > 0)
+                    ep.record("/classifier", now, {"step": k, "logit": logit,
+                                                   "reward": r, "success": logit > 0})
+            # everything is logged before the wait: a chunk's compression after the
+            # deadline would start the next step late
+            late = time.monotonic() - deadline
+            ep.record("/timing", time.time_ns(), {
+                "step": k, "phase": name, "work_ms": (time.monotonic() - start) * 1e3,
+                "late_ms": max(late, 0) * 1e3,
+                # jitter: how late the step began after its scheduled start
+                "start_late_ms": (start - (self._t0 + k * self.period)) * 1e3})
+            if late > 0:
+                tally.count("overrun")
+            else:
+                wait_until(deadline)
+            tally.loop_ms.append((time.monotonic() - start) * 1e3)
+            tally.steps[name] = tally.steps.get(name, 0) + 1
+            self._k += 1
+        return True
+
+
+class Command(NamedTuple):
+    fingers: np.ndarray  # 16 finger targets, rad
+    wrist: np.ndarray | None  # 4 wrist targets (x, y, z m; roll rad), None: leave them
+    events: list  # safety events of making the command safe
+    inferred: bool  # a network ran (its time counts as inference)
+
+
+class _Tally:
+    """An episode's counts and timings across its phases."""
+
+    def __init__(self):
+        self.events = {k: 0 for k in HOLD_EVENTS + ("nonfinite_action", "action_clipped",
+                                                    "step_clamped", "overrun", "estop")}
+        self.infer_ms, self.loop_ms, self.rewards, self.successes = [], [], [], []
+        self.steps: dict = {}
+
+    def count(self, event: str):
+        self.events[event] += 1
+
+    def summary(self, index: int, log: str, period: float, reset: dict) -> dict:
+        return {"episode": index, "steps": self.steps.get("inhand", 0), "log": log,
+                "reset": {**reset, "steps": {k: v for k, v in self.steps.items()
+                                             if k != "inhand"}},
+                "reward": float(np.sum(self.rewards)) if self.rewards else None,
+                "classifier_success": bool(self.successes[-1]) if self.successes else None,
+                "events": self.events,
+                "inference_ms_p50": _pct(self.infer_ms, 50),
+                "inference_ms_p99": _pct(self.infer_ms, 99),
+                "loop_ms_p99": _pct(self.loop_ms, 99),
+                "loop_ms_histogram": np.histogram(self.loop_ms, bins=np.arange(
+                    0, 4 * period * 1e3 + 1, 5))[0].tolist() if self.loop_ms else []}
+
+
+def phase_features(t, horizon: float, freqs: int) -> np.ndarray:
+    """The pick-up policy's clock, as `envs.demos.phase_features` computes it (numpy here:
+    the robot side does not import envs): t / horizon and sin/cos of it at `freqs`
+    harmonics."""
+    x = np.float32(t) / np.float32(horizon)
+    ang = np.float32(2.0 * np.pi) * x * np.arange(1, freqs + 1, dtype=np.float32)
+    return np.concatenate([[x], np.sin(ang), np.cos(ang)]).astype(np.float32)
+
+
+def roll_target(current, goal, j: int, moving_steps: int) -> np.ndarray:
+    """Wrist targets at roll step j (harness/resets.py's schedule): the rest of the way to
+    `goal` split evenly over the moving steps left, then `goal`."""
+    current, goal = np.asarray(current, np.float64), np.asarray(goal, np.float64)
+    if j >= moving_steps:
+        return goal.copy()
+    return current + (goal - current) / max(moving_steps - j, 1)
 
 
 SPIN_S = 0.002  # the last stretch before a deadline is spun, not slept: a sleeping thread

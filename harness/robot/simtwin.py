@@ -23,6 +23,7 @@ import numpy as np
 
 from harness.robot import protocol
 
+STARTS = ("palm", "table")  # what `reset` may ask for (PROTOCOL.md)
 
 @dataclasses.dataclass(frozen=True)
 class TwinConfig:
@@ -73,8 +74,14 @@ class Twin:
                                   for n in self.spec["wrist_joints"]])
         self._lo = np.array([r[0] for r in self.spec["finger_target_range"]])
         self._hi = np.array([r[1] for r in self.spec["finger_target_range"]])
+        self._wlo = np.array([r[0] for r in self.spec["wrist_target_range"]])
+        self._whi = np.array([r[1] for r in self.spec["wrist_target_range"]])
         self._rng = np.random.default_rng(cfg.seed)
-        self._reset_fn = jax.jit(self.env.reset)
+        # the two starts a `reset` asks for: the in-hand episode's (object in the palm) and
+        # the pick-up task's (object on the table, hand open above it), the learned reset's
+        obj = self.env.task.object
+        pickup = envs.make(f"pickup_{obj}", pixels=False)
+        self._reset_fns = {"palm": jax.jit(self.env.reset), "table": jax.jit(pickup.reset)}
         self._mjx, self._get_data = mjx, mjx.get_data
         self._render = None  # made on the camera thread: an OpenGL context is per thread
         self._frames: dict = {}
@@ -107,10 +114,12 @@ class Twin:
                                                        camera))
 
     # --- the world --------------------------------------------------------------------
-    def reset(self, seed: int) -> None:
+    def reset(self, seed: int, start: str = "palm") -> None:
         import jax
         import mujoco
-        state = self._reset_fn(jax.random.PRNGKey(int(seed)))
+        if start not in STARTS:
+            raise ValueError(f"start={start!r}: allowed {', '.join(STARTS)}")
+        state = self._reset_fns[start](jax.random.PRNGKey(int(seed)))
         d = self._get_data(self.model, state.pipeline_state)
         with self._lock:
             self.data.qpos[:], self.data.qvel[:] = d.qpos, d.qvel
@@ -165,7 +174,7 @@ class Twin:
         if self.cfg.latency_ms:
             time.sleep(self.cfg.latency_ms / 1000)
         if op == "reset":
-            self.reset(int(msg.get("seed", 0)))
+            self.reset(int(msg.get("seed", 0)), str(msg.get("start", "palm")))
             return {}
         with self._lock:
             return self._handle(op, msg)
@@ -186,6 +195,7 @@ class Twin:
             return {"t_ns": time.time_ns(), "finger_qpos": q.tolist(),
                     "wrist_qpos": self.data.qpos[self._wrist_q].tolist(),
                     "finger_targets": self.data.ctrl[self._finger_u].tolist(),
+                    "wrist_targets": self.data.ctrl[self._wrist_u].tolist(),
                     "frames": dict(self._frames) if msg.get("frames", True) else {},
                     "stopped": self.stopped, "target_range": [lo.tolist(), hi.tolist()]}
         if op == "command":
@@ -199,7 +209,7 @@ class Twin:
                 w = np.asarray(msg["wrist_targets"], np.float64)
                 if w.shape != (4,) or not np.all(np.isfinite(w)):
                     raise ValueError(f"wrist_targets: need 4 finite numbers, got {w.shape}")
-                self.data.ctrl[self._wrist_u] = w
+                self.data.ctrl[self._wrist_u] = np.clip(w, self._wlo, self._whi)
             return {}
         raise ValueError(f"op={op!r}: not handled")  # unreachable: unpack checked it
 
