@@ -123,8 +123,12 @@ def restore(run_dir, like):
     if not path.is_dir():
         raise CheckpointError(f"{path}: missing (ckpt/LATEST names it)")
     verify(path)
-    target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(() if _empty(x) else x.shape, x.dtype)
-                          if hasattr(x, "shape") else x, like)
+    # each array comes back where `like`'s lives (split over devices for a run whose lanes
+    # are; harness/placement.py), whatever devices wrote it
+    target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(
+        () if _empty(x) else x.shape, x.dtype,
+        sharding=None if _empty(x) else getattr(x, "sharding", None))
+        if hasattr(x, "shape") else x, like)
     try:
         carry = ocp.StandardCheckpointer().restore(path, target)
         rows = json.loads((path / "rows.json").read_text())

@@ -61,7 +61,8 @@ def _train(args) -> int:
         cfg = hconfig.build(args.preset, args.task, sets)
         rows = train.train(cfg, args.out, priors=args.prior,
                            init_transitions=args.init_transitions,
-                           finetune_from=args.finetune_from)
+                           finetune_from=args.finetune_from,
+                           devices=None if args.devices == 1 else args.devices)
     except (ValueError, FileNotFoundError) as e:
         print(f"reboot train: {e}", file=sys.stderr)
         return 2
@@ -83,6 +84,7 @@ def _parser():
     from harness.checks.mppi import MPPIConfig
     from harness.cli_parser import Parser
     from harness.robot import cli as robot_cli
+    from harness.sweep import ENGINES
 
     mppi_defaults = MPPIConfig()
     p = Parser(prog="reboot", description=__doc__)
@@ -131,6 +133,9 @@ def _parser():
                     help="configs side by side in one program (run.lanes): every "
                     "combination of these agent/vice scalars gets its own --seeds lanes, "
                     "e.g. agent.init_temperature=1.0,0.1 vice.lr=3e-4,1e-4")
+    tr.add_argument("--devices", type=int, default=1,
+                    help="split the run's lanes over this many of this host's devices "
+                         "(sharded; they must divide the lane count; default: 1)")
 
     sw = sub.add_parser("sweep", help="one of the paper's experiments (sweeps.SPECS), resumable")
     sw.add_argument("name", choices=list(sweeps.SPECS))
@@ -148,6 +153,10 @@ def _parser():
                     help="overrides for every run")
     sw.add_argument("--lanes", nargs="*", metavar="SECTION.FIELD=V1,V2", default=[],
                     help="every run as these configs' lanes (train --lanes)")
+    sw.add_argument("--engine", default="local", choices=list(ENGINES),
+                    help="local: the runs one after another on jax's default device; "
+                         "devices: the same, each run's lanes split over every device of "
+                         "this host (default: local)")
 
     pl = sub.add_parser("plot", help="learning curves of run directories -> PNG "
                                      "(+ time to a target)")
@@ -302,7 +311,8 @@ def main(argv: list[str] | None = None) -> int:
             if args.lanes:
                 sets["run.lanes"] = _lanes(args.lanes)
             rows = sweep.run(args.name, args.out, args.preset, args.seeds, sets, args.only,
-                             args.init_transitions, fuse=not args.no_fuse)
+                             args.init_transitions, fuse=not args.no_fuse,
+                             engine=args.engine)
         except (ValueError, FileNotFoundError) as e:
             print(f"reboot sweep: {e}", file=sys.stderr)
             return 2

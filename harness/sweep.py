@@ -22,6 +22,12 @@ from harness import config as config_lib
 from harness.config import TrainConfig
 
 
+# how a sweep's runs are placed: "local", one after another on jax's default device;
+# "devices", the same order with each run's lanes split over every local device
+# (harness/placement.py), so 2, 4 or 8 GPUs of one host run one program a run
+ENGINES = ("local", "devices")
+
+
 class Step(NamedTuple):
     name: str
     cfg: TrainConfig
@@ -121,16 +127,37 @@ def _most_transitions(cfg: TrainConfig) -> int:
     return config_lib.lane_count(cfg) * (min(r.total_env_steps, r.online_capacity) - 1)
 
 
+def devices_for(engine: str, steps: list[Step]) -> int | None:
+    """The device count each run's lanes split over (None: jax's default device), checked
+    for every run before any starts."""
+    if engine not in ENGINES:
+        raise ValueError(f"--engine {engine!r}: allowed {', '.join(ENGINES)}")
+    if engine == "local":
+        return None
+    import jax
+    n = len(jax.local_devices())
+    for s in steps:
+        lanes = config_lib.lane_count(s.cfg)
+        if lanes % n:
+            raise ValueError(f"--engine devices: run {s.name!r} has {lanes} lanes, which do "
+                             f"not split over this host's {n} devices; allowed --seeds (and "
+                             f"run.lanes arms) giving a multiple of {n}")
+    return n
+
+
 def run(name: str, out, preset: str = "small", seeds: int | None = None,
         sets: dict | None = None, only=None, init_transitions: int | None = None,
-        fuse: bool = True, train_fn: Callable | None = None, log=print) -> list[dict]:
-    """Run (or resume) sweep `name` under `out` -> all rows, each with its `run` name."""
+        fuse: bool = True, train_fn: Callable | None = None, log=print,
+        engine: str = "local") -> list[dict]:
+    """Run (or resume) sweep `name` under `out` -> all rows, each with its `run` name.
+    `engine`: see ENGINES."""
     from harness import rundir, train as train_lib
     from harness.lanes import arm_base
 
     train_fn = train_fn or train_lib.train
     spec = sweeps.load(name)
     steps = plan(spec, out, preset, seeds, sets, only, init_transitions, fuse)
+    devices = devices_for(engine, steps)
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"sweep": name, "preset": preset, "seeds": seeds, "set": dict(sets or {}),
@@ -145,7 +172,8 @@ def run(name: str, out, preset: str = "small", seeds: int | None = None,
         both = f" + {s.scratch_run} as its scratch lanes" if s.scratch_run else ""
         log(f"sweep {name}: run {i + 1}/{len(steps)} {s.name}{both} ({s.cfg.task}) -> {s.out}")
         got = train_fn(s.cfg, s.out, priors=s.priors, init_transitions=s.init_transitions,
-                       finetune_from=s.finetune_from, log=log)
+                       finetune_from=s.finetune_from, log=log,
+                       **({} if devices is None else {"devices": devices}))
         fused = lambda r: s.scratch_run and arm_base(r.get("arm", "")) == "scratch"
         rows += [{"run": s.scratch_run if fused(r) else s.name, "task": s.cfg.task, **r}
                  for r in got]

@@ -25,8 +25,8 @@ import numpy as np
 import yaml
 
 from envs import batching
-from harness import atomic, checkpoint, lanes as lanes_lib, prior as prior_lib, rundir
-from harness.config import TrainConfig
+from harness import atomic, checkpoint, lanes as lanes_lib, placement, prior as prior_lib, rundir
+from harness.config import TrainConfig, lane_count
 from harness.lanes import Compiled, arm_names, compiled, eval_keys, initial_carry
 from harness.rundir import RunError, write_results
 from harness.loop import FAULTS, TASK_IDS, Carry
@@ -172,8 +172,11 @@ class ProgressBar:
 
 def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
           finetune_from=None, log=print, max_chunks: int | None = None,
-          progress: Callable[[str, dict], None] | None = None) -> list[dict]:
+          progress: Callable[[str, dict], None] | None = None,
+          devices=None) -> list[dict]:
     """Run (or resume) to the end; -> results rows. `max_chunks` stops early (tests).
+    `devices` (jax devices, or a count of this host's): the lanes split over them
+    (harness/placement.py); None: jax's default device.
 
     `progress(event, info)` (default: a `ProgressBar`), as Brax's `progress_fn`, is told
     where the run is, each event before the work it names unless it says otherwise:
@@ -194,6 +197,8 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
         raise RunError(f"run.scratch_seeds={cfg.run.scratch_seeds}: allowed only with --prior "
                        "(the from-scratch arm of a buffer-initialisation run), not with "
                        "--finetune-from")
+    place = (placement.single() if devices is None
+             else placement.over(devices, lane_count(cfg)))
     meta = rundir.meta(cfg, priors, init_transitions, finetune_from)
     resume = rundir.check(out, meta)
     if resume and (out / "DONE").exists():
@@ -218,10 +223,13 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     programs = c.programs
     if prior_state is None:
         prior_state = programs.prior.init()
-    goals = {k: jnp.asarray(v) for k, v in goals.items()}
-    resets = _resets(cfg, out, log)
+    prior_state = place.shared(prior_state)
+    goals = place.shared({k: jnp.asarray(v) for k, v in goals.items()})
+    resets = place.shared(_resets(cfg, out, log))
 
     ln = lanes_lib.of(cfg, programs)
+    ln = ln._replace(keys=place.lanes(ln.keys), use_prior=place.lanes(ln.use_prior),
+                     hp=None if ln.hp is None else place.lanes(ln.hp))
     n_seeds = len(ln.seeds)  # lanes: seeds (+ scratch seeds) of every run.lanes arm
     if batching.max_batch(n_seeds * r.eval_episodes) < n_seeds * r.eval_episodes:
         log(f"warning: {n_seeds} seeds x {r.eval_episodes} evaluation episodes vmap more "
@@ -232,7 +240,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     seeds, keys, use_prior = ln.seeds, ln.keys, ln.use_prior
     arms = arm_names(r.seeds, r.scratch_seeds, bool(priors), finetune_from is not None,
                      ln.label)
-    like = initial_carry(c, cfg, ln)
+    like = place.lanes(initial_carry(c, cfg, ln))
     iteration, evaluate = c.iteration, c.evaluate
 
     L = r.episode_length
@@ -241,13 +249,13 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     n_chunks = -(-r.total_env_steps // r.eval_every)
     if resume and checkpoint.latest(out) is not None:
         chunk, carry, rows = checkpoint.restore(out, like)
-        carry = jax.tree.map(jnp.asarray, carry)
+        carry = place.lanes(jax.tree.map(jnp.asarray, carry))
         log(f"{out}: resuming run {cfg.run_id} after chunk {chunk}")
         start = chunk + 1
     else:
         carry, rows, start = like, [], 0
         if finetune_from is not None:
-            carry = _finetune(carry, pathlib.Path(finetune_from))
+            carry = place.lanes(_finetune(carry, pathlib.Path(finetune_from)))
     progress = ProgressBar() if progress is None else progress
     progress("start", {"total_env_steps": r.total_env_steps, "chunk": start,
                        "env_steps": int(np.mean(np.asarray(carry.env_steps)))})
@@ -262,7 +270,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
         # every seed runs episodes until it has taken `target` env steps; one that gets
         # there first sits out (carry unchanged) until the others have too
         target = min((chunk + 1) * r.eval_every, r.total_env_steps)
-        until = jnp.full((n_seeds,), target, jnp.int32)
+        until = place.lanes(jnp.full((n_seeds,), target, jnp.int32))
         metrics, queued, e = {}, None, 0
         faults = {k: jnp.zeros((n_seeds,), jnp.float32) for k in FAULTS}  # this chunk's
         while (behind := target - int(np.min(np.asarray(carry.env_steps)))) > 0:
