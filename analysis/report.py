@@ -165,10 +165,13 @@ def spec_of(df, specs: dict) -> str | None:
     return best if names & set(specs[best]["runs"]) else None
 
 
-def report(sweep_dir, out_dir, specs: dict, spec: str | None = None) -> pathlib.Path:
+def report(sweep_dir, out_dir, specs: dict, spec: str | None = None,
+           metric: str | None = None, references=()) -> pathlib.Path:
     """Figures (PNG and PDF, each x axis the spec names, EMA 0.9 as the paper) and
     report.md with each claim's verdict -> the report's path. `specs`: `sweeps.SPECS`
-    (handed in: analysis reads rows, it does not import the experiments)."""
+    (handed in: analysis reads rows, it does not import the experiments); `metric`: the
+    figures' column (default the spec's); `references`: `reboot reference` files whose
+    levels are drawn as dashed lines (the floors and ceiling a curve is read against)."""
     sweep_dir, out_dir = pathlib.Path(sweep_dir), pathlib.Path(out_dir)
     df = _rows(sweep_dir)
     spec = spec or spec_of(df, specs)
@@ -176,20 +179,29 @@ def report(sweep_dir, out_dir, specs: dict, spec: str | None = None) -> pathlib.
         raise ValueError(f"spec={spec!r}: the rows match no sweep spec; allowed "
                          f"{', '.join(specs)}")
     s = specs[spec]
+    metric = metric or s["metric"]
+    if metric not in df:
+        have = [c for c in ("success", "return", "success_steps", "drop_rate", "final_error")
+                if c in df]
+        raise ValueError(f"metric={metric!r}: not in the rows; allowed {', '.join(have)}")
+    levels = curves.reference_lines(references, y=metric)  # checked before writing
     out_dir.mkdir(parents=True, exist_ok=True)
-    metric = s["metric"]
     figures = []
     for x in s["x"]:
         agg = curves.aggregate(df, metric, x, smooth=0.9)
         for ext in ("png", "pdf"):
             path = curves.plot(agg, out_dir / f"{spec}-{metric}-{x}.{ext}", metric, x,
-                               title=f"{spec} (fig. {s['figure']}), EMA 0.9, 95% bands")
+                               title=f"{spec} (fig. {s['figure']}), EMA 0.9, 95% bands",
+                               references=levels if x == "env_step" else None)
             figures.append(path.name)
     judged = [judge(c, df) for c in CLAIMS if c["spec"] == spec]
     lines = [f"# {spec} (paper fig. {s['figure']})", "",
              f"Rows: {sweep_dir / 'results.jsonl'}; seeds per run: "
              + ", ".join(f"{r} {df[df['run'] == r]['seed'].nunique()}"
                          for r in dict.fromkeys(df["run"])), ""]
+    if levels:
+        lines += ["Dashed lines (env-step figure): " + "; ".join(
+            f"{k} {v:.3g}" for k, v in levels.items()), ""]
     lines += [f"![{f}]({f})" for f in figures if f.endswith(".png")] + ["", "## Claims", ""]
     for j in judged:
         lines.append(f"- **{j['verdict']}**: {j['text']}.")

@@ -90,9 +90,15 @@ def _parser():
     p = Parser(prog="reboot", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
 
-    q = sub.add_parser("quickstart", help="random-policy rollout of every task (CPU ok)")
-    q.add_argument("--envs", type=int, default=8)
-    q.add_argument("--steps", type=int, default=20)
+    q = sub.add_parser("quickstart", help="random-policy rollout of every task, then a tiny "
+                                          "sweep's curve and report (CPU, minutes)")
+    q.add_argument("--envs", type=int, default=8, help="envs a task (default: 8)")
+    q.add_argument("--steps", type=int, default=20,
+                   help="control steps a task (default: 20)")
+    q.add_argument("--out", type=pathlib.Path, default=pathlib.Path("quickstart"),
+                   help="where the sweep, its curve and report go (default: quickstart)")
+    q.add_argument("--no-curve", action="store_true",
+                   help="only the rollout, no sweep (default: both)")
 
     sub.add_parser("tasks", help="list the tasks")
 
@@ -156,7 +162,11 @@ def _parser():
     sw.add_argument("--engine", default="local", choices=list(ENGINES),
                     help="local: the runs one after another on jax's default device; "
                          "devices: the same, each run's lanes split over every device of "
-                         "this host (default: local)")
+                         "this host; ray: one Ray task a run, a GPU each where there are "
+                         "GPUs, after the runs it reads (default: local)")
+    sw.add_argument("--ray-address", default=None,
+                    help="with --engine ray: a running Ray cluster, e.g. auto (default: "
+                         "start one on this machine)")
 
     pl = sub.add_parser("plot", help="learning curves of run directories -> PNG "
                                      "(+ time to a target)")
@@ -178,6 +188,11 @@ def _parser():
                     help="where report.md, claims.json and the figures go (required)")
     rp.add_argument("--spec", default=None, choices=list(sweeps.SPECS),
                     help="the sweep spec (default: the one whose run names the rows hold)")
+    rp.add_argument("--metric", default=None,
+                    help="the figures' results column, e.g. return (default: the spec's)")
+    rp.add_argument("--reference", type=pathlib.Path, nargs="*", default=[], metavar="JSON",
+                    help="`reboot reference` / `reboot mppi` files: their levels as dashed "
+                         "lines (default: none)")
 
     rf = sub.add_parser("reference", help="what policies that learn nothing (hold still, "
                                           "random) score: reference lines for curves")
@@ -275,10 +290,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{name:18s} {envs.TASK_SPECS[name].description}")
         return 0
     if args.cmd == "quickstart":
-        from harness.quickstart import quickstart
+        from harness.quickstart import curve, quickstart
         try:
             quickstart(num_envs=args.envs, steps=args.steps)
-        except ValueError as e:
+            if not args.no_curve:
+                curve(args.out)
+        except (ValueError, FileNotFoundError) as e:
             print(f"reboot quickstart: {e}", file=sys.stderr)
             return 2
         return 0
@@ -312,7 +329,7 @@ def main(argv: list[str] | None = None) -> int:
                 sets["run.lanes"] = _lanes(args.lanes)
             rows = sweep.run(args.name, args.out, args.preset, args.seeds, sets, args.only,
                              args.init_transitions, fuse=not args.no_fuse,
-                             engine=args.engine)
+                             engine=args.engine, ray_address=args.ray_address)
         except (ValueError, FileNotFoundError) as e:
             print(f"reboot sweep: {e}", file=sys.stderr)
             return 2
@@ -327,7 +344,8 @@ def main(argv: list[str] | None = None) -> int:
         import sweeps
         from analysis import report
         try:
-            path = report.report(args.sweep, args.out, sweeps.SPECS, args.spec)
+            path = report.report(args.sweep, args.out, sweeps.SPECS, args.spec,
+                                 args.metric, args.reference)
         except (ValueError, FileNotFoundError) as e:
             print(f"reboot report: {e}", file=sys.stderr)
             return 2

@@ -153,7 +153,8 @@ def export_lane(run: rundir.Restored, i: int, out, platforms=PLATFORMS,
     rows = [r for r in run.rows if int(r.get("seed", -1)) == int(run.lanes.seeds[i])
             and r.get("lane", "") == run.lanes.label[i]]
     header = {
-        "run": {"run_dir": None if source is None else str(source), "run_id": cfg.run_id, "task": cfg.task, "seed": int(run.lanes.seeds[i]),
+        "run": {"run_dir": None if source is None else str(source), "run_id": cfg.run_id,
+                "task": cfg.task, "seed": int(run.lanes.seeds[i]),
                 "lane": run.lanes.label[i], "chunk": run.chunk,
                 "env_step": rows[-1]["env_step"] if rows else None,
                 "success": rows[-1]["success"] if rows else None},

@@ -24,8 +24,10 @@ from harness.config import TrainConfig
 
 # how a sweep's runs are placed: "local", one after another on jax's default device;
 # "devices", the same order with each run's lanes split over every local device
-# (harness/placement.py), so 2, 4 or 8 GPUs of one host run one program a run
-ENGINES = ("local", "devices")
+# (harness/placement.py), so 2, 4 or 8 GPUs of one host run one program a run; "ray", one
+# Ray task a run (a GPU each where the cluster has them), after the runs it reads
+# (harness/ray_engine.py)
+ENGINES = ("local", "devices", "ray")
 
 
 class Step(NamedTuple):
@@ -132,7 +134,7 @@ def devices_for(engine: str, steps: list[Step]) -> int | None:
     for every run before any starts."""
     if engine not in ENGINES:
         raise ValueError(f"--engine {engine!r}: allowed {', '.join(ENGINES)}")
-    if engine == "local":
+    if engine in ("local", "ray"):
         return None
     import jax
     n = len(jax.local_devices())
@@ -148,11 +150,10 @@ def devices_for(engine: str, steps: list[Step]) -> int | None:
 def run(name: str, out, preset: str = "small", seeds: int | None = None,
         sets: dict | None = None, only=None, init_transitions: int | None = None,
         fuse: bool = True, train_fn: Callable | None = None, log=print,
-        engine: str = "local") -> list[dict]:
+        engine: str = "local", ray_address: str | None = None) -> list[dict]:
     """Run (or resume) sweep `name` under `out` -> all rows, each with its `run` name.
-    `engine`: see ENGINES."""
+    `engine`: see ENGINES; `ray_address`: the Ray cluster to use (None: a local one)."""
     from harness import rundir, train as train_lib
-    from harness.lanes import arm_base
 
     train_fn = train_fn or train_lib.train
     spec = sweeps.load(name)
@@ -167,16 +168,39 @@ def run(name: str, out, preset: str = "small", seeds: int | None = None,
         raise ValueError(f"{out} holds sweep {old.get('sweep')!r} with other arguments "
                          f"({old}); choose a new --out")
     path.write_text(yaml.safe_dump(meta, sort_keys=True))
-    rows = []
+    done: dict[str, list] = {}
+
+    def finished(step: Step, rows: list) -> None:  # rows so far, in plan order
+        done[step.name] = rows
+        rundir.write_results(out, [r for s in steps for r in done.get(s.name, [])],
+                             columns=None)
+
     for i, s in enumerate(steps):
         both = f" + {s.scratch_run} as its scratch lanes" if s.scratch_run else ""
         log(f"sweep {name}: run {i + 1}/{len(steps)} {s.name}{both} ({s.cfg.task}) -> {s.out}")
-        got = train_fn(s.cfg, s.out, priors=s.priors, init_transitions=s.init_transitions,
-                       finetune_from=s.finetune_from, log=log,
-                       **({} if devices is None else {"devices": devices}))
-        fused = lambda r: s.scratch_run and arm_base(r.get("arm", "")) == "scratch"
-        rows += [{"run": s.scratch_run if fused(r) else s.name, "task": s.cfg.task, **r}
-                 for r in got]
-        rundir.write_results(out, rows, columns=None)
-    return rows
+    if engine == "ray":
+        from harness import ray_engine
+        ray_engine.run_steps(steps, train_fn, finished, address=ray_address, log=log)
+    else:
+        for s in steps:
+            finished(s, run_step(s, train_fn, log, devices))
+    return [r for s in steps for r in done[s.name]]
 
+
+def run_step(s: Step, train_fn: Callable, log=print, devices=None) -> list[dict]:
+    """Train (or resume) one step -> its rows, each with its `run` name (a fused scratch
+    twin's lanes under the twin's own name) and task."""
+    from harness.lanes import arm_base
+
+    got = train_fn(s.cfg, s.out, priors=s.priors, init_transitions=s.init_transitions,
+                   finetune_from=s.finetune_from, log=log,
+                   **({} if devices is None else {"devices": devices}))
+    fused = lambda r: s.scratch_run and arm_base(r.get("arm", "")) == "scratch"
+    return [{"run": s.scratch_run if fused(r) else s.name, "task": s.cfg.task, **r}
+            for r in got]
+
+
+def depends_on(s: Step, steps: list[Step]) -> list[Step]:
+    """The steps whose RUN_DIRs `s` reads (its prior runs, its fine-tuning source)."""
+    reads = set(s.priors) | ({s.finetune_from} if s.finetune_from else set())
+    return [x for x in steps if x.out in reads]

@@ -89,3 +89,49 @@ def test_cli_names_the_allowed_specs(tmp_path, capsys, spec):
     with pytest.raises(SystemExit):
         cli.main(["report", str(tmp_path), "--out", str(tmp_path / "r"), "--spec", spec])
     assert "fig5_pose_b" in capsys.readouterr().err
+
+
+def test_floors_are_drawn_and_another_metric_reported(tmp_path, capsys):
+    _write(tmp_path / "sw", {"pose_a": 1.0, "pose_b_reboot": 2.0})
+    ref = tmp_path / "ref.json"
+    ref.write_text(json.dumps({"task": "valve_pose_b", "policies": {
+        "hold": {"success": 0.02, "return": -13.4}, "random": {"success": 0.0,
+                                                               "return": -100.7}}}))
+    path = report.report(tmp_path / "sw", tmp_path / "rep", sweeps.SPECS, "fig5_pose_b",
+                         metric="return", references=[ref])
+    text = path.read_text()
+    assert "hold (valve_pose_b) -13.4; random (valve_pose_b) -101" in text
+    assert (tmp_path / "rep" / "fig5_pose_b-return-env_step.png").stat().st_size > 0
+    rc = cli.main(["report", str(tmp_path / "sw"), "--out", str(tmp_path / "rep2"),
+                   "--metric", "nope"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err == ("reboot report: metric='nope': not in the rows; allowed "
+                               "success, return") and not (tmp_path / "rep2").exists()
+    rc = cli.main(["report", str(tmp_path / "sw"), "--out", str(tmp_path / "rep3"),
+                   "--reference", str(tmp_path / "missing.json")])
+    assert rc == 2 and "missing.json does not exist" in capsys.readouterr().err
+    assert not (tmp_path / "rep3").exists()
+
+
+def test_sweep_report_notebook_runs_headless(tmp_path, monkeypatch):
+    """Every code cell of analysis/notebooks/sweep_report.ipynb in order, in one namespace
+    (what a kernel would do), on a synthetic sweep directory."""
+    import pathlib
+    nb = (pathlib.Path(__file__).resolve().parent.parent / "analysis" / "notebooks"
+          / "sweep_report.ipynb")
+    _write(tmp_path / "sw", {"pose_a": 1.0, "pose_b_scratch": 1.0, "pose_b_reboot": 2.0})
+    ref = tmp_path / "ref.json"
+    ref.write_text(json.dumps({"task": "valve_pose_b", "policies": {
+        "hold": {"success": 0.02, "return": -13.4}}}))
+    monkeypatch.setenv("REBOOT_SWEEP", str(tmp_path / "sw"))
+    monkeypatch.setenv("REBOOT_REPORT", str(tmp_path / "out"))
+    monkeypatch.setenv("REBOOT_REFS", str(ref))
+    ns = {}
+    for cell in json.loads(nb.read_text())["cells"]:
+        if cell["cell_type"] == "code":
+            exec(compile("".join(cell["source"]), str(nb), "exec"), ns)
+    assert ns["spec"] == "fig5_pose_b"
+    verdicts = {c["id"]: c["verdict"] for c in ns["claims"]}
+    assert verdicts["prior_beats_scratch"] == "agrees"
+    assert ns["fig_path"].read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "out" / "report.md").exists()
