@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 from jax import export as jax_export
 
-from harness import atomic, rundir
+from harness import atomic, prior as prior_lib, rundir
 from harness.provenance import environment
 
 FORMAT = 2  # 2: `reset` says how to run the learned reset on a robot
@@ -159,7 +159,13 @@ def export_lane(run: rundir.Restored, i: int, out, platforms=PLATFORMS,
                 "env_step": rows[-1]["env_step"] if rows else None,
                 "success": rows[-1]["success"] if rows else None},
         "robot": robot, "reset_robot": None, "reset": None,
-        "reward": cfg.run.reward, "episode_length": cfg.run.episode_length}
+        "reward": cfg.run.reward, "episode_length": cfg.run.episode_length,
+        # what `reboot logs to-buffer` needs to make the robot's episodes prior data that
+        # `reboot train --prior` reads: the run's config and the buffer file's format
+        "run_meta": json.loads(json.dumps(rundir.meta(cfg, (), None, None))),
+        "prior_format": {"version": prior_lib.FORMAT_VERSION,
+                         "object_field": prior_lib.OBJECT_FIELD,
+                         "object_size": prior_lib.OBJECT_SIZE}}
     if has_bc:
         pickup = _pickup_robot_spec(cfg)
         if pickup["privileged"]:

@@ -65,7 +65,7 @@ from algos.vice import make_vice, sample_goals
 from envs import batching
 from harness.config import TrainConfig
 from harness.evaluate import make_evaluate
-from harness.prior import OBJECT_FIELD
+from harness.prior import OBJECT_FIELD, OBJECT_SIZE
 from harness.relabel import make_relabel
 from harness.seed_groups import in_groups
 
@@ -120,7 +120,7 @@ def example_transition(obs_spec: dict, action_size: int) -> dict:
     return {"obs": {k: jnp.zeros(v.shape, v.dtype) for k, v in obs_spec.items()},
             "action": jnp.zeros((action_size,), jnp.float32),
             "reward": jnp.zeros((), jnp.float32), "terminal": jnp.zeros((), bool),
-            OBJECT_FIELD: jnp.zeros((10,), jnp.float32)}
+            OBJECT_FIELD: jnp.zeros((OBJECT_SIZE,), jnp.float32)}
 
 
 def make_programs(cfg: TrainConfig, prior_capacity: int,

@@ -53,6 +53,7 @@ READABLE_FORMATS = (2,)  # 1 (no object states) ended with RUN_DIR format 2
 # the replay field of the object's state before and after each step (5 + 5:
 # `HandEnv.object_state`), from which a ground-truth run rewards same-object rows anew
 OBJECT_FIELD = "object"
+OBJECT_SIZE = 10  # before and after: 5 + 5
 
 
 def save_source(path, state: replay.BufferState, seed_index: int, rewards: np.ndarray,

@@ -365,3 +365,53 @@ def test_learned_reset_picks_up_rolls_and_hands_over(exported, exported_with_res
                           runner.RunnerConfig(episode_steps=2), tmp_path, log=lambda s: None)
     with pytest.raises(ValueError, match="^reset='learned': this ART_DIR has no pick-up"):
         plain.episode(2, reset="learned")
+
+
+def test_logs_become_prior_data_that_train_reads(exported, twin, tmp_path, capsys):
+    """Deployed episodes -> `reboot logs to-buffer` -> the prior buffer `--prior` builds:
+    each transition is what the policy saw (exactly), what the robot executed and the
+    classifier's reward of the next frames."""
+    from harness import rundir, train
+    from harness.robot import to_buffer
+
+    run_dir, art = exported
+    _, address = twin
+    arts = artifacts.load(art)
+    r = runner.Runner(arts, protocol.Client(address), runner.RunnerConfig(episode_steps=6),
+                      tmp_path / "logs", log=lambda s: None)
+    logs = [r.episode(i, seed=i)["log"] for i in range(2)]
+    out, n = to_buffer.to_buffer(tmp_path / "logs", tmp_path / "prior")
+    with np.load(out / "buffer-seed0.npz") as f:
+        buf = {k: f[k] for k in f.files}
+    obs = [m for m in _messages(logs[0], "/obs")]
+    trans = {m["step"]: m for m in _messages(logs[0], "/transition")}
+    rewards = {m["step"]: m["reward"] for m in _messages(logs[0], "/classifier")}
+    assert 2 <= n <= 10 and int(buf["valid"].sum()) == n
+    if all(k in trans for k in range(5)):  # no held step (a busy CI machine may hold one)
+        assert list(buf["valid"][:6]) == [True] * 5 + [False]
+        np.testing.assert_array_equal(buf["obs/state"][:6], [o["state"] for o in obs[:6]])
+        raw = [log.decode_raw(m) for m in _messages(logs[0], "/raw/palm")]
+        np.testing.assert_array_equal(buf["obs/palm"][:6], raw[:6])  # lossless
+        np.testing.assert_allclose(buf["reward"][:5], [rewards[k + 1] for k in range(5)])
+        lo, hi = (np.array(v) for v in zip(*arts.manifest["robot"]["finger_target_range"]))
+        cmds = [np.array(c["finger_targets"]) for c in _messages(logs[0], "/command")]
+        np.testing.assert_allclose(buf["action"][:5], [2 * (c - lo) / (hi - lo) - 1
+                                                       for c in cmds[:5]], atol=1e-6)
+    cfg = rundir.load_config(run_dir)
+    prior = train._prior_state(cfg, [out], None)  # what `reboot train --prior DIR` builds
+    assert int(prior.valid.sum()) == n
+    # one line for what cannot become prior data, and nothing written
+    for argv, want in ((["to-buffer", str(tmp_path / "logs")], "--out DIR is required"),
+                       (["to-buffer", str(tmp_path), "--out", str(tmp_path / "p2")],
+                        "no episode-*.mcap files"),
+                       (["to-buffer", str(tmp_path / "logs"), "--out", str(out)],
+                        "not empty")):
+        assert cli_main(["logs"] + argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert want in err and "\n" not in err, err
+    assert not (tmp_path / "p2").exists()
+
+
+def cli_main(argv):
+    from harness.robot import cli
+    return cli.main(argv)

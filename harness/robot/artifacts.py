@@ -32,7 +32,7 @@ class Artifacts(NamedTuple):
 
 # what `reboot export` writes into manifest.json (format 2)
 MANIFEST_KEYS = ("format", "created", "versions", "run", "robot", "reset_robot", "reset",
-                 "reward", "episode_length", "artifacts")
+                 "reward", "episode_length", "run_meta", "prior_format", "artifacts")
 
 
 def _read_manifest(art_dir: pathlib.Path) -> dict:

@@ -55,9 +55,14 @@ def add_parsers(sub) -> None:
                          "export has pick-up policies, else robot)")
 
     lg = sub.add_parser("logs", help="robot episode logs: `recover FILE` salvages a file "
-                                     "whose logger died")
-    lg.add_argument("action", choices=["recover"], help="what to do (recover)")
-    lg.add_argument("file", type=pathlib.Path, help="the .mcap file")
+                                     "whose logger died; `to-buffer LOG_DIR --out DIR` makes "
+                                     "them prior data for `reboot train --prior DIR`")
+    lg.add_argument("action", choices=["recover", "to-buffer"],
+                    help="recover: one .mcap file; to-buffer: a LOG_DIR of episodes")
+    lg.add_argument("file", type=pathlib.Path, help="the .mcap file, or the LOG_DIR")
+    lg.add_argument("--out", type=pathlib.Path, default=None,
+                    help="to-buffer: the new prior-data folder (required); recover: the "
+                         "salvaged file (default: FILE.recovered.mcap)")
 
 
 def _fail(cmd: str, e: Exception) -> int:
@@ -88,9 +93,15 @@ def main(argv: list[str]) -> int:
                       log=lambda s: print(s, flush=True), until=lambda: bool(stop))
         return 0
     if args.cmd == "logs":
-        from harness.robot import log
+        from harness.robot import log, to_buffer
         try:
-            out, n = log.recover(args.file)
+            if args.action == "to-buffer":
+                if args.out is None:
+                    raise ValueError("to-buffer: --out DIR is required (a new folder)")
+                out, n = to_buffer.to_buffer(args.file, args.out)
+                print(f"{args.file} -> {out}: {n} transitions (reboot train --prior {out})")
+                return 0
+            out, n = log.recover(args.file, args.out)
         except (OSError, ValueError) as e:
             return _fail("logs", e)
         print(f"{args.file} -> {out}: {n} messages salvaged")

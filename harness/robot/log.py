@@ -33,7 +33,18 @@ _IMAGE_JSONSCHEMA = {
         "data": {"type": "string", "contentEncoding": "base64"},
         "format": {"type": "string"}}}
 # the JSON channels and what each message holds (documented in PROTOCOL.md, "Logs")
-TOPICS = ("/joints", "/command", "/reward", "/classifier", "/timing", "/safety", "/episode")
+TOPICS = ("/joints", "/command", "/reward", "/classifier", "/timing", "/safety", "/episode",
+          "/obs", "/transition")
+RAW_SCHEMA = "foxglove.RawImage"
+_RAW_JSONSCHEMA = {
+    "title": RAW_SCHEMA, "type": "object",
+    "properties": {
+        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"},
+                                                       "nsec": {"type": "integer"}}},
+        "frame_id": {"type": "string"}, "width": {"type": "integer"},
+        "height": {"type": "integer"}, "encoding": {"type": "string"},
+        "step": {"type": "integer"},
+        "data": {"type": "string", "contentEncoding": "base64"}}}
 LIBRARY = "reboot-harness robot log"
 
 
@@ -66,6 +77,8 @@ class EpisodeLog:
         self._quality = int(jpeg_quality)
         self._image_schema = self._w.register_schema(
             IMAGE_SCHEMA, "jsonschema", json.dumps(_IMAGE_JSONSCHEMA).encode())
+        self._raw_schema = self._w.register_schema(
+            RAW_SCHEMA, "jsonschema", json.dumps(_RAW_JSONSCHEMA).encode())
         self._json_schema = self._w.register_schema(
             "reboot.Record", "jsonschema", json.dumps({"type": "object"}).encode())
         self._channels: dict[str, int] = {}
@@ -98,6 +111,17 @@ class EpisodeLog:
         self._add(f"/camera/{camera}", self._image_schema, t_ns,
                   {"timestamp": {"sec": sec, "nsec": nsec}, "frame_id": camera,
                    "data": base64.b64encode(jpg.tobytes()).decode(), "format": "jpeg"})
+
+    def raw_image(self, camera: str, t_ns: int, rgb: np.ndarray) -> None:
+        """An RGB uint8 frame [H, W, 3] -> /raw/<camera>, lossless (the exact pixels a
+        network saw; `reboot logs to-buffer` reads these)."""
+        rgb = np.ascontiguousarray(rgb, np.uint8)
+        h, w = rgb.shape[:2]
+        sec, nsec = divmod(int(t_ns), 1_000_000_000)
+        self._add(f"/raw/{camera}", self._raw_schema, t_ns,
+                  {"timestamp": {"sec": sec, "nsec": nsec}, "frame_id": camera, "width": w,
+                   "height": h, "encoding": "rgb8", "step": 3 * w,
+                   "data": base64.b64encode(rgb.tobytes()).decode()})
 
     def record(self, topic: str, t_ns: int, payload: dict) -> None:
         if topic not in TOPICS:
@@ -133,6 +157,14 @@ def decode_image(msg: dict) -> np.ndarray:
     """A CompressedImage message -> RGB uint8 [H, W, 3]."""
     buf = np.frombuffer(base64.b64decode(msg["data"]), np.uint8)
     return cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1]
+
+
+def decode_raw(msg: dict) -> np.ndarray:
+    """A RawImage message (rgb8) -> RGB uint8 [H, W, 3]."""
+    if msg.get("encoding") != "rgb8":
+        raise ValueError(f"raw image encoding {msg.get('encoding')!r}: allowed rgb8")
+    buf = np.frombuffer(base64.b64decode(msg["data"]), np.uint8)
+    return buf.reshape(int(msg["height"]), int(msg["width"]), 3)
 
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"  # the first 8 bytes of every MCAP file (its spec)

@@ -240,7 +240,7 @@ class Runner:
             action = self.arts.policy(obs)[0]
             fingers, events = safe_targets(action, self._last_f, self.lo, self.hi, a["mode"],
                                            a["delta_scale"], self.cfg.max_step)
-            return Command(fingers, None, events, True)
+            return Command(fingers, None, events, True, obs["state"][0])
         return control
 
     def _pickup_control(self, which: str):
@@ -305,6 +305,7 @@ class Runner:
                 frames, stale = self._frames(reply, now)
                 event = "camera_stale" if stale else None
             cmd = Command(self._last_f, None if name == "inhand" else self._last_w, [], False)
+            out, before = None, self._last_f
             if event is None:
                 ti = time.monotonic()
                 out = control(j, reply, frames)
@@ -332,6 +333,15 @@ class Runner:
             for e in ([event] if event else []) + list(cmd.events):
                 tally.count(e)
                 ep.record("/safety", time.time_ns(), {"step": k, "phase": name, "event": e})
+            if out is not None and out.state is not None:
+                # what the policy saw, exactly (raw frames beside the JPEG ones), and what was
+                # executed: `reboot logs to-buffer` turns these into replay transitions
+                ep.record("/obs", now, {"step": k, "state": out.state})
+                for c, f in frames.items():
+                    ep.raw_image(c, now, f)
+                if event is None and delivered:
+                    ep.record("/transition", now, {"step": k, "action": executed_action(
+                        cmd.fingers, before, self.lo, self.hi, self.spec["action"])})
             if event is None:
                 for c, f in frames.items():
                     ep.image(c, now, f)
@@ -368,6 +378,7 @@ class Command(NamedTuple):
     wrist: np.ndarray | None  # 4 wrist targets (x, y, z m; roll rad), None: leave them
     events: list  # safety events of making the command safe
     inferred: bool  # a network ran (its time counts as inference)
+    state: np.ndarray | None = None  # the in-hand policy's `state` input, for the log
 
 
 class _Tally:
@@ -394,6 +405,18 @@ class _Tally:
                 "loop_ms_p99": _pct(self.loop_ms, 99),
                 "loop_ms_histogram": np.histogram(self.loop_ms, bins=np.arange(
                     0, 4 * period * 1e3 + 1, 5))[0].tolist() if self.loop_ms else []}
+
+
+def executed_action(targets, before, lo, hi, action: dict) -> np.ndarray:
+    """The in-hand action that commands `targets` from `before` (what the robot executed
+    after the clamps, in the policy's [-1, 1] units): absolute, the targets normalised to
+    their ranges; delta, the step over `delta_scale`."""
+    targets = np.asarray(targets, np.float64)
+    if action["mode"] == "delta":
+        a = (targets - np.asarray(before, np.float64)) / action["delta_scale"]
+    else:
+        a = 2.0 * (targets - lo) / (hi - lo) - 1.0
+    return np.clip(a, -1.0, 1.0).astype(np.float32)
 
 
 def phase_features(t, horizon: float, freqs: int) -> np.ndarray:
