@@ -252,6 +252,8 @@ class Runner:
         f0, f1 = a["finger_slice"]
         wlo = np.array([r[0] for r in spec["wrist_target_range"]])
         whi = np.array([r[1] for r in spec["wrist_target_range"]])
+        flo = np.array([r[0] for r in spec["finger_target_range"]])
+        fhi = np.array([r[1] for r in spec["finger_target_range"]])
         policy = self.arts.resets[which]
 
         def control(j, reply, frames):
@@ -260,7 +262,7 @@ class Runner:
                    "phase": phase_features(j, phase["horizon"], phase["freqs"])[None],
                    **{c: f[None] for c, f in frames.items()}}
             action = np.asarray(policy(obs)[0], np.float64)
-            fingers, events = safe_targets(action[f0:f1], self._last_f, self.lo, self.hi,
+            fingers, events = safe_targets(action[f0:f1], self._last_f, flo, fhi,
                                            a["mode"], a["delta_scale"], self.cfg.max_step)
             wrist = self._last_w.copy()
             move = action[:3]
