@@ -60,9 +60,10 @@ CLAIMS = [
 STATS = ("auc", "final", "time")
 
 
-def per_seed(df, run: str, metric: str, stat: str, upto: float, target=None) -> np.ndarray:
+def per_seed(df, run: str, metric: str, stat: str, upto: float, target=None,
+             x: str = "env_step") -> np.ndarray:
     """One value a seed of `run` (its own arm 'scratch' or 'prior' rows, whichever it has)
-    over evaluations at env steps <= `upto`."""
+    over evaluations at env steps <= `upto`; `time` is measured in column `x`."""
     g = df[(df["run"] == run) & (df["env_step"] <= upto)]
     out = []
     for _, s in g.groupby("seed"):
@@ -75,9 +76,70 @@ def per_seed(df, run: str, metric: str, stat: str, upto: float, target=None) -> 
         else:
             smooth = curves.ema(y, 0.9)
             hit = np.flatnonzero(smooth >= target)
-            out.append(float(s["env_step"].iloc[hit[0]]) if len(hit)
-                       else float(s["env_step"].iloc[-1]))
+            out.append(float(s[x].iloc[hit[0]]) if len(hit) else float(s[x].iloc[-1]))
     return np.asarray(out, np.float64)
+
+
+def reached(df, run: str, metric: str, target: float) -> tuple[int, int]:
+    """(seeds whose EMA-0.9 curve reaches `target`, seeds) of `run`."""
+    hits = [bool(np.any(curves.ema(s.sort_values("env_step")[metric].to_numpy(np.float64),
+                                   0.9) >= target))
+            for _, s in df[df["run"] == run].groupby("seed")]
+    return sum(hits), len(hits)
+
+
+def time_bars(df, bars: dict, metric: str, out_dir: pathlib.Path, spec: str) -> tuple:
+    """Figure 6's form: per object, the time (`bars["x"]`) each seed's EMA-0.9 curve takes
+    to reach the object's target, from scratch and with prior data, seed mean and 95%
+    bootstrap interval; a seed that never reaches it counts as the last time measured (the
+    bar is then a lower bound, hatched). -> (figure file names, table lines)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = bars["x"]
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    lines = [f"| object | target | from scratch ({x}) | with prior data ({x}) | speed-up |",
+             "|---|---|---|---|---|"]
+    runs = set(df["run"])
+    for i, (label, scratch, boot, target) in enumerate(bars["pairs"]):
+        if scratch not in runs or boot not in runs:
+            lines.append(f"| {label} | {target:g} | not run | not run | - |")
+            continue
+        cells, means, whole = [], [], []
+        for j, run in enumerate((scratch, boot)):
+            t = per_seed(df, run, metric, "time", float("inf"), target, x)
+            lo, hi = curves.bootstrap_ci(t)
+            k, n = reached(df, run, metric, target)
+            m = float(t.mean())
+            means.append(m)
+            whole.append(k == n)
+            ax.bar(i + (j - 0.5) * 0.38, m, 0.36, yerr=[[m - lo], [hi - m]], capsize=3,
+                   color=f"C{j}", hatch=None if k == n else "//",
+                   label=("from scratch", "with prior data")[j] if i == 0 else None)
+            cells.append(f"{m:.3g} (95% CI {lo:.3g} .. {hi:.3g}; {k}/{n} seeds reached"
+                         + ("" if k == n else ", a lower bound") + ")")
+        # a bar of seeds that never got there is a lower bound, and so is its side of the
+        # ratio: scratch's makes the speed-up a lower bound, prior data's an upper one
+        bound = {(True, True): "", (False, True): ">= ", (True, False): "<= "}.get(
+            tuple(whole))
+        speed = (f"{bound}{means[0] / means[1]:.2f}x" if means[1] > 0 and bound is not None
+                 else "unknown (neither reached it in every seed)")
+        lines.append(f"| {label} | {target:g} | {cells[0]} | {cells[1]} | {speed} |")
+    ax.set_xticks(range(len(bars["pairs"])), [p[0] for p in bars["pairs"]])
+    ax.set_ylabel(f"{'robot hours' if x == 'robot_hours' else 'env steps'} to the target")
+    ax.set_title(f"{spec}: time to target (fig. 6), EMA 0.9, 95% bands; hatched: not "
+                 "every seed got there", fontsize=8)
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    names = []
+    for ext in ("png", "pdf"):
+        path = out_dir / f"{spec}-time-to-target.{ext}"
+        fig.savefig(path)
+        names.append(path.name)
+    plt.close(fig)
+    return names, lines
 
 
 def diff_ci(a: np.ndarray, b: np.ndarray, level: float = 0.95, n_boot: int = 4000,
@@ -194,6 +256,10 @@ def report(sweep_dir, out_dir, specs: dict, spec: str | None = None,
                                title=f"{spec} (fig. {s['figure']}), EMA 0.9, 95% bands",
                                references=levels if x == "env_step" else None)
             figures.append(path.name)
+    table = []
+    if s.get("bars"):
+        names, table = time_bars(df, s["bars"], metric, out_dir, spec)
+        figures += names
     judged = [judge(c, df) for c in CLAIMS if c["spec"] == spec]
     lines = [f"# {spec} (paper fig. {s['figure']})", "",
              f"Rows: {sweep_dir / 'results.jsonl'}; seeds per run: "
@@ -202,7 +268,10 @@ def report(sweep_dir, out_dir, specs: dict, spec: str | None = None,
     if levels:
         lines += ["Dashed lines (env-step figure): " + "; ".join(
             f"{k} {v:.3g}" for k, v in levels.items()), ""]
-    lines += [f"![{f}]({f})" for f in figures if f.endswith(".png")] + ["", "## Claims", ""]
+    lines += [f"![{f}]({f})" for f in figures if f.endswith(".png")] + [""]
+    if table:
+        lines += ["## Time to target (fig. 6)", ""] + table + [""]
+    lines += ["## Claims", ""]
     for j in judged:
         lines.append(f"- **{j['verdict']}**: {j['text']}.")
         if "difference" in j:

@@ -40,6 +40,12 @@ SPECS: dict[str, dict] = {
             "football_reboot": {"task": "football", "prior": ["pose_a", "tpipe_reboot"],
                                 "init_transitions": 60_000},
         },
+        # figure 6: robot hours to each object's target, scratch vs prior data (the paper's
+        # targets: "more than 50%" for the valve and T-pipe, 30% for the football)
+        "bars": {"x": "robot_hours", "pairs": [
+            ["3-prong valve", "pose_a", "pose_b", 0.5],
+            ["T-pipe", "tpipe_scratch", "tpipe_reboot", 0.5],
+            ["football", "football_scratch", "football_reboot", 0.3]]},
     },
     # Appendix C: initial buffer size (30K vs 60K prior transitions).
     "ablation_buffer_size": {

@@ -135,3 +135,22 @@ def test_sweep_report_notebook_runs_headless(tmp_path, monkeypatch):
     assert verdicts["prior_beats_scratch"] == "agrees"
     assert ns["fig_path"].read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "out" / "report.md").exists()
+
+
+def test_time_to_target_bars_as_figure_6(tmp_path):
+    _write(tmp_path / "sw", {"pose_a": 2.0, "pose_b": 4.0, "tpipe_scratch": 2.0,
+                             "tpipe_reboot": 5.0, "football_scratch": 0.2,
+                             "football_reboot": 1.0})
+    path = report.report(tmp_path / "sw", tmp_path / "rep", sweeps.SPECS, "fig5_new_objects")
+    text = path.read_text()
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in text.splitlines()
+            if line.startswith("| ") and "target" not in line}
+    speed = float(rows["3-prong valve"].split(" | ")[-1].rstrip("x |"))  # both reached
+    assert 1.5 < speed < 2.7  # twice the rate: about half the time
+    assert rows["T-pipe"].count("4/4 seeds reached)") == 2
+    # 1 - exp(-0.2 t / 120K) stays below the football's 0.3: a lower bound, said so, and
+    # the speed-up with it
+    assert "0/4 seeds reached, a lower bound" in rows["football"]
+    assert rows["football"].split(" | ")[-1].startswith(">= ")
+    for ext in ("png", "pdf"):
+        assert (tmp_path / "rep" / f"fig5_new_objects-time-to-target.{ext}").stat().st_size
