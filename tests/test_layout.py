@@ -38,8 +38,10 @@ def _offenders(files, banned, root: pathlib.Path = ROOT) -> list[str]:
 
 
 def test_training_path_never_imports_a_check_or_a_benchmark():
-    files = [p for p in _files("harness")
-             if p.parent.name not in ("bench", "checks") and p.name != "cli.py"]
+    # the entry points (the CLI, quickstart's tour) compose checks with training; nothing
+    # they import may
+    files = [p for p in _files("harness") if p.parent.name not in ("bench", "checks")
+             and p.name not in ("cli.py", "quickstart.py")]
     assert len(files) >= 10
     assert _offenders(files, ("harness.bench", "harness.checks")) == []
 

@@ -38,8 +38,9 @@ def test_sizes_that_cannot_split_are_refused(tmp_path, capsys):
                        init_transitions=20)
     assert sweep.devices_for("local", steps) is None
     assert sweep.devices_for("devices", steps) == n
-    with pytest.raises(ValueError, match="^--engine 'ray': allowed local, devices$"):
-        sweep.devices_for("ray", steps)
+    assert sweep.devices_for("ray", steps) is None  # Ray places the runs itself
+    with pytest.raises(ValueError, match="^--engine 'mpi': allowed local, devices, ray$"):
+        sweep.devices_for("mpi", steps)
 
 
 _TWO_DEVICES = textwrap.dedent("""
