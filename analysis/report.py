@@ -80,11 +80,13 @@ def per_seed(df, run: str, metric: str, stat: str, upto: float, target=None,
     return np.asarray(out, np.float64)
 
 
-def reached(df, run: str, metric: str, target: float) -> tuple[int, int]:
-    """(seeds whose EMA-0.9 curve reaches `target`, seeds) of `run`."""
+def reached(df, run: str, metric: str, target: float,
+            upto: float = float("inf")) -> tuple[int, int]:
+    """(seeds whose EMA-0.9 curve reaches `target` by env step `upto`, seeds) of `run`."""
+    g = df[(df["run"] == run) & (df["env_step"] <= upto)]
     hits = [bool(np.any(curves.ema(s.sort_values("env_step")[metric].to_numpy(np.float64),
                                    0.9) >= target))
-            for _, s in df[df["run"] == run].groupby("seed")]
+            for _, s in g.groupby("seed")]
     return sum(hits), len(hits)
 
 
@@ -194,6 +196,20 @@ def judge(claim: dict, df) -> dict:
         out["steps_to_target"] = [float(ta), float(tb)]
         out["ratio"] = float(tb / ta) if ta > 0 else None
         out["paper_ratio"] = claim.get("factor")
+        # a seed that never got there counts as the last step measured, a lower bound: it
+        # cannot show its run faster than the other, only slower than one that got there
+        ka, na = reached(df, claim["a"], metric, claim["target"], upto)
+        kb, nb = reached(df, claim["b"], metric, claim["target"], upto)
+        out["reached"] = [[ka, na], [kb, nb]]
+        if (verdict == "agrees" and ka < na) or (verdict == "disagrees" and kb < nb):
+            verdict = out["verdict"] = "inconclusive"
+        short = [f"{r} {k} of {n} seeds" for r, k, n in ((claim["a"], ka, na),
+                                                          (claim["b"], kb, nb)) if k < n]
+        if verdict == "inconclusive" and short:
+            out["why"] = (f"not every seed reached {claim['target']:g} by env step "
+                          f"{upto:,.0f} ({', '.join(short)}); a time that never came is a "
+                          "lower bound (train longer)")
+            return out
     if verdict == "inconclusive":
         n = seeds_to_decide(a, b, d)
         out["why"] = (f"about {n} seeds a run would make a difference this size clear"

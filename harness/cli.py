@@ -90,15 +90,18 @@ def _parser():
     p = Parser(prog="reboot", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
 
-    q = sub.add_parser("quickstart", help="random-policy rollout of every task, then a tiny "
-                                          "sweep's curve and report (CPU, minutes)")
-    q.add_argument("--envs", type=int, default=8, help="envs a task (default: 8)")
-    q.add_argument("--steps", type=int, default=20,
-                   help="control steps a task (default: 20)")
+    q = sub.add_parser("quickstart", help="a tiny sweep's curve and report on the CPU "
+                                          "(minutes); --rollout: every task stepped first")
     q.add_argument("--out", type=pathlib.Path, default=pathlib.Path("quickstart"),
                    help="where the sweep, its curve and report go (default: quickstart)")
+    q.add_argument("--rollout", action="store_true",
+                   help="first step every task with random actions (a compile a task, "
+                        "~40 s each on 2 cores; default: off)")
     q.add_argument("--no-curve", action="store_true",
-                   help="only the rollout, no sweep (default: both)")
+                   help="no sweep, only the --rollout (default: the sweep runs)")
+    q.add_argument("--envs", type=int, default=8, help="--rollout: envs a task (default: 8)")
+    q.add_argument("--steps", type=int, default=20,
+                   help="--rollout: control steps a task (default: 20)")
 
     sub.add_parser("tasks", help="list the tasks")
 
@@ -290,9 +293,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{name:18s} {envs.TASK_SPECS[name].description}")
         return 0
     if args.cmd == "quickstart":
-        from harness.quickstart import curve, quickstart
+        from harness.quickstart import check_sizes, curve, quickstart
         try:
-            quickstart(num_envs=args.envs, steps=args.steps)
+            check_sizes(args.envs, args.steps)  # before minutes of work
+            if args.rollout or args.no_curve:
+                quickstart(num_envs=args.envs, steps=args.steps)
             if not args.no_curve:
                 curve(args.out)
         except (ValueError, FileNotFoundError) as e:

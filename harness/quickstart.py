@@ -1,7 +1,7 @@
-"""`reboot quickstart`: every task stepped with random actions, then a tiny figure-5a sweep
-on the CPU whose curve and report show the whole path (train, prior data, rows, figure,
-claims) working end to end. At the smoke preset's sizes nothing is learnt; the picture is
-of the plumbing, with the floors it would have to clear."""
+"""`reboot quickstart`: a tiny figure-5a sweep on the CPU whose curve and report show the
+whole path (train, prior data, rows, figure, claims) working end to end, and with
+`--rollout` first every task stepped with random actions. At the smoke preset's sizes
+nothing is learnt; the picture is of the plumbing, with the floors it would have to clear."""
 
 from __future__ import annotations
 
@@ -19,14 +19,19 @@ from harness.rollout import make_random_rollout
 CURVE_SWEEP = "fig5_pose_b"
 CURVE_RUNS = ("pose_b_reboot", "pose_b_scratch")
 CURVE_SETS = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged": True,
-              "run.total_env_steps": 200, "run.eval_every": 40, "run.eval_episodes": 8}
+              "run.total_env_steps": 200, "run.eval_every": 40, "run.eval_episodes": 8,
+              "run.prior_capacity": 0}  # 0: the prior ring sized to the data drawn
 CURVE_SEEDS, CURVE_PRIOR = 2, 300  # prior transitions: pose A's 2 seeds store 2 x 199
 
 
-def quickstart(num_envs: int = 8, steps: int = 20, tasks=envs.TASKS, log=print) -> dict:
+def check_sizes(num_envs, steps) -> None:
     for name, v in (("envs", num_envs), ("steps", steps)):
         if not (isinstance(v, int) and v >= 1):
             raise ValueError(f"--{name} {v!r}: allowed an int >= 1")
+
+
+def quickstart(num_envs: int = 8, steps: int = 20, tasks=envs.TASKS, log=print) -> dict:
+    check_sizes(num_envs, steps)
     log(f"jax {jax.__version__} on {jax.default_backend()}; {num_envs} envs x {steps} "
         f"control steps (0.1 s each) per task, random actions")
     results = {}

@@ -95,6 +95,11 @@ def plan(spec: dict, out, preset: str = "small", seeds: int | None = None,
             raise ValueError(f"run {name!r}: init_transitions={n:,}; allowed: at most "
                              f"{most:,} (what its prior runs can store at preset {preset!r}: "
                              "seeds x min(total_env_steps, online_capacity))")
+        cap = cfg.run.prior_capacity
+        if n is not None and cap and cap < n + 1:  # each drawn transition keeps its next frame
+            raise ValueError(f"run {name!r}: run.prior_capacity={cap:,} cannot hold "
+                             f"init_transitions={n:,} (at least {n + 1:,} slots, up to "
+                             f"{2 * n:,}); allowed: 0 (sized to the data) or >= {2 * n:,}")
         ft = r.get("finetune_from")
         steps.append(Step(name, cfg, out / name, tuple(out / p for p in r.get("prior", [])),
                           r.get("init_transitions"), out / ft if ft else None))

@@ -36,3 +36,12 @@ def test_quickstart_draws_a_curve_with_its_floors(tmp_path):
     assert "prior_beats_scratch" in (got["report"].parent / "claims.json").read_text()
     again = quickstart.curve(tmp_path, log=lambda s: None)
     assert again["figure"] == got["figure"]
+
+
+def test_a_prior_ring_too_small_is_refused_before_training(tmp_path):
+    with pytest.raises(ValueError, match=r"run.prior_capacity=128 cannot hold "
+                                         r"init_transitions=300 \(at least 301 slots"):
+        sweep.plan(sweeps.load(quickstart.CURVE_SWEEP), tmp_path, "smoke",
+                   seeds=quickstart.CURVE_SEEDS,
+                   sets={**quickstart.CURVE_SETS, "run.prior_capacity": 128},
+                   only=quickstart.CURVE_RUNS, init_transitions=quickstart.CURVE_PRIOR)

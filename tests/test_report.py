@@ -154,3 +154,14 @@ def test_time_to_target_bars_as_figure_6(tmp_path):
     assert rows["football"].split(" | ")[-1].startswith(">= ")
     for ext in ("png", "pdf"):
         assert (tmp_path / "rep" / f"fig5_new_objects-time-to-target.{ext}").stat().st_size
+
+
+def test_time_claims_on_runs_that_never_got_there_are_inconclusive(tmp_path):
+    """Neither run reaches the target: the times are lower bounds and decide nothing (the
+    quickstart's 200-step sweep once read 'disagrees' from them)."""
+    _write(tmp_path / "sw", {"pose_a": 0.05, "pose_b_reboot": 0.1})
+    faster = next(c for c in map(lambda p: report.judge(p, report._rows(tmp_path / "sw")),
+                                 report.CLAIMS) if c["id"] == "prior_2x_faster")
+    assert faster["verdict"] == "inconclusive" and faster["reached"] == [[0, 4], [0, 4]]
+    assert faster["why"].startswith("not every seed reached 0.5 by env step 120,000 "
+                                    "(pose_b_reboot 0 of 4 seeds, pose_a 0 of 4 seeds)")
