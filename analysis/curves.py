@@ -158,15 +158,9 @@ def seeds_label(n) -> str:
     return f"{n} seed" + ("" if n == 1 else "s")
 
 
-def plot(agg, out, y_label: str = "success", x: str = "env_step", title: str | None = None,
-         references: dict | None = None):
-    """Mean with its confidence band per (run, arm), and each of `references` ({label:
-    level}, from `reference_lines`) as a dashed line -> PNG at `out` (headless)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+def draw(ax, agg, y_label: str = "success", x: str = "env_step", title: str | None = None,
+         references: dict | None = None) -> None:
+    """`plot`'s curves, bands and reference lines onto one matplotlib axes."""
     for (run, arm), g in agg.groupby(["run", "arm"], sort=False):
         label = f"{run} ({arm}, {seeds_label(g['seeds'].max())})"
         line, = ax.plot(g[x], g["mean"], marker="o", ms=3, label=label)
@@ -181,6 +175,18 @@ def plot(agg, out, y_label: str = "success", x: str = "env_step", title: str | N
         ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
+
+
+def plot(agg, out, y_label: str = "success", x: str = "env_step", title: str | None = None,
+         references: dict | None = None):
+    """Mean with its confidence band per (run, arm), and each of `references` ({label:
+    level}, from `reference_lines`) as a dashed line -> PNG at `out` (headless)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    draw(ax, agg, y_label, x, title, references)
     fig.tight_layout()
     out = pathlib.Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

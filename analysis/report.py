@@ -311,3 +311,66 @@ def report(sweep_dir, out_dir, specs: dict, spec: str | None = None,
     path = out_dir / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+# figure 12: every pose-B ablation beside the method (60K transitions of the same object's
+# data) in one figure, a panel an ablation spec; the method's run first in each panel
+SUMMARY_PANELS = (
+    ("initial buffer size", "ablation_buffer_size", ("pose_b_60k", "pose_b_30k")),
+    ("data that initialises the buffer", "ablation_task_order",
+     ("pose_b_from_pose_a", "pose_b_from_football", "pose_b_from_tpipe", "pose_b_none")),
+    ("policy initialisation", "ablation_finetune", ("pose_b_reboot", "pose_b_finetune")),
+)
+
+
+def summary(sweep_dirs, out_dir, specs: dict) -> pathlib.Path:
+    """Figure 12's form from the ablation sweeps among `sweep_dirs` (each recognised by
+    its runs): one panel an ablation, success against env steps (EMA 0.9, 95% bands), and
+    summary.md with each run's final success (last quarter of its evaluations) and 95%
+    interval. -> summary.md's path."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = pathlib.Path(out_dir)
+    by_spec = {}
+    for d in map(pathlib.Path, sweep_dirs):
+        df = _rows(d)
+        by_spec.setdefault(spec_of(df, specs), (d, df))
+    found = [p for p in SUMMARY_PANELS if p[1] in by_spec]
+    if not found:
+        raise ValueError("no ablation sweep among the SWEEP_DIRs; figure 12 reads "
+                         + ", ".join(p[1] for p in SUMMARY_PANELS))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, len(found), figsize=(5 * len(found), 4), dpi=120,
+                             squeeze=False)
+    lines = ["# Pose B ablations (paper fig. 12)", "",
+             "| ablation | run | seeds | final success (95% CI) |", "|---|---|---|---|"]
+    for ax, (title, spec, runs) in zip(axes[0], found):
+        d, df = by_spec[spec]
+        df = df[df["run"].isin(runs)]
+        curves.draw(ax, curves.aggregate(df, "success", "env_step", smooth=0.9), "success",
+                    "env_step", title)
+        upto = df.groupby("run")["env_step"].max().min() if len(df) else 0
+        for run in runs:
+            if run not in set(df["run"]):
+                lines.append(f"| {title} | {run} | 0 | not run |")
+                continue
+            v = per_seed(df, run, "success", "final", upto)
+            lo, hi = curves.bootstrap_ci(v)
+            lines.append(f"| {title} | {run} | {len(v)} | {v.mean():.3f} ({lo:.3f} .. "
+                         f"{hi:.3f}) |")
+    missing = [p[1] for p in SUMMARY_PANELS if p[1] not in by_spec]
+    fig.suptitle("pose B ablations (fig. 12), EMA 0.9, 95% bands", fontsize=9)
+    fig.tight_layout()
+    for ext in ("png", "pdf"):
+        fig.savefig(out_dir / f"fig12-summary.{ext}")
+    plt.close(fig)
+    lines += ["", "Final success: the mean of each seed's last quarter of evaluations, up to "
+              "the env step every run of its panel reached.", "",
+              "![fig12-summary.png](fig12-summary.png)"]
+    if missing:
+        lines += ["", f"Not among the SWEEP_DIRs: {', '.join(missing)}."]
+    path = out_dir / "summary.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path

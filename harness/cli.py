@@ -186,7 +186,9 @@ def _parser():
 
     rp = sub.add_parser("report", help="a sweep's figures in the paper's form and each of "
                                        "the paper's claims read against its rows")
-    rp.add_argument("sweep", type=pathlib.Path, help="SWEEP_DIR written by `reboot sweep`")
+    rp.add_argument("sweep", type=pathlib.Path, nargs="+",
+                    help="SWEEP_DIR written by `reboot sweep`; several: a report each in "
+                         "REPORT_DIR/<spec>/ and figure 12's summary of the ablations")
     rp.add_argument("--out", type=pathlib.Path, required=True, metavar="REPORT_DIR",
                     help="where report.md, claims.json and the figures go (required)")
     rp.add_argument("--spec", default=None, choices=list(sweeps.SPECS),
@@ -349,12 +351,23 @@ def main(argv: list[str] | None = None) -> int:
         import sweeps
         from analysis import report
         try:
-            path = report.report(args.sweep, args.out, sweeps.SPECS, args.spec,
-                                 args.metric, args.reference)
+            if len(args.sweep) == 1:
+                paths = [report.report(args.sweep[0], args.out, sweeps.SPECS, args.spec,
+                                       args.metric, args.reference)]
+            else:
+                if args.spec:
+                    raise ValueError("--spec names one SWEEP_DIR's spec; with several, "
+                                     "each is recognised by its runs")
+                paths = [report.summary(args.sweep, args.out, sweeps.SPECS)]
+                for d in args.sweep:
+                    spec = report.spec_of(report._rows(d), sweeps.SPECS) or d.name
+                    paths.append(report.report(d, args.out / spec, sweeps.SPECS, None,
+                                               args.metric, args.reference))
         except (ValueError, FileNotFoundError) as e:
             print(f"reboot report: {e}", file=sys.stderr)
             return 2
-        print(f"wrote {path}")
+        for path in paths:
+            print(f"wrote {path}")
         return 0
     if args.cmd == "mppi":
         return _mppi(args)

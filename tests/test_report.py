@@ -165,3 +165,27 @@ def test_time_claims_on_runs_that_never_got_there_are_inconclusive(tmp_path):
     assert faster["verdict"] == "inconclusive" and faster["reached"] == [[0, 4], [0, 4]]
     assert faster["why"].startswith("not every seed reached 0.5 by env step 120,000 "
                                     "(pose_b_reboot 0 of 4 seeds, pose_a 0 of 4 seeds)")
+
+
+def test_figure_12_summary_of_the_ablation_sweeps(tmp_path, capsys):
+    _write(tmp_path / "size", {"pose_a": 1.0, "pose_b_30k": 1.0, "pose_b_60k": 2.0})
+    _write(tmp_path / "init", {"pose_a": 1.0, "pose_a_utd1_long": 1.0,
+                               "pose_b_finetune": 0.8, "pose_b_reboot": 2.0})
+    out = tmp_path / "rep"
+    assert cli.main(["report", str(tmp_path / "size"), str(tmp_path / "init"), "--out",
+                     str(out)]) == 0
+    text = (out / "summary.md").read_text()
+    finals = {line.split(" | ")[1]: float(line.split(" | ")[3].split()[0])
+              for line in text.splitlines()
+              if line.startswith("| ") and "(" in line and "CI)" not in line}
+    assert finals["pose_b_60k"] > finals["pose_b_30k"]  # the faster curve ends higher
+    assert finals["pose_b_reboot"] > finals["pose_b_finetune"]
+    assert "| data that initialises the buffer |" not in text  # that sweep was not given
+    assert "Not among the SWEEP_DIRs: ablation_task_order." in text
+    assert (out / "fig12-summary.png").stat().st_size > 0
+    for spec in ("ablation_buffer_size", "ablation_finetune"):  # and each sweep's report
+        assert (out / spec / "report.md").exists()
+    capsys.readouterr()
+    rc = cli.main(["report", str(tmp_path / "size"), str(tmp_path / "init"), "--out",
+                   str(tmp_path / "x"), "--spec", "fig5_pose_b"])
+    assert rc == 2 and "--spec names one SWEEP_DIR's spec" in capsys.readouterr().err
