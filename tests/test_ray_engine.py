@@ -25,7 +25,7 @@ STATE_GT = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged":
 def local_ray():
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers get our fakes
     ray.init(num_cpus=2, include_dashboard=False, configure_logging=False,
-             log_to_driver=False)
+             log_to_driver=False, object_store_memory=100 << 20)  # rows only: 100 MB
     yield
     ray.shutdown()
 
@@ -97,7 +97,8 @@ def test_ray_sweep_gives_the_local_rows(tmp_path):
     kw = dict(preset="smoke", sets=sets, init_transitions=20, only=["pose_b_reboot",
                                                                      "pose_b_scratch"],
               log=lambda s: None)
-    ray.init(num_cpus=2, include_dashboard=False, configure_logging=False)
+    ray.init(num_cpus=2, include_dashboard=False, configure_logging=False,
+             object_store_memory=100 << 20)
     try:
         by_ray = sweep.run("fig5_pose_b", tmp_path / "ray", engine="ray", **kw)
     finally:
