@@ -108,28 +108,31 @@ def _parser():
     bench_cli.add_parser(sub, envs.TASKS, envs.OVERRIDES, hconfig.PRESETS)
 
     r = sub.add_parser("render", help="save overhead | palm images of random states (PNG)")
-    r.add_argument("--task", required=True, choices=envs.TASKS)
-    r.add_argument("--out", type=pathlib.Path, required=True)
-    r.add_argument("--states", type=int, default=4)
+    r.add_argument("--task", required=True, choices=envs.TASKS, help="the task's scene")
+    r.add_argument("--out", type=pathlib.Path, required=True, help="folder for the PNGs")
+    r.add_argument("--states", type=int, default=4, help="random states drawn")
     r.add_argument("--size", type=int, default=128, choices=range(32, 257),
-                   metavar="32..256")
+                   metavar="32..256", help="image side, pixels")
 
     g = sub.add_parser("goals", help="goal images by appendix E's procedure (+ contact sheet)")
     g.add_argument("--task", required=True,
-                   choices=[t for t in envs.TASKS if envs.TASK_SPECS[t].kind == "inhand"])
-    g.add_argument("--out", type=pathlib.Path, required=True)
-    g.add_argument("--num", type=int, default=400)
-    g.add_argument("--size", type=int, default=64)
-    g.add_argument("--seed", type=int, default=0)
+                   choices=[t for t in envs.TASKS if envs.TASK_SPECS[t].kind == "inhand"],
+                   help="an in-hand task")
+    g.add_argument("--out", type=pathlib.Path, required=True,
+                   help="the goals .npz (a contact sheet PNG beside it)")
+    g.add_argument("--num", type=int, default=400, help="goal images (the paper: 400)")
+    g.add_argument("--size", type=int, default=64, help="image side, pixels")
+    g.add_argument("--seed", type=int, default=0, help="random seed")
 
     tr = sub.add_parser("train", help="REBOOT training run (resumable RUN_DIR)")
     tr.add_argument("--task", required=True,
                     choices=[t for t in envs.TASKS
-                             if envs.TASK_SPECS[t].kind in ("inhand", "reposition")])
+                             if envs.TASK_SPECS[t].kind in ("inhand", "reposition")],
+                    help="the task learnt (in-hand or reposition)")
     tr.add_argument("--out", type=pathlib.Path, required=True, help="RUN_DIR")
     tr.add_argument("--preset", default="small", choices=hconfig.PRESETS,
                     help="config preset (default: small)")
-    tr.add_argument("--seeds", type=int, default=None, help="seeds vmapped in one program")
+    tr.add_argument("--seeds", type=int, default=None, help="seeds vmapped in one program (default: the preset's)")
     tr.add_argument("--prior", type=pathlib.Path, nargs="*", default=[],
                     help="finished RUN_DIRs whose buffers initialise the prior buffer")
     tr.add_argument("--init-transitions", type=int, default=None,
@@ -147,15 +150,15 @@ def _parser():
                          "(sharded; they must divide the lane count; default: 1)")
 
     sw = sub.add_parser("sweep", help="one of the paper's experiments (sweeps.SPECS), resumable")
-    sw.add_argument("name", choices=list(sweeps.SPECS))
+    sw.add_argument("name", choices=list(sweeps.SPECS), help="the experiment (sweeps/)")
     sw.add_argument("--out", type=pathlib.Path, required=True, help="SWEEP_DIR")
     sw.add_argument("--preset", default="small", choices=hconfig.PRESETS,
                     help="config preset (default: small)")
-    sw.add_argument("--seeds", type=int, default=None, help="every run's vmapped seeds")
+    sw.add_argument("--seeds", type=int, default=None, help="every run's vmapped seeds (default: the spec's, else the preset's)")
     sw.add_argument("--init-transitions", type=int, default=None,
-                    help="every prior-data run's (the specs say the paper's 60000)")
+                    help="every prior-data run's (default: the spec's, the paper's 60000)")
     sw.add_argument("--only", nargs="+", default=None,
-                    help="these runs and the runs they read")
+                    help="these runs and the runs they read (default: every run)")
     sw.add_argument("--no-fuse", action="store_true",
                     help="run a from-scratch twin of a prior-data run as its own program")
     sw.add_argument("--set", nargs="*", metavar="SECTION.KEY=VALUE", default=[],
@@ -176,7 +179,8 @@ def _parser():
     pl.add_argument("runs", type=pathlib.Path, nargs="+", help="RUN_DIRs")
     pl.add_argument("--out", type=pathlib.Path, required=True, help="PNG file")
     pl.add_argument("--y", default="success", help="results column (success, return, ...)")
-    pl.add_argument("--x", default="env_step", choices=["env_step", "robot_hours"])
+    pl.add_argument("--x", default="env_step", choices=["env_step", "robot_hours"],
+                    help="the x axis")
     pl.add_argument("--smooth", type=float, default=0.0, help="EMA weight per seed, [0, 1)")
     pl.add_argument("--target", type=float, default=None,
                     help="print the first x where each curve's seed-mean reaches it")
@@ -201,10 +205,10 @@ def _parser():
 
     rf = sub.add_parser("reference", help="what policies that learn nothing (hold still, "
                                           "random) score: reference lines for curves")
-    rf.add_argument("--task", required=True, choices=envs.TASKS)
+    rf.add_argument("--task", required=True, choices=envs.TASKS, help="the task")
     rf.add_argument("--episodes", type=int, default=256,
                     help="rounded up to whole batches (16 a policy on the CPU)")
-    rf.add_argument("--seed", type=int, default=0)
+    rf.add_argument("--seed", type=int, default=0, help="random seed of the starts")
     rf.add_argument("--out", type=pathlib.Path, default=None,
                     help="JSON file (default: analysis/references/TASK.json, never "
                          "overwritten: -2, -3, ... when it exists)")
@@ -213,8 +217,8 @@ def _parser():
 
     mp = sub.add_parser("mppi", help="a planner with the simulator as its model (MPPI, C "
                                      "MuJoCo, ground-truth reward): what the task allows")
-    mp.add_argument("--task", required=True, choices=envs.TASKS)
-    mp.add_argument("--episodes", type=int, default=16)
+    mp.add_argument("--task", required=True, choices=envs.TASKS, help="the task")
+    mp.add_argument("--episodes", type=int, default=16, help="episodes planned")
     mp.add_argument("--samples", type=int, default=mppi_defaults.samples,
                     help="action sequences a control step")
     mp.add_argument("--horizon", type=int, default=mppi_defaults.horizon,
@@ -223,7 +227,7 @@ def _parser():
                     help="std around the plan, in action units")
     mp.add_argument("--temperature", type=float, default=mppi_defaults.temperature,
                     help="of the spread of the sampled returns")
-    mp.add_argument("--seed", type=int, default=0)
+    mp.add_argument("--seed", type=int, default=0, help="random seed")
     mp.add_argument("--check-mjx", type=int, default=0, metavar="N",
                     help="step N of the episodes' states once in MJX too and report how far "
                          "the object lands from C MuJoCo's step")
@@ -238,7 +242,7 @@ def _parser():
     vc.add_argument("run", type=pathlib.Path, help="RUN_DIR of a run with run.reward=vice")
     vc.add_argument("--states", type=int, default=256, help="random in-hand states")
     vc.add_argument("--goals", type=int, default=100, help="held-out goal images")
-    vc.add_argument("--seed", type=int, default=1)
+    vc.add_argument("--seed", type=int, default=1, help="random seed of the states")
 
     vq = sub.add_parser("value-check", help="a run's critics vs the soft returns its policy "
                                             "gets (REDQ's Q-bias diagnostic)")
@@ -247,7 +251,7 @@ def _parser():
                     help="oracle starts a seed (at most 32 on the CPU)")
     vq.add_argument("--horizon", type=int, default=300,
                     help="steps run past the episode length, so returns are cut off late")
-    vq.add_argument("--seed", type=int, default=0)
+    vq.add_argument("--seed", type=int, default=0, help="random seed of the starts")
 
     ex = sub.add_parser("export", help="a run's policy, classifier and reset policies as "
                                        "jax.export artifacts + manifest.json, for a robot")
@@ -265,7 +269,8 @@ def _parser():
     robot_cli.add_parsers(sub)
 
     t = sub.add_parser("perf-table", help="print or write the README performance table")
-    t.add_argument("--write", type=pathlib.Path, default=None)
+    t.add_argument("--write", type=pathlib.Path, default=None,
+                   help="README to update between its table markers (default: print it)")
     t.add_argument("--import", dest="import_dir", type=pathlib.Path, default=None,
                    metavar="DIR", help="first copy DIR's benchmark JSON (a device call's "
                    "OUT/bench) into analysis/benchmarks under free names")
