@@ -40,8 +40,13 @@ def run_steps(steps: list, train_fn: Callable, finished: Callable, address: str 
 
     started = not ray.is_initialized()
     if started:
-        ray.init(address=address, include_dashboard=False, log_to_driver=True,
-                 configure_logging=False)
+        try:
+            ray.init(address=address, include_dashboard=False, log_to_driver=True,
+                     configure_logging=False)
+        except Exception as e:  # noqa: BLE001 - Ray raises several types for no cluster
+            raise ValueError(f"--ray-address {address}: no Ray cluster there "
+                             f"({type(e).__name__}: {' '.join(str(e).split())[:160]})"
+                             ) from None
     try:
         gpus = ray.cluster_resources().get("GPU", 0)
         ask = {"num_gpus": 1} if gpus else {"num_cpus": 1}
