@@ -43,6 +43,41 @@ def test_sizes_that_cannot_split_are_refused(tmp_path, capsys):
         sweep.devices_for("mpi", steps)
 
 
+_CHECKPOINT_ACROSS = textwrap.dedent("""
+    import os, sys
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + " --xla_force_host_platform_device_count=2")
+    import jax, jax.numpy as jnp, numpy as np
+    from harness import checkpoint, placement
+    two, one = placement.over(2, 4), placement.single()
+    carry = {"w": jnp.arange(4 * 3, dtype=jnp.float32).reshape(4, 3),
+             "n": jnp.arange(4, dtype=jnp.int32)}
+    # written split over two devices, read back onto one, and the other way round
+    checkpoint.save(sys.argv[1] + "/a", 0, two.lanes(carry), [{"chunk": 0}])
+    _, back, rows = checkpoint.restore(sys.argv[1] + "/a", one.lanes(carry))
+    assert all(len(x.sharding.device_set) == 1 for x in jax.tree.leaves(back))
+    checkpoint.save(sys.argv[1] + "/b", 0, carry, rows)
+    _, split, _ = checkpoint.restore(sys.argv[1] + "/b", two.lanes(carry))
+    assert all(len(x.sharding.device_set) == 2 for x in jax.tree.leaves(split))
+    for got in (back, split):
+        for k in carry:
+            np.testing.assert_array_equal(np.asarray(got[k]), np.asarray(carry[k]))
+    # a lane's rows stay on its device: lanes 0-1 on the first, 2-3 on the second
+    shards = sorted(split["n"].addressable_shards, key=lambda s: s.device.id)
+    assert [np.asarray(s.data).tolist() for s in shards] == [[0, 1], [2, 3]]
+    print("ok")
+""")
+
+
+def test_checkpoints_move_between_one_device_and_two(tmp_path):
+    """A run's carry written with its lanes over two devices restores onto one, and the
+    other way round (what resuming on another device count does). Seconds: no MJX."""
+    proc = subprocess.run([sys.executable, "-c", _CHECKPOINT_ACROSS, str(tmp_path)],
+                          capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr[-3000:]
+
+
 _TWO_DEVICES = textwrap.dedent("""
     import json, os, sys
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
