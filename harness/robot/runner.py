@@ -9,6 +9,12 @@ when the link misses its reply, a frame is older than `frame_timeout_s` or the p
 past the deadline, the step holds the last safe target instead (an event on /safety), and
 the next good step resumes from there. The e-stop (`estop()`, wired to SIGINT/SIGTERM by
 `reboot deploy`) sends "stop" at once and commands nothing more.
+
+An episode is a list of phases on one deadline grid: with the export's BC policies, the
+learned reset (pick-up from a table start, the scripted roll) before the in-hand phase;
+each phase is a controller (step, reply, frames) -> Command, and the watchdog, clamps,
+e-stop and logging are the same in every phase. In-hand steps also log what the policy saw
+and what was executed, which `reboot logs to-buffer` turns into prior data.
 """
 
 from __future__ import annotations
