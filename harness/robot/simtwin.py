@@ -25,6 +25,7 @@ from harness.robot import protocol
 
 STARTS = ("palm", "table")  # what `reset` may ask for (PROTOCOL.md)
 
+
 @dataclasses.dataclass(frozen=True)
 class TwinConfig:
     task: str = "valve_pose_a"
