@@ -48,11 +48,12 @@ def run_steps(steps: list, train_fn: Callable, finished: Callable, address: str 
                              f"({type(e).__name__}: {' '.join(str(e).split())[:160]})"
                              ) from None
     try:
-        gpus = ray.cluster_resources().get("GPU", 0)
+        have = ray.cluster_resources()
+        gpus = have.get("GPU", 0)
         ask = {"num_gpus": 1} if gpus else {"num_cpus": 1}
         remote = ray.remote(max_retries=retries, retry_exceptions=False, **ask)(_task)
-        log(f"ray: {len(steps)} run(s) on {ray.cluster_resources().get('CPU', 0):.0f} CPUs, "
-            f"{gpus:.0f} GPUs; one {'GPU' if gpus else 'CPU'} a run")
+        log(f"ray: {len(steps)} run(s) on {have.get('CPU', 0):.0f} CPUs, {gpus:.0f} GPUs; "
+            f"one {'GPU' if gpus else 'CPU'} a run")
         refs, by_ref = {}, {}
         for s in steps:
             reads = [refs[d.name] for d in sweep.depends_on(s, steps)]

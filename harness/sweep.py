@@ -180,14 +180,18 @@ def run(name: str, out, preset: str = "small", seeds: int | None = None,
         rundir.write_results(out, [r for s in steps for r in done.get(s.name, [])],
                              columns=None)
 
-    for i, s in enumerate(steps):
+    def announce(i: int, s: Step) -> None:
         both = f" + {s.scratch_run} as its scratch lanes" if s.scratch_run else ""
         log(f"sweep {name}: run {i + 1}/{len(steps)} {s.name}{both} ({s.cfg.task}) -> {s.out}")
-    if engine == "ray":
+
+    if engine == "ray":  # every run is handed to Ray at once; Ray orders them
         from harness import ray_engine
+        for i, s in enumerate(steps):
+            announce(i, s)
         ray_engine.run_steps(steps, train_fn, finished, address=ray_address, log=log)
     else:
-        for s in steps:
+        for i, s in enumerate(steps):
+            announce(i, s)  # just before the run it names
             finished(s, run_step(s, train_fn, log, devices))
     return [r for s in steps for r in done[s.name]]
 

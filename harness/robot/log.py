@@ -22,29 +22,26 @@ from mcap.stream_reader import StreamReader
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-IMAGE_SCHEMA = "foxglove.CompressedImage"
-# Foxglove's CompressedImage, JSON-encoded (bytes as base64, as Foxglove reads JSON schemas)
-_IMAGE_JSONSCHEMA = {
-    "title": IMAGE_SCHEMA, "type": "object",
-    "properties": {
+
+def _image_jsonschema(title: str, **fields) -> dict:
+    """A Foxglove image schema, JSON-encoded (bytes as base64, as Foxglove reads JSON
+    schemas): stamp, frame id and data, plus `fields` ({name: JSON type})."""
+    return {"title": title, "type": "object", "properties": {
         "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"},
                                                        "nsec": {"type": "integer"}}},
         "frame_id": {"type": "string"},
         "data": {"type": "string", "contentEncoding": "base64"},
-        "format": {"type": "string"}}}
+        **{k: {"type": t} for k, t in fields.items()}}}
+
+
+IMAGE_SCHEMA = "foxglove.CompressedImage"
+_IMAGE_JSONSCHEMA = _image_jsonschema(IMAGE_SCHEMA, format="string")
+RAW_SCHEMA = "foxglove.RawImage"
+_RAW_JSONSCHEMA = _image_jsonschema(RAW_SCHEMA, width="integer", height="integer",
+                                    encoding="string", step="integer")
 # the JSON channels and what each message holds (documented in PROTOCOL.md, "Logs")
 TOPICS = ("/joints", "/command", "/reward", "/classifier", "/timing", "/safety", "/episode",
           "/obs", "/transition")
-RAW_SCHEMA = "foxglove.RawImage"
-_RAW_JSONSCHEMA = {
-    "title": RAW_SCHEMA, "type": "object",
-    "properties": {
-        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"},
-                                                       "nsec": {"type": "integer"}}},
-        "frame_id": {"type": "string"}, "width": {"type": "integer"},
-        "height": {"type": "integer"}, "encoding": {"type": "string"},
-        "step": {"type": "integer"},
-        "data": {"type": "string", "contentEncoding": "base64"}}}
 LIBRARY = "reboot-harness robot log"
 
 

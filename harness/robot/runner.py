@@ -240,7 +240,7 @@ class Runner:
 
         def control(j, reply, frames):
             q, w = reply["finger_qpos"], reply["wrist_qpos"]
-            slot = 2.0 * (self._last_f - self.lo) / (self.hi - self.lo) - 1.0
+            slot = normalized(self._last_f, self.lo, self.hi)
             obs = {"state": state_vector(self.spec["state_layout"], q, w, slot)[None],
                    **{c: f[None] for c, f in frames.items()}}
             action = self.arts.policy(obs)[0]
@@ -415,6 +415,12 @@ class _Tally:
                     0, 4 * period * 1e3 + 1, 5))[0].tolist() if self.loop_ms else []}
 
 
+def normalized(targets, lo, hi) -> np.ndarray:
+    """Finger targets -> [-1, 1] over their ranges (the absolute action that commands them,
+    and the state's normalised-targets entry)."""
+    return 2.0 * (np.asarray(targets, np.float64) - lo) / (hi - lo) - 1.0
+
+
 def executed_action(targets, before, lo, hi, action: dict) -> np.ndarray:
     """The in-hand action that commands `targets` from `before` (what the robot executed
     after the clamps, in the policy's [-1, 1] units): absolute, the targets normalised to
@@ -423,7 +429,7 @@ def executed_action(targets, before, lo, hi, action: dict) -> np.ndarray:
     if action["mode"] == "delta":
         a = (targets - np.asarray(before, np.float64)) / action["delta_scale"]
     else:
-        a = 2.0 * (targets - lo) / (hi - lo) - 1.0
+        a = normalized(targets, lo, hi)
     return np.clip(a, -1.0, 1.0).astype(np.float32)
 
 
