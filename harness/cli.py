@@ -213,7 +213,8 @@ def _parser():
                     help="JSON file (default: analysis/references/TASK.json, never "
                          "overwritten: -2, -3, ... when it exists)")
     rf.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
-                    help=f"env overrides: {', '.join(envs.OVERRIDES)}")
+                    help=f"env overrides: {', '.join(envs.OVERRIDES)} (action_mode=delta "
+                         "for the floors of a training run: training's default)")
 
     mp = sub.add_parser("mppi", help="a planner with the simulator as its model (MPPI, C "
                                      "MuJoCo, ground-truth reward): what the task allows")

@@ -194,7 +194,10 @@ class TrainConfig:
     vice: VICEConfig = VICEConfig()
     reset: ResetConfig = ResetConfig()
     run: RunConfig = RunConfig()
-    env: tuple[tuple[str, Any], ...] = ()  # extra env overrides (envs.make keywords)
+    # extra env overrides (envs.make keywords). Training moves the finger targets by deltas
+    # (the H100 A/B of 2026-12-22: delta learned past MPPI on valve_pose_a, absolute
+    # dropped the valve); envs.make keeps absolute for the expert, MPPI and pick-ups
+    env: tuple[tuple[str, Any], ...] = (("action_mode", "delta"),)
 
     def __post_init__(self):
         import envs  # the harness may import envs; the check names the allowed tasks
@@ -222,11 +225,19 @@ class TrainConfig:
         _need(env.renderer == "jax", "env", "renderer", env.renderer, "'jax' in training runs")
 
     @property
+    def env_overrides(self) -> dict:
+        """The `envs.make` keywords of this run's envs: the run's observation and episode
+        fields, then `env` (the one source every env of the run is built from)."""
+        r = self.run
+        return {"pixels": r.pixels, "image_size": r.image_size,
+                "episode_length": r.episode_length, **dict(self.env)}
+
+    @property
     def env_config(self):
-        """The env options with this run's overrides and the defaults filled in (what the
-        run's envs use, e.g. the render_method that goal collection follows too)."""
+        """The env options of this run's envs with the defaults filled in (e.g. the
+        render_method that goal collection follows too)."""
         import envs
-        return envs.make_config(**dict(self.env))
+        return envs.make_config(**self.env_overrides)
 
     def to_dict(self) -> dict:
         return _plain(dataclasses.asdict(self))
@@ -362,8 +373,7 @@ def _base(name: str, task: str = "valve_pose_a", **run_overrides) -> TrainConfig
             agent=RLPDConfig(batch_size=8, utd=2, num_critics=2, hidden=(32, 32),
                              encoder_kwargs=small_enc),
             vice=VICEConfig(batch_size=8, encoder_kwargs=small_enc),
-            run=RunConfig(**{**run, **run_overrides}),
-            env=(("episode_length", 10),))
+            run=RunConfig(**{**run, **run_overrides}))
     raise ValueError(f"preset={name!r}; allowed: {', '.join(PRESETS)}")
 
 

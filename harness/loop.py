@@ -110,12 +110,6 @@ class Programs(NamedTuple):
     bc: Any  # the BC module of the reset policies (None for the oracle)
 
 
-def env_overrides(cfg: TrainConfig) -> dict:
-    r = cfg.run
-    return {"pixels": r.pixels, "image_size": r.image_size,
-            "episode_length": r.episode_length, **dict(cfg.env)}
-
-
 def example_transition(obs_spec: dict, action_size: int) -> dict:
     return {"obs": {k: jnp.zeros(v.shape, v.dtype) for k, v in obs_spec.items()},
             "action": jnp.zeros((action_size,), jnp.float32),
@@ -128,7 +122,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
     """`seed_axis`: the name of the vmap axis the caller maps seeds over (see the module
     docstring); None when the programs run unvmapped."""
     r = cfg.run
-    env = envs.make(cfg.task, **env_overrides(cfg))
+    env = envs.make(cfg.task, **cfg.env_overrides)
     spec = {k: jax.ShapeDtypeStruct(tuple(v), jnp.uint8 if k != "state" else jnp.float32)
             for k, v in env.observation_size.items()}
     A, L, E = env.action_size, r.episode_length, r.envs_per_seed

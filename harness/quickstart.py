@@ -60,7 +60,7 @@ def curve(out="quickstart", log=print) -> dict:
     with the floors, report.md with the paper's claims judged on these rows) -> paths."""
     import sweeps
     from analysis import report
-    from harness import atomic, config, loop, sweep
+    from harness import atomic, config, sweep
     from harness.checks.reference import reference_levels
 
     out = pathlib.Path(out)
@@ -75,7 +75,7 @@ def curve(out="quickstart", log=print) -> dict:
     if not ref.exists():
         log("quickstart: the hold still and random floors of pose B (32 episodes) ...")
         cfg = config.build("smoke", "valve_pose_b", CURVE_SETS)
-        levels = reference_levels("valve_pose_b", episodes=32, **loop.env_overrides(cfg))
+        levels = reference_levels("valve_pose_b", episodes=32, **cfg.env_overrides)
         atomic.write_text(ref, json.dumps(levels, indent=2) + "\n")
     path = report.report(out / "sweep", out / "report", sweeps.SPECS, CURVE_SWEEP,
                          metric="return", references=[ref])

@@ -95,11 +95,16 @@ def _prior_state(cfg, priors, init_transitions):
             raise RunError(f"--prior {run}: not a finished run directory (needs config.yaml, "
                            "DONE and buffer-seed*.npz)")
         meta = rundir.read_meta(run)
-        src_run = rundir.load_config(run).run
+        src = rundir.load_config(run)
+        src_run = src.run
         if src_run.image_size != cfg.run.image_size or src_run.pixels != cfg.run.pixels:
             raise RunError(f"--prior {run}: observations differ (pixels/image_size "
                            f"{src_run.pixels}/{src_run.image_size}, this run "
                            f"{cfg.run.pixels}/{cfg.run.image_size})")
+        mode, ours = src.env_config.action_mode, cfg.env_config.action_mode
+        if mode != ours:
+            raise RunError(f"--prior {run}: its actions are env.action_mode={mode!r}, this "
+                           f"run's {ours!r}; an action means another thing in each mode")
         if src_run.reward != cfg.run.reward:
             raise RunError(f"--prior {run}: its rewards are run.reward={src_run.reward!r}, "
                            f"this run's {cfg.run.reward!r}; prior data must carry rewards of "

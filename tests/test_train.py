@@ -167,6 +167,13 @@ def test_prior_and_finetune_runs(first_run, smoke, tmp_path):
     (fake / "config.yaml").write_text(yaml.safe_dump(old))
     with pytest.raises(ValueError, match="run.reward='ground_truth', this run's 'vice'"):
         train.train(smoke, tmp_path / "mixed", priors=[fake])
+    # prior data whose actions are of the other finger action mode
+    old["config"]["run"]["reward"] = smoke.run.reward
+    env, old["config"]["env"] = old["config"]["env"], [["action_mode", "absolute"]]
+    (fake / "config.yaml").write_text(yaml.safe_dump(old))
+    with pytest.raises(ValueError, match="env.action_mode='absolute', this run's 'delta'"):
+        train.train(smoke, tmp_path / "mixed", priors=[fake])
+    old["config"]["env"] = env
     # prior data from a RUN_DIR of an older format (e.g. one whose stored rewards charge a
     # drop the old -20): refused, not read
     del old["format"]
