@@ -175,8 +175,9 @@ def test_clamps_hold_on_adversarial_policy_outputs(exported, tmp_path):
     arts = real._replace(policy=lambda obs: next(outputs)[None])
     fake = _FakeRobot(real.manifest)
     try:
+        # max_step below delta_scale (0.1), so a full step clamps in either action mode
         r = runner.Runner(arts, protocol.Client(fake.address), runner.RunnerConfig(
-            episode_steps=12, max_step=0.1), tmp_path, log=lambda s: None)
+            episode_steps=12, max_step=0.05), tmp_path, log=lambda s: None)
         s = r.episode(0)
     finally:
         fake.done = True
@@ -185,7 +186,7 @@ def test_clamps_hold_on_adversarial_policy_outputs(exported, tmp_path):
     assert len(fake.commands) == 12
     for c in fake.commands:
         assert np.all(np.isfinite(c)) and np.all(c >= lo - 1e-9) and np.all(c <= hi + 1e-9)
-        assert np.max(np.abs(c - prev)) <= 0.1 + 1e-9  # at most max_step a step
+        assert np.max(np.abs(c - prev)) <= 0.05 + 1e-9  # at most max_step a step
         prev = c
     ev = s["events"]
     assert ev["nonfinite_action"] == 6 and ev["action_clipped"] == 6 and ev["step_clamped"] >= 1
@@ -395,8 +396,13 @@ def test_logs_become_prior_data_that_train_reads(exported, twin, tmp_path, capsy
         np.testing.assert_allclose(buf["reward"][:5], [rewards[k + 1] for k in range(5)])
         lo, hi = (np.array(v) for v in zip(*arts.manifest["robot"]["finger_target_range"]))
         cmds = [np.array(c["finger_targets"]) for c in _messages(logs[0], "/command")]
-        np.testing.assert_allclose(buf["action"][:5], [2 * (c - lo) / (hi - lo) - 1
-                                                       for c in cmds[:5]], atol=1e-6)
+        act = arts.manifest["robot"]["action"]
+        if act["mode"] == "delta":  # an action is the step from the last target, scaled
+            np.testing.assert_allclose(buf["action"][1:5], [
+                (cmds[k] - cmds[k - 1]) / act["delta_scale"] for k in range(1, 5)], atol=1e-5)
+        else:  # the target itself, normalised to its range
+            np.testing.assert_allclose(buf["action"][:5], [2 * (c - lo) / (hi - lo) - 1
+                                                           for c in cmds[:5]], atol=1e-6)
     cfg = rundir.load_config(run_dir)
     prior = train._prior_state(cfg, [out], None)  # what `reboot train --prior DIR` builds
     assert int(prior.valid.sum()) == n
