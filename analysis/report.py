@@ -56,6 +56,14 @@ CLAIMS = [
     {"spec": "appendix_d_long", "id": "utd4_prior_ends_higher",
      "text": "... and ends higher (more stable late in training, fig. 13)",
      "a": "reboot", "b": "baseline_utd1", "stat": "final", "metric": "return"},
+    # prior_scaling asks what the paper leaves open (section 6): hypotheses, not its claims
+    {"spec": "prior_scaling", "id": "one_task_over_scratch",
+     "text": "(hypothesis) prior data from one earlier valve task beats none",
+     "a": "pose_b_prior1", "b": "pose_b_scratch", "stat": "auc"},
+    {"spec": "prior_scaling", "id": "eight_tasks_over_one",
+     "text": "(hypothesis) the same 60K prior transitions from 8 earlier tasks beat those "
+             "from 1",
+     "a": "pose_b_prior8", "b": "pose_b_prior1", "stat": "auc"},
 ]
 STATS = ("auc", "final", "time")
 
@@ -243,6 +251,50 @@ def spec_of(df, specs: dict) -> str | None:
     return best if names & set(specs[best]["runs"]) else None
 
 
+def scaling_plot(df, scaling: dict, metric: str, out_dir: pathlib.Path, spec: str) -> tuple:
+    """Each run's seed-mean `metric` over the whole run (the claims' `auc`, up to the env
+    steps every listed run has) against the x value the spec gives it (e.g. how many
+    earlier tasks its prior data came from), with 95% bootstrap bands. -> (figure file
+    names, table lines)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    have = [(x, run) for x, run in scaling["points"] if run in set(df["run"])]
+    lines = [f"| {scaling['x_label']} | run | mean {metric} over the run (95% CI) | seeds |",
+             "|---|---|---|---|"]
+    if not have:
+        return [], lines + ["| - | none of the runs has rows yet | - | - |"]
+    upto = min(df[df["run"] == run]["env_step"].max() for _, run in have)
+    xs, means, los, his = [], [], [], []
+    for x, run in have:
+        v = per_seed(df, run, metric, "auc", upto)
+        lo, hi = curves.bootstrap_ci(v)
+        xs.append(x), means.append(float(v.mean())), los.append(lo), his.append(hi)
+        lines.append(f"| {x} | {run} | {v.mean():.3g} ({lo:.3g} .. {hi:.3g}) | {len(v)} |")
+    fig, ax = plt.subplots(figsize=(5, 3.6), dpi=120)
+    ax.plot(xs, means, "o-", color="C0")
+    ax.fill_between(xs, los, his, color="C0", alpha=0.2)
+    ax.set_xscale("symlog", linthresh=1)
+    ax.set_xticks(xs, [str(x) for x in xs])
+    ax.set_xlabel(scaling["x_label"])
+    ax.set_ylabel(f"mean {metric} over {upto:,.0f} env steps")
+    ax.set_title(f"{spec}: seed means, 95% bootstrap bands", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    names = []
+    for ext in ("png", "pdf"):
+        path = out_dir / f"{spec}-scaling.{ext}"
+        fig.savefig(path)
+        names.append(path.name)
+    plt.close(fig)
+    return names, lines
+
+
+def _figure_label(s: dict) -> str:
+    return f"paper fig. {s['figure']}" if s.get("figure") else "beyond the paper"
+
+
 def report(sweep_dir, out_dir, specs: dict, spec: str | None = None,
            metric: str | None = None, references=()) -> pathlib.Path:
     """Figures (PNG and PDF, each x axis the spec names, EMA 0.9 as the paper) and
@@ -269,15 +321,19 @@ def report(sweep_dir, out_dir, specs: dict, spec: str | None = None,
         agg = curves.aggregate(df, metric, x, smooth=0.9)
         for ext in ("png", "pdf"):
             path = curves.plot(agg, out_dir / f"{spec}-{metric}-{x}.{ext}", metric, x,
-                               title=f"{spec} (fig. {s['figure']}), EMA 0.9, 95% bands",
+                               title=f"{spec} ({_figure_label(s)}), EMA 0.9, 95% bands",
                                references=levels if x == "env_step" else None)
             figures.append(path.name)
     table = []
     if s.get("bars"):
         names, table = time_bars(df, s["bars"], metric, out_dir, spec)
         figures += names
+    scaling = []
+    if s.get("scaling"):
+        names, scaling = scaling_plot(df, s["scaling"], metric, out_dir, spec)
+        figures += names
     judged = [judge(c, df) for c in CLAIMS if c["spec"] == spec]
-    lines = [f"# {spec} (paper fig. {s['figure']})", "",
+    lines = [f"# {spec} ({_figure_label(s)})", "",
              f"Rows: {sweep_dir / 'results.jsonl'}; seeds per run: "
              + ", ".join(f"{r} {df[df['run'] == r]['seed'].nunique()}"
                          for r in dict.fromkeys(df["run"])), ""]
@@ -287,6 +343,8 @@ def report(sweep_dir, out_dir, specs: dict, spec: str | None = None,
     lines += [f"![{f}]({f})" for f in figures if f.endswith(".png")] + [""]
     if table:
         lines += ["## Time to target (fig. 6)", ""] + table + [""]
+    if scaling:
+        lines += ["## Against the number of earlier tasks", ""] + scaling + [""]
     lines += ["## Claims", ""]
     for j in judged:
         lines.append(f"- **{j['verdict']}**: {j['text']}.")

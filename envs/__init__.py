@@ -23,11 +23,12 @@ with contextlib.redirect_stdout(io.StringIO()):
 
 from envs.config import FIELDS as OVERRIDES
 from envs.config import EnvConfig, make_config
-from envs.tasks import TASK_SPECS, TASKS, angle_error_deg, get_task
+from envs.tasks import ALL_TASKS, TASK_SPECS, TASKS, VALVE_GOAL_TASKS, angle_error_deg, get_task
 
 
 def make(name: str, **overrides):
-    """A Brax-compatible, unbatched env for task `name` (see `envs.TASKS`).
+    """A Brax-compatible, unbatched env for task `name` (`envs.ALL_TASKS`: the paper's eight
+    in `envs.TASKS`, then generated valve goals in `envs.VALVE_GOAL_TASKS`).
 
     Overrides are flat `EnvConfig` fields (`envs.OVERRIDES`); anything else is a ValueError
     that lists the valid names.
@@ -46,4 +47,5 @@ def _built(task, config):
     return HandEnv(task, config)
 
 
-__all__ = ["EnvConfig", "OVERRIDES", "TASKS", "TASK_SPECS", "angle_error_deg", "make"]
+__all__ = ["ALL_TASKS", "EnvConfig", "OVERRIDES", "TASKS", "TASK_SPECS", "VALVE_GOAL_TASKS",
+           "angle_error_deg", "make"]

@@ -22,8 +22,6 @@ import envs
 from envs import batching, render
 from envs.env import CAMERAS
 
-# Yaw that puts the task's body axis on its target (angle error 0) for an object lying flat.
-GOAL_YAW = {"valve_pose_a": 0.0, "valve_pose_b": math.pi, "tpipe": math.pi, "football": 0.0}
 CLOSED = (0.0, 0.9, 0.8, 0.6)  # a loose cage around the object (abduction, MCP, PIP, DIP)
 CLOSE_STEPS, RANDOM_STEPS = 10, 15  # 1 s and 1.5 s at 10 Hz
 RANDOM_SCALE = 0.15  # random actions: uniform +-0.15 (of the [-1, 1] range) about CLOSED
@@ -34,7 +32,7 @@ FORMAT_VERSION = 1
 def _rollout(task: str, image_size: int, render_method: str):
     env = envs.make(task, reset_offset=0.0, finger_noise=0.0, render_method=render_method)
     obj_q = env.mj_model.jnt_qposadr[env.mj_model.joint("object").id]
-    yaw = GOAL_YAW[task]
+    yaw = envs.tasks.goal_yaw(task)
     goal_quat = jnp.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
     closed = env.finger_action(jnp.asarray(CLOSED * 4))
 
@@ -74,8 +72,9 @@ def collect(task: str, num_images: int = 400, image_size: int = 64, seed: int = 
 
     `render_method` is the env option of that name (same images, only the speed differs),
     so a run's `env.render_method` reaches its goal collection too."""
-    if task not in GOAL_YAW:
-        raise ValueError(f"task={task!r} has no goal images; allowed: {', '.join(GOAL_YAW)}")
+    if envs.TASK_SPECS.get(task) is None or envs.TASK_SPECS[task].kind != "inhand":
+        inhand = [t for t in envs.ALL_TASKS if envs.TASK_SPECS[t].kind == "inhand"]
+        raise ValueError(f"task={task!r} has no goal images; allowed: {', '.join(inhand)}")
     envs.make_config(image_size=image_size, render_method=render_method)  # validates both
     if num_images < 1:
         raise ValueError(f"num_images={num_images}; allowed: >= 1")

@@ -57,13 +57,56 @@ TASK_SPECS: dict[str, Task] = {
     )
 }
 
-TASKS: tuple[str, ...] = tuple(TASK_SPECS)
+TASKS: tuple[str, ...] = tuple(TASK_SPECS)  # the paper's eight: what every-task loops cover
+
+VALVE_PERIOD_DEG = 120.0  # the valve's legs repeat every 120 deg of yaw
+VALVE_GOALS = 8
+
+
+def valve_goal_yaws(n: int = VALVE_GOALS, target_deg: float = 180.0,
+                    clearance_deg: float = 10.0) -> tuple[float, ...]:
+    """Goal yaws (deg) of generated valve tasks, for prior data from many earlier tasks.
+
+    A golden-ratio sequence over the valve's 120-deg period, so that every prefix (the
+    first 1, 2, 4, ... tasks) spreads as evenly as any prefix can; yaws within
+    `clearance_deg` of pose A (0) or of `target_deg` (pose B, which the scaling sweep learns)
+    are skipped, so no generated task is either pose."""
+    golden, out, k = (math.sqrt(5.0) - 1.0) / 2.0, [], 0
+    while len(out) < n:
+        k += 1
+        yaw = round(VALVE_PERIOD_DEG * ((k * golden) % 1.0), 1)
+        gaps = [abs((yaw - c + 60.0) % VALVE_PERIOD_DEG - 60.0)
+                for c in (0.0, target_deg % VALVE_PERIOD_DEG)]
+        if min(gaps) >= clearance_deg:
+            out.append(yaw)
+    return tuple(out)
+
+
+VALVE_GOAL_TASKS: tuple[str, ...] = tuple(f"valve_goal_{i}" for i in range(VALVE_GOALS))
+for _name, _yaw in zip(VALVE_GOAL_TASKS, valve_goal_yaws()):
+    _rad = math.radians(_yaw)
+    TASK_SPECS[_name] = Task(
+        _name, "valve", "inhand", _VALVE_LEGS, ((math.cos(_rad), math.sin(_rad), 0.0),),
+        f"3-pronged valve in the palm; some leg within 5 deg of yaw {_yaw:g} deg (generated "
+        "goal; prior data for the prior_scaling sweep)")
+ALL_TASKS: tuple[str, ...] = tuple(TASK_SPECS)  # the eight, then the generated goals
 
 
 def get_task(name: str) -> Task:
     if name not in TASK_SPECS:
-        raise ValueError(f"task={name!r} is unknown; allowed: {', '.join(TASKS)}")
+        raise ValueError(f"task={name!r} is unknown; allowed: {', '.join(TASKS)} or "
+                         f"{VALVE_GOAL_TASKS[0]}..{VALVE_GOAL_TASKS[-1]}")
     return TASK_SPECS[name]
+
+
+def goal_yaw(task: str) -> float:
+    """The yaw (rad) that puts an in-hand task's body axis on its target for an object
+    lying flat in the palm (angle error 0): what goal images are rendered at."""
+    spec = get_task(task)
+    if spec.kind != "inhand":
+        raise ValueError(f"task={task!r} has no goal orientation; allowed: an in-hand task")
+    (ax, ay, _), (tx, ty, _) = spec.body_axes[0], spec.targets[0]
+    return math.atan2(ty, tx) - math.atan2(ay, ax)
 
 
 def quat_to_mat(q: jnp.ndarray) -> jnp.ndarray:

@@ -116,7 +116,7 @@ def _parser():
 
     g = sub.add_parser("goals", help="goal images by appendix E's procedure (+ contact sheet)")
     g.add_argument("--task", required=True,
-                   choices=[t for t in envs.TASKS if envs.TASK_SPECS[t].kind == "inhand"],
+                   choices=[t for t in envs.ALL_TASKS if envs.TASK_SPECS[t].kind == "inhand"],
                    help="an in-hand task")
     g.add_argument("--out", type=pathlib.Path, required=True,
                    help="the goals .npz (a contact sheet PNG beside it)")
@@ -126,8 +126,7 @@ def _parser():
 
     tr = sub.add_parser("train", help="REBOOT training run (resumable RUN_DIR)")
     tr.add_argument("--task", required=True,
-                    choices=[t for t in envs.TASKS
-                             if envs.TASK_SPECS[t].kind in ("inhand", "reposition")],
+                    choices=hconfig.trainable_tasks(),
                     help="the task learnt (in-hand or reposition)")
     tr.add_argument("--out", type=pathlib.Path, required=True, help="RUN_DIR")
     tr.add_argument("--preset", default="small", choices=hconfig.PRESETS,
@@ -297,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.cmd == "tasks":
         import envs
-        for name in envs.TASKS:
+        for name in envs.ALL_TASKS:
             print(f"{name:18s} {envs.TASK_SPECS[name].description}")
         return 0
     if args.cmd == "quickstart":

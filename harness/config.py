@@ -277,7 +277,7 @@ def lane_count(cfg: TrainConfig) -> int:
 def trainable_tasks() -> list[str]:
     """In-hand tasks (the REBOOT loop) and reposition_valve (appendix D, ground truth)."""
     import envs
-    return [t for t in envs.TASKS if envs.TASK_SPECS[t].kind in ("inhand", "reposition")]
+    return [t for t in envs.ALL_TASKS if envs.TASK_SPECS[t].kind in ("inhand", "reposition")]
 
 
 def _plain(x):

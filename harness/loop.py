@@ -69,7 +69,7 @@ from harness.prior import OBJECT_FIELD, OBJECT_SIZE
 from harness.relabel import make_relabel
 from harness.seed_groups import in_groups
 
-TASK_IDS = {name: i for i, name in enumerate(envs.TASKS)}
+TASK_IDS = {name: i for i, name in enumerate(envs.ALL_TASKS)}  # new tasks go last: ids stay
 # what the iteration counts of the non-finite values it kept out of the buffers and the
 # parameters (per seed, summed over the iteration's steps): physics restarts (the env's
 # own), policy actions replaced by the zero action, transitions not stored, agent updates

@@ -19,8 +19,8 @@ from envs import rewards as env_rewards
 from harness.config import TrainConfig
 from harness.prior import OBJECT_FIELD
 
-OBJECT_OF = np.array([envs.TASK_SPECS[t].object for t in envs.TASKS])
-KIND_OF = np.array([envs.TASK_SPECS[t].kind for t in envs.TASKS])
+OBJECT_OF = np.array([envs.TASK_SPECS[t].object for t in envs.ALL_TASKS])  # by TASK_IDS
+KIND_OF = np.array([envs.TASK_SPECS[t].kind for t in envs.ALL_TASKS])
 
 
 def same_object_ids(task: str) -> np.ndarray:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 
 _SCRATCH_UTD1 = {"agent.utd": 1}
+_GOALS = 8  # generated valve-goal tasks valve_goal_0 .. valve_goal_7 (envs.VALVE_GOAL_TASKS)
 _STATE_GT = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged": True}
 
 SPECS: dict[str, dict] = {
@@ -98,6 +99,27 @@ SPECS: dict[str, dict] = {
                        "init_transitions": 60_000,
                        "set": {**_STATE_GT, "run.total_env_steps": 500_000}},
         },
+    },
+    # Beyond the paper (its section 6 limitation: "reusing data from one or two prior tasks
+    # improves learning efficiency", but tens or hundreds is open): pose B with prior data
+    # from 1, 2, 4 and 8 earlier tasks, generated valve goals (envs.VALVE_GOAL_TASKS, whose
+    # prefixes spread evenly over the valve's 120-deg period), the same 60K transitions in
+    # each, beside pose B from scratch.
+    "prior_scaling": {
+        "figure": None, "metric": "success", "x": ["env_step"],
+        "runs": {
+            **{f"goal_{i}": {"task": f"valve_goal_{i}"} for i in range(_GOALS)},
+            "pose_b_scratch": {"task": "valve_pose_b"},
+            **{f"pose_b_prior{n}": {"task": "valve_pose_b",
+                                    "prior": [f"goal_{i}" for i in range(n)],
+                                    "init_transitions": 60_000} for n in (1, 2, 4, 8)},
+        },
+        # the summary figure: each pose-B run's mean success over the run (per seed, 95%
+        # bootstrap band) against how many earlier tasks its 60K prior transitions came from
+        "scaling": {"x_label": "earlier tasks in the prior data",
+                    "points": [[0, "pose_b_scratch"], [1, "pose_b_prior1"],
+                               [2, "pose_b_prior2"], [4, "pose_b_prior4"],
+                               [8, "pose_b_prior8"]]},
     },
 }
 

@@ -55,7 +55,7 @@ def test_relabel_touches_only_same_object_in_hand_prior_rows():
     task = envs.TASK_SPECS["valve_pose_b"]
     fn = lambda *a: rewards.inhand_reward(task, rewards.scales(task, ()), *a)
     ids = jnp.asarray(relabel.ground_truth_ids("valve_pose_b"))
-    names = [envs.TASKS[i] for i in np.asarray(ids)]
+    names = [envs.ALL_TASKS[i] for i in np.asarray(ids)]
     assert "valve_pose_a" in names and "valve_pose_b" in names
     assert all(envs.TASK_SPECS[n].kind == "inhand" and envs.TASK_SPECS[n].object == "valve"
                for n in names)

@@ -189,3 +189,24 @@ def test_figure_12_summary_of_the_ablation_sweeps(tmp_path, capsys):
     rc = cli.main(["report", str(tmp_path / "size"), str(tmp_path / "init"), "--out",
                    str(tmp_path / "x"), "--spec", "fig5_pose_b"])
     assert rc == 2 and "--spec names one SWEEP_DIR's spec" in capsys.readouterr().err
+
+
+def test_prior_scaling_figure_and_hypotheses(tmp_path):
+    """Success rising faster with more earlier tasks: the scaling table lists the runs in
+    order of x with rising means, the figure is written, and both hypotheses agree."""
+    rates = {"pose_b_scratch": 0.5, "pose_b_prior1": 1.0, "pose_b_prior2": 1.5,
+             "pose_b_prior4": 2.0, "pose_b_prior8": 3.0}
+    _write(tmp_path / "sw", {**{f"goal_{i}": 1.0 for i in range(8)}, **rates})
+    path = report.report(tmp_path / "sw", tmp_path / "rep", sweeps.SPECS)
+    text = path.read_text()
+    assert text.startswith("# prior_scaling (beyond the paper)")
+    table = [line.split(" | ") for line in text.splitlines()
+             if line.startswith("| ") and "pose_b_" in line]
+    assert [int(r[0].lstrip("| ")) for r in table] == [0, 1, 2, 4, 8]
+    means = [float(r[2].split(" ")[0]) for r in table]
+    assert means == sorted(means) and means[0] < means[-1] - 0.2, means
+    claims = {c["id"]: c for c in json.loads((tmp_path / "rep" / "claims.json").read_text())}
+    assert claims["eight_tasks_over_one"]["verdict"] == "agrees"
+    assert claims["one_task_over_scratch"]["verdict"] == "agrees"
+    for ext in ("png", "pdf"):
+        assert (tmp_path / "rep" / f"prior_scaling-scaling.{ext}").stat().st_size > 0

@@ -21,6 +21,32 @@ def test_registry_lists_exactly_the_paper_tasks():
                           "reposition_valve")
 
 
+def test_generated_valve_goals_spread_and_avoid_both_poses():
+    """Every prefix of the generated goals (what prior_scaling's 1, 2, 4, 8 take) spreads
+    over the valve's 120-deg period, and none is within 10 deg of pose A (0) or pose B
+    (180 = 60 mod 120), measured on the circle of period 120 (hand-derived gaps)."""
+    yaws = envs.tasks.valve_goal_yaws()
+    assert len(yaws) == len(envs.VALVE_GOAL_TASKS) == 8
+    gap = lambda a, b: abs((a - b + 60.0) % 120.0 - 60.0)
+    assert min(gap(y, c) for y in yaws for c in (0.0, 60.0)) >= 10.0
+    assert gap(10.0, 115.0) == 15.0 and gap(74.2, 28.3) == pytest.approx(45.9)
+    for n, least in ((2, 40.0), (4, 15.0), (8, 5.0)):  # spread of each prefix
+        p = yaws[:n]
+        assert min(gap(a, b) for i, a in enumerate(p) for b in p[i + 1:]) >= least, (n, p)
+    # the paper's eight keep their names, order and ids; the generated goals come after
+    assert envs.ALL_TASKS[:8] == envs.TASKS
+    assert envs.ALL_TASKS[8:] == envs.VALVE_GOAL_TASKS
+
+
+@pytest.mark.parametrize("task", [t for t in envs.ALL_TASKS
+                                  if envs.TASK_SPECS[t].kind == "inhand"])
+def test_goal_yaw_puts_the_body_axis_on_the_target(task):
+    yaw = math.degrees(envs.tasks.goal_yaw(task))
+    assert float(envs.angle_error_deg(task, quat([0, 0, 1], yaw))) < 1e-3
+    assert float(envs.angle_error_deg(task, quat([0, 0, 1], yaw + 7.0))) == pytest.approx(
+        7.0, abs=1e-3)
+
+
 def test_unknown_task_names_the_valid_ones():
     with pytest.raises(ValueError, match="valve_pose_a.*reposition_valve"):
         envs.make("valve_pose_c")
