@@ -37,7 +37,8 @@ import jax.numpy as jnp
 import optax
 
 from algos import drq
-from algos.networks import ENCODERS, MLP, ObsEncoder, pixel_keys
+from algos.encoders import ENCODERS, ObsEncoder, pixel_keys
+from algos.networks import MLP
 from algos.validate import checker
 
 STD_FLOOR = 1e-2  # a (near-)constant input feature is centred, not blown up

@@ -41,6 +41,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from algos.conv import SpatialLearnedEmbeddings
+
 FORMAT_VERSION = 1
 ARCH = "mobilenet_v3_small"
 BACKBONE = "mobilenet"  # name of the backbone's sub-tree inside MobileNetEncoder's params
@@ -222,7 +224,7 @@ def init_backbone(key: jax.Array) -> dict:
 
 
 class MobileNetEncoder(nn.Module):
-    """RL encoder, same contract as `networks.ConvEncoder`: uint8 `[..., H, W, 3]` ->
+    """RL encoder, same contract as `conv.ConvEncoder`: uint8 `[..., H, W, 3]` ->
     MobileNetV3-Small map -> SpatialLearnedEmbeddings -> Dense(latent) -> LayerNorm -> tanh.
 
     `weights`: path of a local weights file (see `load_weights`), loaded at init. `freeze`:
@@ -238,9 +240,6 @@ class MobileNetEncoder(nn.Module):
 
     @nn.compact
     def __call__(self, img):
-        # lazy: algos.networks imports this module to register the encoder
-        from algos.networks import SpatialLearnedEmbeddings
-
         assert img.dtype == jnp.uint8 and img.shape[-1] == 3, (img.dtype, img.shape)
 
         def init_fn(key):

@@ -32,12 +32,12 @@ two hidden layers of width 256 (as `RLPDConfig.hidden`), each followed by LeakyR
 0.01, the PyTorch default the notation implies): features -> Dropout(0.5) -> Dense(256) ->
 LeakyReLU -> Dense(256) -> LeakyReLU -> Dropout(0.1) -> Dense(1). `hidden` is configurable.
 
-Encoder: mixup blends float images, but `networks.ConvEncoder` takes uint8 only (it divides
+Encoder: mixup blends float images, but `conv.ConvEncoder` takes uint8 only (it divides
 by 255 itself). Rather than loosen that contract, the classifier has its own tower
 `FloatConvEncoder`, the same layers and parameter tree as ConvEncoder but taking float images
 in [0, 1] (so FloatConvEncoder(x / 255) == ConvEncoder(x) for the same parameters; tested).
 Likewise `FloatMobileNetEncoder` for "mobilenet" (the paper's classifier backbone). Encoders
-are looked up by the same names as `networks.ENCODERS`, in `VICE_ENCODERS`.
+are looked up by the same names as `encoders.ENCODERS`, in `VICE_ENCODERS`.
 
 `make_vice(config, obs_spec) -> VICE(init, update, reward, logits, hparams)`, all pure and
 vmappable: init(key) -> VICEState;  update(state, goal_obs, neg_obs, key, hp=None) ->
@@ -59,7 +59,8 @@ import optax
 
 from algos import drq
 from algos import mobilenet as mn
-from algos.networks import ConvEncoder, SpatialLearnedEmbeddings, check_encoder_kwargs, pixel_keys
+from algos.conv import ConvEncoder, SpatialLearnedEmbeddings
+from algos.encoders import check_encoder_kwargs, pixel_keys
 from algos.validate import checker, lane_scalars
 
 _NORM_EPS = 1e-12  # inside the sqrt of the gradient norm: d sqrt(s)/ds is inf at s = 0
@@ -101,7 +102,7 @@ class FloatMobileNetEncoder(mn.MobileNetEncoder):
         return jnp.tanh(nn.LayerNorm()(nn.Dense(self.latent)(feats)))
 
 
-# the classifier's float-input counterparts of `networks.ENCODERS`, under the same names
+# the classifier's float-input counterparts of `encoders.ENCODERS`, under the same names
 VICE_ENCODERS: dict[str, Callable[..., nn.Module]] = {"conv": FloatConvEncoder,
                                                       "mobilenet": FloatMobileNetEncoder}
 

@@ -1,4 +1,4 @@
-"""`networks.Conv`: the "gemm" lowering (patches + one matmul, what vmapped seeds want) and
+"""`conv.Conv`: the "gemm" lowering (patches + one matmul, what vmapped seeds want) and
 the bfloat16 compute dtype against Flax's own nn.Conv, and the encoder's config checks."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from algos.networks import Conv, ConvEncoder
+from algos.conv import Conv, ConvEncoder
 from algos.rlpd import RLPDConfig
 from algos.vice import VICEConfig
 

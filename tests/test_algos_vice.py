@@ -15,7 +15,8 @@ import pytest
 
 from algos import vice
 from algos.mobilenet import MobileNetEncoder
-from algos.networks import ENCODERS, ConvEncoder
+from algos.conv import ConvEncoder
+from algos.encoders import ENCODERS
 
 H = W = 32
 B = 8

@@ -190,11 +190,12 @@ def update(seeds=(1, 8, 32), kinds=("state", "pixels"), iters: int = 50, memory_
            memory_execute: bool = True, seed_batches=(), encoders=("conv",),
            ensemble_inputs=("shared",)) -> pathlib.Path:
     """`convs` x `dtypes` x `strides`: the pixel agent's conv-encoder variants
-    (networks.Conv; `strides` are per-layer tuples, `()` keeps the config's own), timed
+    (conv.Conv; `strides` are per-layer tuples, `()` keeps the config's own), timed
     when `encoders` holds "conv"; "mobilenet" adds MobileNetV3-Small (the paper's).
     `seed_batches`: also time each seed count as groups of that many vmapped seeds run
     in turn (all seeds vmapped is always timed)."""
-    from algos.networks import COMPUTE_DTYPES, CONV_IMPLS, ENCODERS, ENSEMBLE_INPUTS
+    from algos.encoders import COMPUTE_DTYPES, CONV_IMPLS, ENCODERS
+    from algos.networks import ENSEMBLE_INPUTS
     from algos.rlpd import RLPDConfig
     from harness.bench import update as bench_update
 

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from algos import drq, replay
-from algos.networks import pixel_keys
+from algos.encoders import pixel_keys
 from algos.rlpd import RLPDConfig, make_rlpd, redq_subset
 from harness.bench import flops, hlo_census, kernel_profile
 from harness.loop import example_transition
