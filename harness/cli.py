@@ -227,6 +227,9 @@ def _parser():
                     help="std around the plan, in action units")
     mp.add_argument("--temperature", type=float, default=mppi_defaults.temperature,
                     help="of the spread of the sampled returns")
+    mp.add_argument("--unchecked", action="store_true",
+                    help="apply the weighted average unscored, as before 2026-12-22 (default: "
+                         "the best sample where it scores higher than the average)")
     mp.add_argument("--seed", type=int, default=0, help="random seed")
     mp.add_argument("--check-mjx", type=int, default=0, metavar="N",
                     help="step N of the episodes' states once in MJX too and report how far "
@@ -457,7 +460,8 @@ def _mppi(args) -> int:
     print(f"reboot mppi: planning {args.episodes} episode(s) of {args.task} with C MuJoCo "
           "(minutes) ...", flush=True)
     try:
-        cfg = mppi.MPPIConfig(args.samples, args.horizon, args.noise, args.temperature)
+        cfg = mppi.MPPIConfig(args.samples, args.horizon, args.noise, args.temperature,
+                              checked=not args.unchecked)
         levels = mppi.mppi_levels(args.task, args.episodes, args.seed, cfg,
                                   check_mjx=args.check_mjx, **_overrides(args.set))
     except ValueError as e:

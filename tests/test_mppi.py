@@ -65,6 +65,53 @@ def test_weights_are_a_softmax_over_the_spread():
     assert plan_weights(np.full(4, 3.0), 0.1).tolist() == [0.25] * 4  # equal returns
 
 
+def test_checked_plan_falls_back_to_the_best_sample():
+    """The average is applied where its own rollout scores at least the best sample's return;
+    otherwise the best sampled sequence is the plan."""
+    actions = np.arange(3 * 2 * 1, dtype=float).reshape(3, 2, 1)
+    returns = np.array([-5.0, -1.0, -3.0])
+    average = np.full((2, 1), 9.0)
+    plan, fell = mppi.choose_plan(average, -1.0, actions, returns)  # ties keep the average
+    assert not fell and plan is average
+    plan, fell = mppi.choose_plan(average, -1.5, actions, returns)
+    assert fell and plan.tolist() == actions[1].tolist()
+
+
+def test_reposition_scorer_charges_the_table_edge():
+    """reposition_valve through the planner's scorer (the env's own `score`) on states built
+    by hand, the palm still at the reset's wrist (0, 0, 0.2), palm down, so its centre is
+    PALM_FACE lower: (0, 0, 0.189). The valve 5 cm from the centre: -10 x 0.05 plus 10 x the
+    palm's approach from the previous 0.25 m; then 25 cm out, past the 0.2 m edge: the episode
+    ends with -1000 x 0.25 on top, and a sequence's return counts nothing after it."""
+    from envs import scene
+    env = envs.make("reposition_valve", episode_length=4)
+    m = env.mj_model
+    start = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    q0 = np.asarray(start.pipeline_state.qpos).copy()
+    q0[[m.jnt_qposadr[m.joint(n).id] for n in ("wrist_x", "wrist_y", "wrist_z")]] = 0, 0, 0.2
+    o = _object_qpos(env)
+    q0[o + 3:o + 7] = [1.0, 0.0, 0.0, 0.0]
+    rest = scene.OBJECT_SPECS["valve"].rest_height  # the hub (the centre of mass) height
+    states = []
+    for xy in ((0.03, 0.04), (0.25, 0.0), (0.0, 0.0)):
+        q = q0.copy()
+        q[o:o + 3] = [*xy, rest]
+        states.append(q)
+    qpos, qvel = np.stack(states)[None], np.zeros((1, 3, m.nv))
+    reward, done, _, _ = mppi.make_scorer(env)(qpos, qvel, {"prev_reach": np.float32(0.25)})
+    reward, done = np.asarray(reward)[0], np.asarray(done)[0]
+    palm = np.array([0.0, 0.0, 0.2 - scene.PALM_FACE])
+    reach = [np.linalg.norm(np.array([*xy, rest]) - palm) for xy in ((0.03, 0.04), (0.25, 0))]
+    expected = [-10 * 0.05 + 10 * (0.25 - reach[0]),
+                -10 * 0.25 - 1000 * 0.25 + 10 * (reach[0] - reach[1])]
+    assert done.tolist()[:2] == [0.0, 1.0]
+    np.testing.assert_allclose(reward[:2], expected, atol=2e-3)
+    # leaving the table costs more than staying put 25 cm out for a whole 100-step episode
+    assert reward[1] <= -10 * 0.25 * 100
+    np.testing.assert_allclose(sequence_returns(reward[None], done[None]), [sum(expected)],
+                               atol=3e-3)
+
+
 def test_planner_plays_episodes_and_the_cli_writes_them(world, tmp_path, capsys):
     """Two 6-step episodes with 8 samples of 2 steps: whole episodes, in the reference
     file's layout (so `reboot plot --reference` draws it)."""
@@ -75,7 +122,7 @@ def test_planner_plays_episodes_and_the_cli_writes_them(world, tmp_path, capsys)
     rec = json.loads(out.read_text())
     assert rec["episodes"] == 2 and rec["episode_length"] == 6
     assert rec["planner"] == {"method": "mppi", "samples": 8, "horizon": 2, "noise": 0.3,
-                              "temperature": 0.1}
+                              "temperature": 0.1, "checked": True}
     assert rec["simulator"].startswith("C MuJoCo")
     eps = rec["per_episode"]
     assert len(eps) == 2 and all(e["steps"] == 6 or e["dropped"] for e in eps)
@@ -85,6 +132,7 @@ def test_planner_plays_episodes_and_the_cli_writes_them(world, tmp_path, capsys)
     assert all(np.isfinite(e["return"]) for e in eps)
     assert all(0 <= e["success_steps"] <= e["steps"] and e["success_steps"] >= e["success"]
                for e in eps)
+    assert all(0 <= e["fallback_steps"] <= e["steps"] for e in eps)
     assert "mjx_gap" not in rec
     # an existing file stays: the next measurement goes next to it
     assert cli.main(["mppi", "--task", "valve_pose_a", "--episodes", "2", "--samples", "8",
@@ -105,7 +153,7 @@ def test_mjx_lands_where_c_mujoco_does(world):
 
 
 @pytest.mark.parametrize("field,value", [("samples", 1), ("horizon", 0), ("noise", 0.0),
-                                         ("temperature", -1.0)])
+                                         ("temperature", -1.0), ("checked", 1)])
 def test_bad_settings_name_the_field(field, value):
     with pytest.raises(ValueError, match=f"{field}="):
         MPPIConfig(**{field: value})

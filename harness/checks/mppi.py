@@ -14,6 +14,12 @@ of the samples weighted by exp(return / (temperature x spread of returns)); its 
 action is applied, and the plan shifts by one step. A sampled sequence's return stops at
 its first drop (the drop's charge included), as the episode would.
 
+With `checked` (the default since 2026-12-22) that average is rolled out too before it is
+applied, and where it scores below the best sampled sequence, that sequence is the plan
+instead. The average is a sequence nobody scored: on reposition_valve, where the hand pushes
+the valve through contacts, it fell below the best sample in 95-98% of steps, and applying
+it flicked valves off the table (analysis/benchmarks/NOTES.md, 2026-12-22).
+
 Physics runs in C MuJoCo, not MJX: both integrate the same model, but contacts and solver
 details differ, so these numbers describe the task in C MuJoCo. The executed episode is
 scored from its states with kinematics recomputed from qpos (MJX's step scores the
@@ -48,6 +54,7 @@ class MPPIConfig:
     horizon: int = 10  # control steps each (1 s at 10 Hz)
     noise: float = 0.3  # std of the Gaussian around the plan, in action units ([-1, 1])
     temperature: float = 0.1  # of the spread (max - min) of the sampled returns
+    checked: bool = True  # apply the average only where it scores no less than the best sample
 
     def __post_init__(self):
         for name, low in (("samples", 2), ("horizon", 1)):
@@ -58,6 +65,8 @@ class MPPIConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}={v!r}; allowed: a number > 0")
+        if not isinstance(self.checked, bool):
+            raise ValueError(f"checked={self.checked!r}; allowed: True or False")
 
 
 @functools.lru_cache(maxsize=None)
@@ -104,6 +113,17 @@ def plan_weights(returns: np.ndarray, temperature: float) -> np.ndarray:
     spread = max(float(r.max() - r.min()), 1e-9)
     w = np.exp((r - r.max()) / (temperature * spread))
     return w / w.sum()
+
+
+def choose_plan(average: np.ndarray, average_return: float, actions: np.ndarray,
+                returns: np.ndarray) -> tuple[np.ndarray, bool]:
+    """-> (plan, fell back): MPPI's weighted `average` [H, A] where its own rollout scored
+    `average_return` >= the best of the sampled `actions` [K, H, A] (`returns` [K]), else
+    that best sequence, so the applied plan is never worse than one the planner scored."""
+    best = int(np.argmax(returns))
+    if average_return >= float(returns[best]):
+        return average, False
+    return np.asarray(actions[best]), True
 
 
 @functools.lru_cache(maxsize=None)
@@ -156,6 +176,13 @@ class Planner:
         ends = states[:, self.substeps - 1::self.substeps]
         return ends[..., self._qpos], ends[..., self._qvel]
 
+    def _returns(self, data, actions, info) -> np.ndarray:
+        """[K, H, A] actions from `data` -> their [K] returns under the env's reward."""
+        qpos, qvel = self._rollout(data, actions)
+        r, done, _, _ = self.score(jnp.asarray(qpos, jnp.float32),
+                                   jnp.asarray(qvel, jnp.float32), info)
+        return sequence_returns(np.asarray(r), np.asarray(done))
+
     def _apply(self, d, action) -> np.ndarray:
         """One control step of the real episode, in place: -> the targets applied."""
         ctrl = self._command(jnp.asarray(d.ctrl, jnp.float32),
@@ -167,8 +194,9 @@ class Planner:
 
     def run_episode(self, state, rng: np.random.Generator, record: list | None = None) -> dict:
         """One episode from the env `state` (an unbatched reset): -> {"success", "return",
-        "steps", "dropped", "success_steps"}; success_steps counts the steps whose state
-        met the success criterion (success is read on the last one only). With a `record`
+        "steps", "dropped", "success_steps", "fallback_steps"}; success_steps counts the steps
+        whose state met the success criterion (success is read on the last one only),
+        fallback_steps those that applied the best sample instead of the average. With a `record`
         list, each step appends (qpos, qvel, warm start, targets applied, qpos after) for
         `mjx_gap`."""
         cfg, env = self.cfg, self.env
@@ -179,16 +207,17 @@ class Planner:
         mujoco.mj_forward(self.model, d)
         info = {k: v for k, v in state.info.items() if k in rewards.INFO_KEYS}
         plan = np.broadcast_to(env.hold_action(), (cfg.horizon, A)).astype(np.float64)
-        total, success, dropped, t, held = 0.0, 0.0, False, 0, 0
+        total, success, dropped, t, held, fell = 0.0, 0.0, False, 0, 0, 0
         for t in range(L):
             noise = rng.normal(0.0, cfg.noise, (cfg.samples, cfg.horizon, A))
             noise[0] = 0.0
             actions = np.clip(plan[None] + noise, -1.0, 1.0)
-            qpos, qvel = self._rollout(d, actions)
-            r, done, _, _ = self.score(jnp.asarray(qpos, jnp.float32),
-                                    jnp.asarray(qvel, jnp.float32), info)
-            w = plan_weights(sequence_returns(np.asarray(r), np.asarray(done)), cfg.temperature)
-            plan = np.tensordot(w, actions, axes=1)
+            returns = self._returns(d, actions, info)
+            plan = np.tensordot(plan_weights(returns, cfg.temperature), actions, axes=1)
+            if cfg.checked:
+                plan, back = choose_plan(plan, float(self._returns(d, plan[None], info)[0]),
+                                         actions, returns)
+                fell += int(back)
             action = plan[0]
             plan = np.concatenate([plan[1:], plan[-1:]])
             before = (d.qpos.copy(), d.qvel.copy(), d.qacc_warmstart.copy())
@@ -206,7 +235,7 @@ class Planner:
                 dropped, success = True, 0.0
                 break
         return {"success": success, "return": total, "steps": t + 1, "dropped": dropped,
-                "success_steps": held}
+                "success_steps": held, "fallback_steps": fell}
 
 
 def mjx_gap(env, record: list) -> dict:
@@ -269,7 +298,8 @@ def mppi_levels(task: str, episodes: int = 16, seed: int = 0, cfg: MPPIConfig = 
         res = planner.run_episode(start, rng, record if check_mjx else None)
         results.append(res)
         log(f"episode {i + 1}/{episodes}: success {res['success']:.0f}  return "
-            f"{res['return']:.1f}  steps {res['steps']}  ({time.perf_counter() - t0:.0f} s)")
+            f"{res['return']:.1f}  steps {res['steps']}  best sample applied "
+            f"{res['fallback_steps']}  ({time.perf_counter() - t0:.0f} s)")
     s = np.array([r["success"] for r in results])
     ret = np.array([r["return"] for r in results])
     n = len(results)
@@ -291,5 +321,5 @@ def mppi_levels(task: str, episodes: int = 16, seed: int = 0, cfg: MPPIConfig = 
             "policies": {"mppi": level}, "per_episode": results, **extra}
 
 
-__all__ = ["MPPIConfig", "Planner", "make_scorer", "mjx_gap", "mppi_levels", "plan_weights",
-           "sequence_returns"]
+__all__ = ["MPPIConfig", "Planner", "choose_plan", "make_scorer", "mjx_gap", "mppi_levels",
+           "plan_weights", "sequence_returns"]
