@@ -65,6 +65,17 @@ def test_weights_are_a_softmax_over_the_spread():
     assert plan_weights(np.full(4, 3.0), 0.1).tolist() == [0.25] * 4  # equal returns
 
 
+def test_diverged_rollouts_weigh_nothing():
+    """C MuJoCo restarts an unstable rollout at time 0 (qpos0): its clock stops rising, it is
+    flagged, and its return of -inf gets no weight; all -inf weigh alike."""
+    times = np.array([[1.01, 1.02, 1.03], [1.01, 0.0, 0.01], [1.0, 1.01, 1.02]])
+    assert mppi.diverged(1.0, times).tolist() == [False, True, True]
+    w = plan_weights(np.array([0.0, -np.inf, 2.0]), temperature=0.5)
+    z = np.exp(np.array([-2.0, 0.0]))
+    np.testing.assert_allclose(w, [z[0] / z.sum(), 0.0, z[1] / z.sum()])
+    assert plan_weights(np.full(2, -np.inf), 0.1).tolist() == [0.5, 0.5]
+
+
 def test_checked_plan_falls_back_to_the_best_sample():
     """The average is applied where its own rollout scores at least the best sample's return;
     otherwise the best sampled sequence is the plan."""
@@ -132,7 +143,7 @@ def test_planner_plays_episodes_and_the_cli_writes_them(world, tmp_path, capsys)
     assert all(np.isfinite(e["return"]) for e in eps)
     assert all(0 <= e["success_steps"] <= e["steps"] and e["success_steps"] >= e["success"]
                for e in eps)
-    assert all(0 <= e["fallback_steps"] <= e["steps"] for e in eps)
+    assert all(0 <= e["fallback_steps"] <= e["steps"] and not e["diverged"] for e in eps)
     assert "mjx_gap" not in rec
     # an existing file stays: the next measurement goes next to it
     assert cli.main(["mppi", "--task", "valve_pose_a", "--episodes", "2", "--samples", "8",

@@ -108,11 +108,24 @@ def sequence_returns(reward: np.ndarray, done: np.ndarray) -> np.ndarray:
 
 
 def plan_weights(returns: np.ndarray, temperature: float) -> np.ndarray:
-    """MPPI's weights: softmax of returns over temperature x their spread (sum to 1)."""
+    """MPPI's weights: softmax of returns over temperature x their spread (sum to 1). A
+    return of -inf (a rollout that diverged) weighs 0; if every one is, all weigh alike."""
     r = np.asarray(returns, np.float64)
-    spread = max(float(r.max() - r.min()), 1e-9)
-    w = np.exp((r - r.max()) / (temperature * spread))
+    ok = np.isfinite(r)
+    if not ok.any():
+        return np.full(r.shape, 1.0 / r.size)
+    spread = max(float(r[ok].max() - r[ok].min()), 1e-9)
+    w = np.exp((r - r[ok].max()) / (temperature * spread))
     return w / w.sum()
+
+
+def diverged(start_time: float, times: np.ndarray) -> np.ndarray:
+    """[K, T] simulation times after each physics step of K rollouts from `start_time` -> [K]
+    whether each one diverged: C MuJoCo resets unstable data to qpos0 (time 0), and the
+    table tasks' qpos0 has the object at the table centre, so on reposition_valve a
+    diverged rollout would score as the task solved."""
+    t = np.concatenate([np.full((len(times), 1), start_time), np.asarray(times)], axis=1)
+    return np.any(np.diff(t, axis=1) <= 0, axis=1)
 
 
 def choose_plan(average: np.ndarray, average_return: float, actions: np.ndarray,
@@ -159,9 +172,9 @@ class Planner:
         self._qpos = slice(1, 1 + nq)  # FULLPHYSICS: time, qpos, qvel, ...
         self._qvel = slice(1 + nq, 1 + nq + nv)
 
-    def _rollout(self, data, actions) -> tuple[np.ndarray, np.ndarray]:
+    def _rollout(self, data, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """[K, H, A] actions from `data` -> qpos [K, H, nq], qvel [K, H, nv] after each
-        control step."""
+        control step, and [K] whether each rollout diverged (`diverged`)."""
         ctrl = np.asarray(self._command(jnp.asarray(data.ctrl, jnp.float32),
                                         jnp.asarray(actions, jnp.float32)), np.float64)
         control = np.repeat(ctrl, self.substeps, axis=1)  # one target held for a step
@@ -174,14 +187,15 @@ class Planner:
         states, _ = mujoco.rollout.rollout(self.model, self._data, initial, control,
                                            initial_warmstart=warm)
         ends = states[:, self.substeps - 1::self.substeps]
-        return ends[..., self._qpos], ends[..., self._qvel]
+        return ends[..., self._qpos], ends[..., self._qvel], diverged(data.time, states[..., 0])
 
     def _returns(self, data, actions, info) -> np.ndarray:
-        """[K, H, A] actions from `data` -> their [K] returns under the env's reward."""
-        qpos, qvel = self._rollout(data, actions)
+        """[K, H, A] actions from `data` -> their [K] returns under the env's reward; -inf
+        for a rollout that diverged, so it is never the plan."""
+        qpos, qvel, bad = self._rollout(data, actions)
         r, done, _, _ = self.score(jnp.asarray(qpos, jnp.float32),
                                    jnp.asarray(qvel, jnp.float32), info)
-        return sequence_returns(np.asarray(r), np.asarray(done))
+        return np.where(bad, -np.inf, sequence_returns(np.asarray(r), np.asarray(done)))
 
     def _apply(self, d, action) -> np.ndarray:
         """One control step of the real episode, in place: -> the targets applied."""
@@ -194,9 +208,11 @@ class Planner:
 
     def run_episode(self, state, rng: np.random.Generator, record: list | None = None) -> dict:
         """One episode from the env `state` (an unbatched reset): -> {"success", "return",
-        "steps", "dropped", "success_steps", "fallback_steps"}; success_steps counts the steps
-        whose state met the success criterion (success is read on the last one only),
-        fallback_steps those that applied the best sample instead of the average. With a `record`
+        "steps", "dropped", "diverged", "success_steps", "fallback_steps"}; success_steps
+        counts the steps whose state met the success criterion (success is read on the last
+        one only), fallback_steps those that applied the best sample instead of the average.
+        A step whose physics diverged (C MuJoCo reset the data) ends the episode there, with
+        no success and that step unscored, as an MJX env's NaN restart does. With a `record`
         list, each step appends (qpos, qvel, warm start, targets applied, qpos after) for
         `mjx_gap`."""
         cfg, env = self.cfg, self.env
@@ -207,7 +223,7 @@ class Planner:
         mujoco.mj_forward(self.model, d)
         info = {k: v for k, v in state.info.items() if k in rewards.INFO_KEYS}
         plan = np.broadcast_to(env.hold_action(), (cfg.horizon, A)).astype(np.float64)
-        total, success, dropped, t, held, fell = 0.0, 0.0, False, 0, 0, 0
+        total, success, dropped, blew, t, held, fell = 0.0, 0.0, False, False, 0, 0, 0
         for t in range(L):
             noise = rng.normal(0.0, cfg.noise, (cfg.samples, cfg.horizon, A))
             noise[0] = 0.0
@@ -221,7 +237,11 @@ class Planner:
             action = plan[0]
             plan = np.concatenate([plan[1:], plan[-1:]])
             before = (d.qpos.copy(), d.qvel.copy(), d.qacc_warmstart.copy())
+            clock = d.time
             ctrl = self._apply(d, action)
+            if d.time <= clock:
+                blew, success = True, 0.0
+                break
             if record is not None:
                 record.append((*before, ctrl, d.qpos.copy()))
             r, done, succ, after = self.score(jnp.asarray(d.qpos[None, None], jnp.float32),
@@ -235,7 +255,7 @@ class Planner:
                 dropped, success = True, 0.0
                 break
         return {"success": success, "return": total, "steps": t + 1, "dropped": dropped,
-                "success_steps": held, "fallback_steps": fell}
+                "diverged": blew, "success_steps": held, "fallback_steps": fell}
 
 
 def mjx_gap(env, record: list) -> dict:
@@ -307,7 +327,8 @@ def mppi_levels(task: str, episodes: int = 16, seed: int = 0, cfg: MPPIConfig = 
              "success_stderr": math.sqrt(s.mean() * (1 - s.mean()) / n),
              "return": float(ret.mean()),
              "return_stderr": float(ret.std(ddof=1) / math.sqrt(n)) if n > 1 else None,
-             "dropped": float(np.mean([r["dropped"] for r in results]))}
+             "dropped": float(np.mean([r["dropped"] for r in results])),
+             "diverged": float(np.mean([r["diverged"] for r in results]))}
     extra = {}
     if check_mjx:
         pick = np.unique(np.linspace(0, len(record) - 1, min(check_mjx, len(record))).astype(int))
@@ -321,5 +342,5 @@ def mppi_levels(task: str, episodes: int = 16, seed: int = 0, cfg: MPPIConfig = 
             "policies": {"mppi": level}, "per_episode": results, **extra}
 
 
-__all__ = ["MPPIConfig", "Planner", "choose_plan", "make_scorer", "mjx_gap", "mppi_levels",
-           "plan_weights", "sequence_returns"]
+__all__ = ["MPPIConfig", "Planner", "choose_plan", "diverged", "make_scorer", "mjx_gap",
+           "mppi_levels", "plan_weights", "sequence_returns"]
