@@ -244,6 +244,37 @@ def _parser():
     vc.add_argument("--goals", type=int, default=100, help="held-out goal images")
     vc.add_argument("--seed", type=int, default=1, help="random seed of the states")
 
+    vo = sub.add_parser("vice-offline", help="train a task's VICE classifier before RL (goal "
+                                             "images vs a run's replay) and score it on "
+                                             "held-out goals and states")
+    vo.add_argument("--task", default="valve_pose_a",
+                    choices=[t for t in envs.TASKS if envs.TASK_SPECS[t].kind == "inhand"],
+                    help="an in-hand task with goal images")
+    vo.add_argument("--run", type=pathlib.Path, default=None, metavar="RUN_DIR",
+                    help="finished pixel run (e.g. run.reward=ground_truth) whose replay "
+                         "gives the negatives (default: none: random-action states)")
+    vo.add_argument("--preset", default="small", choices=hconfig.PRESETS,
+                    help="the classifier's config (its vice section)")
+    vo.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
+                    help="config overrides, e.g. vice.batch_size=64 vice.augment=false")
+    vo.add_argument("--size", type=int, default=None, help="image side, pixels (default: "
+                    "the --run's, else the preset's run.image_size)")
+    vo.add_argument("--steps", type=int, default=1000, help="classifier updates")
+    vo.add_argument("--goals", type=int, default=None,
+                    help="goal images to train on (default: the preset's run.goal_images)")
+    vo.add_argument("--heldout-goals", type=int, default=100, help="held-out goal images")
+    vo.add_argument("--states", type=int, default=1024,
+                    help="without --run: random-action states to train on, and as many held "
+                         "out")
+    vo.add_argument("--heldout-fraction", type=float, default=0.25,
+                    help="with --run: the share of replay blocks held out")
+    vo.add_argument("--block", type=int, default=50,
+                    help="with --run: consecutive replay slots held out together")
+    vo.add_argument("--seed", type=int, default=0, help="random seed (goals, split, training)")
+    vo.add_argument("--out", type=pathlib.Path, default=None,
+                    help="JSON file (default: analysis/vice/TASK-offline.json, never "
+                         "overwritten: -2, -3, ... when it exists)")
+
     vq = sub.add_parser("value-check", help="a run's critics vs the soft returns its policy "
                                             "gets (REDQ's Q-bias diagnostic)")
     vq.add_argument("run", type=pathlib.Path, help="RUN_DIR with a checkpoint")
@@ -381,6 +412,8 @@ def main(argv: list[str] | None = None) -> int:
         _notice("vice-check", "scoring each seed's classifier")
         return _run_check(args.cmd, vice.check_run, args.run, args.states,
                           args.goals, args.seed)
+    if args.cmd == "vice-offline":
+        return _vice_offline(args)
     if args.cmd == "value-check":
         from harness.checks import value
         _notice("value-check", "rolling out each seed's policy")
@@ -450,6 +483,30 @@ def _write_new(out: pathlib.Path, record: dict) -> pathlib.Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic.write_text(out, json.dumps(record, indent=2, sort_keys=True) + "\n")
     return out
+
+
+def _vice_offline(args) -> int:
+    from harness import config as hconfig
+    from harness.checks import vice_offline
+
+    try:
+        sets = _overrides(args.set)
+        size = args.size
+        if args.run is not None and size is None:
+            size = vice_offline.run_buffers(args.run)[1].run.image_size
+        if size is not None:
+            sets["run.image_size"] = size
+        cfg = hconfig.build(args.preset, args.task, sets)
+        _notice("vice-offline", "collecting goal images and negatives")
+        record = vice_offline.check(cfg, args.run, args.steps, args.goals, args.heldout_goals,
+                                    args.states, args.heldout_fraction, args.block, args.seed)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"reboot vice-offline: {e}", file=sys.stderr)
+        return 2
+    out = _write_new(args.out or pathlib.Path("analysis/vice") / f"{args.task}-offline.json",
+                     record)
+    print(f"wrote {out}")
+    return 0
 
 
 def _mppi(args) -> int:
