@@ -1,6 +1,7 @@
 """`reboot vice-offline`: the replay reader, the held-out split, the scores against
 hand-derived values, a classifier trained on a toy set, and the command end to end."""
 
+import dataclasses
 import json
 import math
 
@@ -78,44 +79,83 @@ def test_score_against_hand_derived_values():
 
 
 def _toy(n, rng, goal):
-    """Two cameras of noisy grey images: goals bright; a non-goal darker the further its
-    angle error (10..120 deg) is from the goal's 0."""
+    """Two cameras of noisy grey images with a bright bar whose contrast fades with the
+    angle error: full at a goal (0 deg), gone at 120 deg (non-goals: 10..120 deg). The
+    encoder's LayerNorm removes an image's overall brightness, not a bar's contrast."""
     err = np.zeros(n) if goal else rng.uniform(10.0, 120.0, n)
-    level = 200.0 - 1.5 * err
-    x = {c: np.clip(level[:, None, None, None] + rng.normal(0, 20, (n, S, S, 3)), 0, 255
-                    ).astype(np.uint8) for c in ("overhead", "palm")}
+    imgs = rng.normal(60, 15, (n, S, S, 3))
+    imgs[:, 12:20, 6:26] += 160 * (1.0 - err / 120.0)[:, None, None, None]
+    x = {c: np.clip(imgs, 0, 255).astype(np.uint8) for c in ("overhead", "palm")}
     x.update(angle_error=err, in_palm=np.ones(n, bool), success=err <= 5.0)
     return x
 
 
 @pytest.fixture(scope="module")
 def toy_result():
+    # the "gemm" lowering of the same convolutions: XLA's CPU convolution is ~15x slower
+    # under the gradient penalty's double backward (0.5 vs 7 s a step at B = 64, 32x32)
+    cfg = dataclasses.replace(SMALL, encoder_kwargs=SMALL.encoder_kwargs + (("conv", "gemm"),))
     rng = np.random.default_rng(0)
-    return vo.train_and_score(SMALL, _toy(64, rng, True), _toy(256, rng, False),
-                              _toy(32, rng, True), _toy(128, rng, False), steps=60,
+    return vo.train_and_score(cfg, _toy(64, rng, True), _toy(256, rng, False),
+                              _toy(32, rng, True), _toy(128, rng, False), steps=100,
                               log=lambda *_: None)
 
 
 def test_the_classifier_learns_the_toy_set(toy_result):
+    # untrained (1 step) it scores AUC 0.54 and Spearman 0.09 on this set (2026-12-22)
     sc = toy_result["scores"]
     assert sc["auc_pooled"] >= 0.9 and sc["auc_goals_vs_states"] >= 0.9
     assert sc["spearman_reward_angle"] >= 0.5
     assert sc["reward_success"] is None  # no successful state among the held-out ones
-    curve = toy_result["curve"]
-    assert [r["step"] for r in curve] == [60]  # one scan of all 60 steps
+    assert [r["step"] for r in toy_result["curve"]] == [100]  # one scan of all 100 steps
     assert toy_result["cameras"] == ["overhead", "palm"]
 
 
-def test_vice_offline_command_end_to_end(tmp_path):
+def _fake_run(out, rng):
+    """A ground-truth pixel RUN_DIR (config.yaml + one saved ring of 120 slots, the last a
+    frame-only slot) whose frames are `_toy` images of the valve's yaw error."""
+    import yaml
+
+    from harness import config, rundir
+    cfg = config.build("smoke", "valve_pose_a", {"run.reward": "ground_truth"})
+    out.mkdir()
+    (out / "config.yaml").write_text(yaml.safe_dump(rundir.meta(cfg, [], None, None)))
+    yaw = rng.uniform(10.0, 60.0, 120)  # below 60: the valve's angle error is the yaw
+    imgs = rng.normal(60, 15, (120, S, S, 3))
+    imgs[:, 12:20, 6:26] += 160 * (1.0 - yaw / 60.0)[:, None, None, None]
+    imgs = np.clip(imgs, 0, 255).astype(np.uint8)
+    obj = np.array([_yaw_quat(y) + [1.0] + [0.0] * 5 for y in yaw], np.float32)
+    valid = np.ones(120, bool)
+    valid[-1] = False
+    np.savez(out / "buffer-seed0.npz", **{"obs/overhead": imgs, "obs/palm": imgs},
+             object=obj, valid=valid, ptr=np.array(119))
+    return yaw
+
+
+def test_vice_offline_command_end_to_end(tmp_path, monkeypatch):
+    """CLI -> config -> the run's replay -> held-out blocks -> training -> scores -> JSON.
+    The goal images are `_toy` goals (appendix E's collection is tested in test_goals.py
+    and compiles the pixel env for ~30 s here)."""
+    from envs import goals as goals_lib
     from harness import cli
+    rng = np.random.default_rng(0)
+    yaw = _fake_run(tmp_path / "gt", rng)
+    monkeypatch.setattr(goals_lib, "collect", lambda task, n, size, seed, render_method:
+                        _toy(n, np.random.default_rng(seed), True))
     out = tmp_path / "r.json"
-    assert cli.main(["vice-offline", "--preset", "smoke", "--size", "32", "--steps", "3",
-                     "--goals", "4", "--heldout-goals", "4", "--states", "4",
-                     "--out", str(out)]) == 0
+    args = ["vice-offline", "--run", str(tmp_path / "gt"), "--preset", "smoke", "--steps",
+            "4", "--goals", "16", "--heldout-goals", "8", "--block", "10", "--out", str(out)]
+    assert cli.main(args) == 0
     r = json.loads(out.read_text())
-    assert r["negatives"]["kind"] == "random_actions"
-    assert (r["train_states"], r["heldout_states"], r["steps"]) == (4, 4, 3)
-    assert r["image_size"] == 32 and r["batch_size"] == 8
+    assert r["negatives"]["kind"] == "replay" and r["negatives"]["reward"] == "ground_truth"
+    assert r["negatives"]["files"] == ["buffer-seed0.npz"]
+    # 119 valid slots in 12 blocks of 10 (the last of 9): 3 blocks held out
+    assert r["train_states"] + r["heldout_states"] == 119
+    assert r["heldout_states"] in (29, 30)
+    assert (r["image_size"], r["batch_size"], r["steps"], r["goals"]) == (32, 8, 4, 16)
+    assert r["heldout_state_success_rate"] == 0.0 and yaw.min() > 5.0
     assert set(r["meets_targets"]) == set(vo.TARGETS)
-    assert r["auc_goals_vs_states"] is None or 0.0 <= r["auc_goals_vs_states"] <= 1.0
+    for k in ("auc_pooled", "auc_goals_vs_states", "spearman_reward_angle"):
+        assert 0.0 <= abs(r[k]) <= 1.0
     assert cli.main(["vice-offline", "--steps", "0", "--out", str(out)]) == 2
+    assert cli.main(["vice-offline", "--run", str(tmp_path), "--out", str(out)]) == 2
