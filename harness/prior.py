@@ -24,7 +24,7 @@ from algos import replay
 from harness import atomic
 
 
-def _chronological(state: dict) -> np.ndarray:
+def chronological(state: dict) -> np.ndarray:
     """Slot order oldest -> newest for one ring row, ending in the newest frame-only slot:
     that is `ptr` after an ordinary add (its tentative next frame), `ptr - 1` after an
     episode's last step (the final frame; `ptr` then holds the oldest data)."""
@@ -79,7 +79,7 @@ def build_prior(sources: list[dict], num_transitions: int | None, seed: int = 0,
     or with 0 the slots needed rounded up to a multiple of 1,024."""
     rng = np.random.default_rng(seed)
     # valid slots by chronological position; the last position is always frame-only
-    pools = [np.flatnonzero(s["valid"][_chronological(s)][:-1]) for s in sources]
+    pools = [np.flatnonzero(s["valid"][chronological(s)][:-1]) for s in sources]
     total = sum(len(p) for p in pools)
     n = total if num_transitions is None else int(num_transitions)
     if not 1 <= n <= total:
@@ -92,7 +92,7 @@ def build_prior(sources: list[dict], num_transitions: int | None, seed: int = 0,
         pick = chosen[(chosen >= lo) & (chosen < hi)] - lo
         if pick.size == 0:
             continue
-        order = _chronological(s)
+        order = chronological(s)
         drawn = pool[pick]  # positions in chronological order
         keep = np.union1d(drawn, drawn + 1)  # successor of a valid slot is always in range
         slots = order[keep]

@@ -57,7 +57,8 @@ def random_states(task: str, n: int, image_size: int, seed: int, steps: int = 10
     return out
 
 
-def _scores(logits_fn, vice_state, images: dict, chunk: int = 256) -> np.ndarray:
+def classifier_scores(logits_fn, vice_state, images: dict, chunk: int = 256) -> np.ndarray:
+    """The classifier's logits of `images` ({camera: [N, ...]}), `chunk` at a time."""
     n = len(next(iter(images.values())))
     return np.concatenate([np.asarray(logits_fn(vice_state, {c: jnp.asarray(v[i:i + chunk])
                                                             for c, v in images.items()}))
@@ -91,8 +92,8 @@ def check_run(run_dir, states: int = 256, goals: int = 100, seed: int = 1,
     for s in range(n_seeds):
         vs = jax.tree.map(lambda x: jnp.asarray(x[s]), carry.vice)
         row = {"seed": int(ln.seeds[s]), "lane": ln.label[s], "chunk": int(chunk),
-               **seed_report(_scores(logits_fn, vs, {k: rs[k] for k in CAMERAS}),
-                             _scores(logits_fn, vs, {k: held[k] for k in CAMERAS}), rs)}
+               **seed_report(classifier_scores(logits_fn, vs, {k: rs[k] for k in CAMERAS}),
+                             classifier_scores(logits_fn, vs, {k: held[k] for k in CAMERAS}), rs)}
         rows.append(row)
         log(f"seed {row['seed']}: held-out goals {row['heldout_goal_accuracy']:.0%} as goals, "
             f"states {row['state_accuracy']:.0%} right, AUC states {row['auc_states']}, "

@@ -35,7 +35,7 @@ import envs
 from algos.vice import VICEConfig, make_vice, sample_goals
 from analysis.reward_quality import roc_auc, seed_report
 from envs.env import CAMERAS
-from harness.checks.vice import HELDOUT_SEED, _scores, random_states
+from harness.checks.vice import HELDOUT_SEED, classifier_scores, random_states
 
 TARGETS = {"auc_pooled": 0.9, "spearman_reward_angle": 0.5}  # issue 40
 MAX_CHUNK = 100  # classifier steps a jitted scan; progress is logged after each
@@ -45,7 +45,7 @@ def buffer_states(paths, task: str, block: int) -> dict:
     """Saved replay rings (`prior.save_source` files) -> their valid slots in chronological
     order: {camera images, "angle_error", "in_palm", "success", "group"}; `group` numbers
     blocks of `block` consecutive slots of one ring (unique over the files)."""
-    from harness.prior import OBJECT_FIELD, _chronological
+    from harness.prior import OBJECT_FIELD, chronological
 
     parts, first_group = [], 0
     for path in paths:
@@ -53,7 +53,7 @@ def buffer_states(paths, task: str, block: int) -> dict:
             if OBJECT_FIELD not in f.files:
                 raise ValueError(f"{path}: no {OBJECT_FIELD!r} field (object states); "
                                  "saved by an older harness")
-            order = _chronological({"valid": f["valid"], "ptr": f["ptr"]})
+            order = chronological({"valid": f["valid"], "ptr": f["ptr"]})
             keep = order[f["valid"][order]]
             part = {c: f[f"obs/{c}"][keep] for c in CAMERAS}
             obj = f[OBJECT_FIELD][keep][:, :5]  # the object before the step: the obs' state
@@ -137,8 +137,8 @@ def train_and_score(vice_cfg: VICEConfig, goals: dict, negatives: dict, held_goa
 def score(logits_fn, state, held_goals: dict, held_states: dict, cams) -> dict:
     """`seed_report` of `logits_fn(state, obs)` on the held-out goals and states, and
     `auc_goals_vs_states`: held-out goals positive, every held-out state negative."""
-    s_logits = _scores(logits_fn, state, {c: held_states[c] for c in cams})
-    g_logits = _scores(logits_fn, state, {c: held_goals[c] for c in cams})
+    s_logits = classifier_scores(logits_fn, state, {c: held_states[c] for c in cams})
+    g_logits = classifier_scores(logits_fn, state, {c: held_goals[c] for c in cams})
     report = seed_report(s_logits, g_logits, held_states)
     report["auc_goals_vs_states"] = roc_auc(
         np.concatenate([g_logits, s_logits]),
