@@ -75,7 +75,7 @@ def test_bad_envs_per_seed_names_the_field(value, allowed):
 
 
 def test_envs_per_seed_is_part_of_the_run_id():
-    assert config.preset("smoke").run_id == "valve_pose_a-bb3b8a9c47"  # see test_seed_groups
+    assert config.preset("smoke").run_id == "valve_pose_a-b61be963f3"  # see test_seed_groups
     assert config.build("smoke", "valve_pose_a", {"run.envs_per_seed": 2}).run_id != \
         config.preset("smoke").run_id
 

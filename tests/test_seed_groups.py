@@ -50,10 +50,11 @@ def test_seed_batch_validated_and_part_of_the_run_id():
     with pytest.raises(ValueError, match=r"run.seed_batch=-2: allowed"):
         config.build("smoke", "valve_pose_a", {"run.seed_batch": -2})
     # RUN_DIR format 2 (2026-12-19): a run id hashes the whole config; these are pinned so
-    # an id never changes by accident (a changed id makes every existing RUN_DIR refuse)
-    assert config.preset("smoke").run_id == "valve_pose_a-bb3b8a9c47"
+    # an id never changes by accident (a changed id makes every existing RUN_DIR refuse).
+    # Changed on purpose on 2026-12-22: training's default env.action_mode became "delta"
+    assert config.preset("smoke").run_id == "valve_pose_a-b61be963f3"
     assert config.build("small", "reposition_valve", STATE_GT).run_id == \
-        "reposition_valve-3bb98caf6a"
+        "reposition_valve-a10ebed8d5"
     one = config.build("smoke", "valve_pose_a", {"run.seed_batch": 1})
     assert one.run_id != config.preset("smoke").run_id
     assert config.build("smoke", "valve_pose_a", {"agent.ensemble_input": "broadcast"}
