@@ -28,7 +28,8 @@ live env's transition gets its own agent update (in turn: updates per transition
 `agent.utd`) and the iteration E classifier steps. A GPU steps E envs in about the time of
 one, since an MJX step at a few envs costs kernel launches, not work.
 
-Auto-reset (`run.auto_reset`, oracle resets, beyond the paper): the loop above idles an
+Auto-reset (`run.auto_reset`, oracle resets, beyond the paper; a mode of the same loop,
+which keeps one set of sums for both): the loop above idles an
 ended env until the iteration's longest episode ends (on an H100 early in training, 8 seeds
 x 8 envs: 36-39% of lane-steps live, 2026-12-17). With it, an iteration is exactly L steps
 of every env: an env whose episode ends is reset on that step and its next episode starts
@@ -227,67 +228,6 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
                   count(~stored), "skipped_updates": skipped * any_alive}
         return agent_state, buf, nxt, last, (closs, q, brew), any_alive, faults
 
-    def continuing(carry: Carry, key, keys, reset_keys, learn, learn_steps, active):
-        """run.auto_reset: exactly L control steps of every env. An env whose episode ends
-        is reset (oracle) for the next step; one still running carries over into the next
-        iteration (`carry.envs`). Every lane-step is a live one, where the episode loop
-        above waits, at each step, on the longest of the iteration's episodes."""
-        alive = jnp.full((E,), active)
-        f32 = jnp.float32
-        tick = active.astype(f32)
-
-        def step(c, ks):
-            agent_state, buf, state, ret, sums = c
-            k, k_reset = ks
-            agent_state, buf, nxt, last, (closs, q, brew), _, faults = advance(
-                agent_state, buf, state, alive, k, learn, learn_steps)
-            ret = ret + nxt.reward
-            ended = last & alive
-            on = ended.astype(f32)
-            sums = {"critic_loss": sums["critic_loss"] + closs * tick,
-                    "q": sums["q"] + q * tick, "batch_reward": sums["batch_reward"] + brew * tick,
-                    "return_gt": sums["return_gt"] + ret * on,
-                    "success_end": sums["success_end"] + nxt.metrics["success"] * on,
-                    "ended": sums["ended"] + ended.astype(jnp.int32),
-                    "faults": add_faults(sums["faults"], faults)}
-            # reset only on a step where some env (of any seed) has ended: unbatched, so
-            # under the seed vmap `cond` runs one branch (late in training, most steps none)
-            reset_now = jnp.any(ended)
-            if seed_axis is not None:
-                reset_now = jax.lax.pmax(reset_now.astype(jnp.int32), seed_axis) > 0
-            fresh = jax.lax.cond(reset_now,
-                                 lambda: reset_envs(env_keys(k_reset, E), {}),
-                                 lambda: nxt)
-            nxt = jax.tree.map(lambda a, b: jnp.where(rows_of(last, a), a, b), fresh, nxt)
-            state = jax.tree.map(lambda a, b: jnp.where(rows_of(alive, a), a, b), nxt, state)
-            ret = jnp.where(alive, jnp.where(last, 0.0, ret), c[3])
-            return (agent_state, buf, state, ret, sums), None
-
-        zeros = jnp.zeros((E,), f32)
-        sums0 = {"critic_loss": jnp.zeros((), f32), "q": jnp.zeros((), f32),
-                 "batch_reward": jnp.zeros((), f32), "return_gt": zeros,
-                 "success_end": zeros, "ended": jnp.zeros((E,), jnp.int32),
-                 "faults": no_faults()}
-        # per seed from the start, so the body is traced once under the seed vmap
-        sums0 = batching.per_lane(sums0, carry.episodes)
-        c0 = (carry.agent, carry.online, carry.envs["state"], carry.envs["return"], sums0)
-        (agent_state, buf, state, ret, sums), _ = jax.lax.scan(step, c0, (keys, reset_keys))
-        taken = (L * E) * active.astype(jnp.int32)
-        ended = jnp.sum(sums["ended"])
-        carry = carry.replace(agent=agent_state, online=buf,
-                              envs={"state": state, "return": ret},
-                              key=jnp.where(active, key, carry.key),
-                              env_steps=carry.env_steps + taken,
-                              robot_steps=carry.robot_steps + taken,  # oracle: resets free
-                              episodes=carry.episodes + ended)
-        n = jnp.maximum(ended, 1).astype(f32)
-        summary = {"episode_steps": taken, "loop_steps": L * active.astype(jnp.int32),
-                   "episodes_ended": ended,
-                   "episode_success_end": jnp.sum(sums["success_end"]) / n,
-                   "episode_return_gt": jnp.sum(sums["return_gt"]) / n, **sums["faults"],
-                   **{k: sums[k] / L for k in ("critic_loss", "q", "batch_reward")}}
-        return carry, summary
-
     def episode(carry: Carry, prior_state, learn, resets, use_prior, active):
         """One episode; `learn` (an unbatched traced bool) picks policy actions + updates
         over uniform random actions without updates (warm-up). Unbatched, so under the seed
@@ -324,57 +264,86 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
                                  jnp.sum(skipped * alive))
 
         keys = jax.random.split(k_ep, L)
-        if r.auto_reset:
-            return continuing(carry, key, keys, jax.random.split(k_reset, L), learn,
-                              learn_steps, active)
-        state = reset_envs(env_keys(k_reset, E), resets)
+        f32 = jnp.float32
+        if r.auto_reset:  # the episodes running when the last iteration ended go on
+            state, ret0 = carry.envs["state"], carry.envs["return"]
+            reset_keys = jax.random.split(k_reset, L)
+        else:  # every iteration starts E fresh episodes
+            state, ret0 = reset_envs(env_keys(k_reset, E), resets), jnp.zeros((E,), f32)
 
         def step(c):
-            # leaves of `state`, `alive` and the per-env sums lead with the seed's E envs
-            t, agent_state, buf, state, alive, taken, ticks, sums = c
+            """One control step of the seed's E envs. Without auto-reset an env whose
+            episode ended idles until the loop ends; with it, it is reset (oracle) for the
+            next step and every env stays live for exactly L steps. Either way an episode's
+            return and success are counted once, on its last step."""
+            t, agent_state, buf, state, alive, ret, taken, ticks, sums = c
             agent_state, buf, nxt, last, (closs, q, brew), any_alive, faults = advance(
                 agent_state, buf, state, alive, keys[t], learn, learn_steps)
-            on, tick = alive.astype(jnp.float32), any_alive.astype(jnp.float32)
+            tick = any_alive.astype(f32)
+            ret = jnp.where(alive, ret + nxt.reward, ret)
+            ended = last & alive
+            on = ended.astype(f32)
             sums = {"critic_loss": sums["critic_loss"] + closs * tick,
                     "q": sums["q"] + q * tick, "batch_reward": sums["batch_reward"] + brew * tick,
-                    "return_gt": sums["return_gt"] + nxt.reward * on,
-                    "success_end": jnp.where(alive, nxt.metrics["success"], sums["success_end"]),
+                    "return_gt": sums["return_gt"] + ret * on,
+                    "success_end": sums["success_end"] + nxt.metrics["success"] * on,
+                    "ended": sums["ended"] + ended.astype(jnp.int32),
                     "faults": add_faults(sums["faults"], faults)}
-            state = jax.tree.map(lambda a, b: jnp.where(rows_of(alive, a), a, b), nxt, state)
-            return (t + 1, agent_state, buf, state, alive & ~last,
-                    taken + jnp.sum(alive).astype(jnp.int32), ticks + any_alive, sums)
+            if r.auto_reset:
+                # reset only on a step where some env (of any seed) has ended: unbatched, so
+                # under the seed vmap `cond` runs one branch (late in training, most none)
+                reset_now = jnp.any(ended)
+                if seed_axis is not None:
+                    reset_now = jax.lax.pmax(reset_now.astype(jnp.int32), seed_axis) > 0
+                fresh = jax.lax.cond(reset_now,
+                                     lambda: reset_envs(env_keys(reset_keys[t], E), {}),
+                                     lambda: nxt)
+                nxt = jax.tree.map(lambda a, b: jnp.where(rows_of(last, a), a, b), fresh, nxt)
+                ret = jnp.where(ended, 0.0, ret)
+            else:
+                alive = alive & ~last
+            state = jax.tree.map(lambda a, b: jnp.where(rows_of(c[4], a), a, b), nxt, state)
+            return (t + 1, agent_state, buf, state, alive, ret,
+                    taken + jnp.sum(c[4]).astype(jnp.int32), ticks + any_alive, sums)
 
         def running(c):
-            """Until every seed's episode has ended: with `seed_axis` the predicate is the
-            max over the seed vmap, unbatched, so the loop carries no per-seed select of
-            the whole replay ring (what a batched `while_loop` predicate would add)."""
+            """L steps, or (without auto-reset) until every seed's episodes have ended: with
+            `seed_axis` that predicate is the max over the seed vmap, unbatched, so the loop
+            carries no per-seed select of the whole replay ring (what a batched
+            `while_loop` predicate would add)."""
+            if r.auto_reset:
+                return c[0] < L
             alive = jnp.any(c[4])
             if seed_axis is not None:
                 alive = jax.lax.pmax(alive.astype(jnp.int32), seed_axis) > 0
             return (c[0] < L) & alive
 
-        zero, zeros = jnp.zeros((), jnp.float32), jnp.zeros((E,), jnp.float32)
+        zero, zeros = jnp.zeros((), f32), jnp.zeros((E,), f32)
         sums0 = {"critic_loss": zero, "q": zero, "batch_reward": zero, "return_gt": zeros,
-                 "success_end": zeros, "faults": no_faults()}
+                 "success_end": zeros, "ended": jnp.zeros((E,), jnp.int32),
+                 "faults": no_faults()}
         # the step counter stays shared by the seeds; the rest is per seed from the start
         # (agent and ring already are), so the loop body is traced once under the seed vmap
         count0 = jnp.zeros((), jnp.int32)
-        alive0, taken0, ticks0, state, sums0 = batching.per_lane(
-            (jnp.full((E,), active), count0, count0, state, sums0), carry.episodes)
-        c0 = (count0, carry.agent, carry.online, state, alive0, taken0, ticks0, sums0)
-        _, agent_state, buf, state, _, taken, ticks, sums = jax.lax.while_loop(
+        alive0, ret0, taken0, ticks0, state, sums0 = batching.per_lane(
+            (jnp.full((E,), active), ret0, count0, count0, state, sums0), carry.episodes)
+        c0 = (count0, carry.agent, carry.online, state, alive0, ret0, taken0, ticks0, sums0)
+        _, agent_state, buf, state, _, ret, taken, ticks, sums = jax.lax.while_loop(
             running, step, c0)
+        ended = jnp.sum(sums["ended"])
         carry = carry.replace(agent=agent_state, online=buf,
+                              envs={"state": state, "return": ret} if r.auto_reset
+                              else carry.envs,
                               key=jnp.where(active, key, carry.key),
                               env_steps=carry.env_steps + taken,
                               robot_steps=carry.robot_steps + taken + reset_steps * E * active,
-                              episodes=carry.episodes + E * active)
-        n = jnp.maximum(ticks, 1).astype(jnp.float32)
+                              episodes=carry.episodes + ended)
+        n, trips = jnp.maximum(ended, 1).astype(f32), jnp.maximum(ticks, 1).astype(f32)
         # env steps over the seed's envs, and the loop trips it was alive for
-        summary = {"episode_steps": taken, "loop_steps": ticks, "episodes_ended": E * active,
-                   "episode_success_end": jnp.mean(sums["success_end"]),
-                   "episode_return_gt": jnp.mean(sums["return_gt"]), **sums["faults"],
-                   **{k: sums[k] / n for k in ("critic_loss", "q", "batch_reward")}}
+        summary = {"episode_steps": taken, "loop_steps": ticks, "episodes_ended": ended,
+                   "episode_success_end": jnp.sum(sums["success_end"]) / n,
+                   "episode_return_gt": jnp.sum(sums["return_gt"]) / n, **sums["faults"],
+                   **{k: sums[k] / trips for k in ("critic_loss", "q", "batch_reward")}}
         return carry, summary
 
     def vice_step(carry: Carry, goals, learn, active):
