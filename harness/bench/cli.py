@@ -111,6 +111,26 @@ def add_parser(sub, tasks, overrides, presets) -> None:
     p.add_argument("--target-return", type=float, default=None,
                    help="return to reach (default: half-way from lowest to highest)")
 
+    p = bench("peer", "our RLPD (UTD 1, 4) against Brax's SAC on MuJoCo Playground's "
+                      "CartpoleSwingup; needs the optional extra: pip install -e "
+                      "'.[playground]'", task=False)
+    p.add_argument("--env", default="CartpoleSwingup",
+                   help="a Playground DM Control Suite env (default: CartpoleSwingup)")
+    p.add_argument("--steps", type=int, default=100_000,
+                   help="env steps a run (default: 100000)")
+    p.add_argument("--eval-every", type=int, default=10_000,
+                   help="env steps per evaluation (default: 10000)")
+    p.add_argument("--seeds", type=int, default=2, help="seeds (default: 2)")
+    p.add_argument("--eval-episodes", type=int, default=32,
+                   help="episodes an evaluation (default: 32)")
+    p.add_argument("--episode-length", type=int, default=None,
+                   help="env steps an episode (default: the env's, 1000 for CartpoleSwingup)")
+    p.add_argument("--learners", nargs="+", default=["rlpd_utd1", "brax_sac", "rlpd_utd4"],
+                   metavar="NAME", help="in this order: rlpd_utd1, brax_sac, rlpd_utd4 "
+                                        "(default: all three)")
+    p.add_argument("--target-return", type=float, default=750.0,
+                   help="return to reach within the budget (default: 750)")
+
     p = bench("loop", "env steps/s of the whole training iteration over vmapped seeds")
     p.add_argument("--seeds", type=int, nargs="+", default=[4],
                    help="vmapped seeds (default: 4)")
@@ -169,7 +189,7 @@ def main(args, overrides) -> int:
     except ValueError as e:
         print(f"reboot bench {w}: {e}", file=sys.stderr)
         return 2
-    if w not in ("robot", "kill-resume", "bad-input"):
+    if w not in ("robot", "kill-resume", "bad-input", "peer"):
         print(f"reboot bench {w}: measuring (each size compiles first: minutes on a CPU) ...",
               flush=True)
     try:
@@ -200,6 +220,10 @@ def main(args, overrides) -> int:
         elif w == "sac":
             path = bench.sac(args.task, args.steps, args.eval_every, args.seeds,
                              args.target_return, **kw)
+        elif w == "peer":
+            path = bench.peer(args.env, args.steps, args.eval_every, args.seeds,
+                              args.eval_episodes, args.episode_length, tuple(args.learners),
+                              args.target_return, **kw)
         elif w == "loop":
             path = bench.loop(args.task, args.seeds, (0,) + tuple(args.seed_batch),
                               args.pixels, args.image_sizes[0], args.steps, args.preset,

@@ -76,9 +76,20 @@ def _flat_state_env(env):
 def brax_sac(task: str, total: int, eval_every: int, seed: int, episode_length: int = 100,
              log=print) -> list[dict]:
     """One Brax SAC run -> [{env_step, return, wall_s}] (one row per evaluation)."""
-    from brax.training.agents.sac import train as sac
-
     env = _flat_state_env(envs.make(task, privileged=True, episode_length=episode_length))
+    return train_brax_sac(env, total, eval_every, seed, episode_length, log=log)
+
+
+def train_brax_sac(env, total: int, eval_every: int, seed: int, episode_length: int,
+                   eval_episodes: int = EVAL_EPISODES, wrap_env_fn=None, hidden=(256, 256),
+                   batch_size: int = 256, log=print) -> list[dict]:
+    """Brax SAC with this benchmark's settings on any Brax-style `env` with array
+    observations (`wrap_env_fn`: Brax's own wrapping when None; `hidden`, `batch_size`:
+    smaller for tests) -> rows as `brax_sac`."""
+    import functools
+
+    from brax.training.agents.sac import networks, train as sac
+
     rows, t0 = [], time.perf_counter()
 
     def progress(step, metrics):
@@ -88,11 +99,13 @@ def brax_sac(task: str, total: int, eval_every: int, seed: int, episode_length: 
 
     with _brax_compat():
         sac.train(env, num_timesteps=total, episode_length=episode_length, num_envs=1,
-                  num_eval_envs=EVAL_EPISODES, learning_rate=3e-4, discounting=0.99,
-                  batch_size=256, tau=0.005, num_evals=total // eval_every + 1,
+                  num_eval_envs=eval_episodes, learning_rate=3e-4, discounting=0.99,
+                  batch_size=batch_size, tau=0.005, num_evals=total // eval_every + 1,
                   min_replay_size=START_STEPS, max_replay_size=total,
                   grad_updates_per_step=1, deterministic_eval=True, seed=seed,
-                  progress_fn=progress)
+                  progress_fn=progress, wrap_env_fn=wrap_env_fn,
+                  network_factory=functools.partial(networks.make_sac_networks,
+                                                    hidden_layer_sizes=tuple(hidden)))
     return [r for r in rows if r["env_step"] > 0]  # ours has no step-0 evaluation
 
 

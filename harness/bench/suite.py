@@ -6,6 +6,7 @@ stability  NaN resets over a long random-action rollout (physical sanity at scal
 expert     scripted pick-up success over many random starts per object
 update     RLPD critic updates/s over vmapped seeds, its time split, pixel-agent memory
 sac        our RLPD (UTD 1, 4) against Brax's SAC: env steps and seconds to a target return
+peer       the same on MuJoCo Playground's CartpoleSwingup (optional extra `playground`)
 resets     appendix F's reset success per object: BC pick-up (+ scripted roll) vs the expert
 loop       env steps/s of the whole training iteration (Algorithm 1) over vmapped seeds
 """
@@ -240,6 +241,16 @@ def sac(task: str = "valve_pose_a", total: int = 30_000, eval_every: int = 3_000
                  target_return=result["target_return"], eval_every=eval_every)
     rec.record["entries"] = result["entries"]
     return rec.save(complete=True)
+
+
+def peer(env_name: str = "CartpoleSwingup", total: int = 100_000, eval_every: int = 10_000,
+         seeds: int = 2, eval_episodes: int = 32, episode_length: int | None = None,
+         learners=("rlpd_utd1", "brax_sac", "rlpd_utd4"), target_return: float = 750.0,
+         out_dir=DEFAULT_OUT, log=print) -> pathlib.Path:
+    from harness.bench import peer as bench_peer
+
+    return bench_peer.measure(env_name, total, eval_every, seeds, eval_episodes,
+                              episode_length, learners, target_return, out_dir, log=log)
 
 
 def loop(task: str = "valve_pose_a", seeds=(4,), seed_batches=(0,), pixels: bool = True,
