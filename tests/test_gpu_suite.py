@@ -15,7 +15,7 @@ from harness import cli, config
 SUITE = pathlib.Path(__file__).resolve().parent.parent / "analysis" / "benchmarks" / "gpu_suite.sh"
 STAGES = ("render64 render-ab render128 memory loop-memory encoder-ab strides mobilenet profile "
           "seed-groups ensemble-ab state-split resets-pixels loop loop-pixels gt-curves gt-ab sac "
-          "vice").split()
+          "peer vice").split()
 
 
 def _fake_reboot(tmp_path, **env):
@@ -37,7 +37,7 @@ def test_every_stage_runs_a_command_the_cli_accepts(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "rc=127" not in out.stdout and "rc=126" not in out.stdout, out.stdout
     calls = [json.loads(line) for line in log.read_text().splitlines()]
-    assert [c[0] for c in calls].count("bench") == 18 and [c[0] for c in calls].count(
+    assert [c[0] for c in calls].count("bench") == 19 and [c[0] for c in calls].count(
         "train") == 8 and [c[0] for c in calls].count("value-check") == 8, calls
     parser = cli._parser()
     for argv in calls:
@@ -101,3 +101,23 @@ def test_gt_ab_runs_both_action_modes_side_by_side(tmp_path):
     modes = sorted(next(s for s in a.set if s.startswith("env.action_mode=")) for a in trains)
     assert modes == ["env.action_mode=absolute", "env.action_mode=delta"]
     assert len({a.out for a in trains}) == 2 and all(a.lanes for a in trains)
+
+
+def test_peer_runs_the_issue_budget_and_a_learner_subset(tmp_path):
+    """Issue 34's budget (100K env steps) with names `bench peer` accepts (it checks them
+    itself, not argparse); PEER_LEARNERS picks the learners a later call still owes."""
+    from harness.bench import peer
+
+    for learners in (None, "rlpd_utd4"):
+        (tmp_path / str(learners)).mkdir()
+        env, log = _fake_reboot(tmp_path / str(learners), **(
+            {"PEER_LEARNERS": learners} if learners else {}))
+        out = subprocess.run(["bash", str(SUITE), str(tmp_path / "out"), "600", "peer"],
+                             env=env, capture_output=True, text=True, timeout=60)
+        # (the script's own status is its final `ls`, 2 when no stage made a run directory)
+        assert "=== rc=0" in out.stdout, out.stdout + out.stderr
+        args = cli._parser().parse_args(json.loads(log.read_text().splitlines()[0]))
+        assert args.steps == 100_000 and args.learners == (
+            [learners] if learners else list(peer.LEARNERS))
+        peer.check(args.steps, args.eval_every, args.seeds, args.eval_episodes,
+                   args.episode_length, args.learners)

@@ -55,13 +55,20 @@
 #                GT_CAP seconds; GT_* as for gt-curves (GT_TASKS=valve_pose_a, GT_CAP,
 #                GT_LANES). Run it again on the warm machine to resume both
 #   sac          Brax SAC vs our RLPD at UTD 1 and 4, same env and budget
+#   peer         issue 34: our RLPD (UTD 1, then 4) vs Brax SAC on MuJoCo Playground's
+#                CartpoleSwingup, 100K env steps, 3 seeds, evaluations every 10K; target a
+#                return >= 750 by 100K. Needs the optional extra on the device: run
+#                device-wheels.sh with `playground==0.2.0 lxml==6.2.1 tqdm==4.70.2` (warp-lang
+#                is not needed: MJX's JAX backend); without it the stage's one line says so.
+#                Learners run in the order rlpd_utd1, brax_sac, rlpd_utd4, the file saved
+#                after each; PEER_LEARNERS="rlpd_utd4" runs the rest in a later call
 #   vice         pixel VICE at 32x32: valve_pose_a from scratch, then valve_pose_b with its
 #                buffers as prior data plus from-scratch lanes in the same program; agent
 #                updates one seed at a time (run.seed_batch=1), 4 envs a seed, auto-reset;
 #                6K env steps a seed each, so both fit one call (pose B needs pose A done)
 set -u
 OUT=${1:?OUT dir}; BUDGET=${2:?budget in seconds}; shift 2
-STAGES="render64 render-ab render128 memory loop-memory encoder-ab strides mobilenet profile seed-groups ensemble-ab state-split resets-pixels loop loop-pixels gt-curves gt-ab sac vice"
+STAGES="render64 render-ab render128 memory loop-memory encoder-ab strides mobilenet profile seed-groups ensemble-ab state-split resets-pixels loop loop-pixels gt-curves gt-ab sac peer vice"
 for stage in "$@"; do  # every name is checked before anything runs
   case " $STAGES " in *" $stage "*) ;; *)
     echo "gpu_suite.sh: stage=$stage; allowed: ${STAGES// /, }" >&2; exit 2 ;; esac
@@ -175,6 +182,9 @@ for stage in "$@"; do
       done ;;
     sac)
       step 450 rb bench sac --steps 20000 --eval-every 2000 --seeds 2 --out "$B" ;;
+    peer)
+      step 500 rb bench peer --steps 100000 --eval-every 10000 --seeds 3 \
+        --learners ${PEER_LEARNERS:-rlpd_utd1 brax_sac rlpd_utd4} --out "$B" ;;
     vice)
       train_run vice_pose_a 290 --task valve_pose_a --preset small --seeds 4 --set $VICE
       train_run vice_pose_b 290 --task valve_pose_b --preset small --seeds 4 \

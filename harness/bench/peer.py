@@ -212,7 +212,8 @@ def measure(env_name: str = ENV, total: int = 100_000, eval_every: int = 10_000,
     check(total, eval_every, seeds, eval_episodes, episode_length, learners)
     env, default_length = load_env(env_name)
     L = int(episode_length or default_length)
-    log(f"bench peer: {', '.join(learners)} on Playground's {env_name}, {seeds} seeds x "
+    log(f"bench peer: {', '.join(learners)} on Playground's {env_name}, {seeds} "
+        f"seed{'s' if seeds != 1 else ''} x "
         f"{total:,} env steps, episodes of {L} (each learner compiles first: minutes on a "
         "CPU) ...")
     rec = Record(out_dir, f"peer-{env_name}", benchmark="peer", peer_env=env_name,
