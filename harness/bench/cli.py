@@ -126,8 +126,8 @@ def add_parser(sub, tasks, overrides, presets) -> None:
     p.add_argument("--episode-length", type=int, default=None,
                    help="env steps an episode (default: the env's, 1000 for CartpoleSwingup)")
     p.add_argument("--learners", nargs="+", default=["rlpd_utd1", "brax_sac", "rlpd_utd4"],
-                   metavar="NAME", help="in this order: rlpd_utd1, brax_sac, rlpd_utd4 "
-                                        "(default: all three)")
+                   metavar="NAME", help="any of rlpd_utd1, brax_sac, rlpd_utd4, run in the "
+                                        "order given (default: all three, in that order)")
     p.add_argument("--target-return", type=float, default=750.0,
                    help="return to reach within the budget (default: 750)")
 
