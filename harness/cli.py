@@ -59,6 +59,8 @@ def _train(args) -> int:
         if args.finetune_from and args.prior:
             raise ValueError("--finetune-from and --prior are separate baselines; give one")
         cfg = hconfig.build(args.preset, args.task, sets)
+        if args.robot is not None:
+            return _train_robot(args, cfg)
         rows = train.train(cfg, args.out, priors=args.prior,
                            init_transitions=args.init_transitions,
                            finetune_from=args.finetune_from,
@@ -72,6 +74,21 @@ def _train(args) -> int:
         mine = [r for r in last if r.get("arm", "scratch") == arm]
         print(f"{args.out}: {arm}: {np.mean([r['env_step'] for r in mine]):,.0f} env steps, "
               f"success {np.mean([r['success'] for r in mine]):.2f} over {len(mine)} seed(s)")
+    return 0
+
+
+def _train_robot(args, cfg) -> int:
+    from harness.robot import learner
+
+    if args.finetune_from or args.lanes or args.devices != 1:
+        raise ValueError("--robot: --finetune-from, --lanes and --devices are for simulated "
+                         "runs; a robot run has one lane")
+    rows = learner.train_robot(cfg, args.out, args.robot, args.learner, args.actor,
+                               args.prior, args.init_transitions,
+                               log=lambda s: print(s, flush=True))
+    last = rows[-1] if rows else {}
+    print(f"{args.out}: {last.get('env_step', 0):,} env steps of robot data, classifier "
+          f"success {last.get('success')}, {last.get('robot_hours', 0.0):.3g} robot hours")
     return 0
 
 
@@ -147,6 +164,17 @@ def _parser():
     tr.add_argument("--devices", type=int, default=1,
                     help="split the run's lanes over this many of this host's devices "
                          "(sharded; they must divide the lane count; default: 1)")
+    tr.add_argument("--robot", default=None, metavar="tcp://HOST:PORT",
+                    help="learn on this robot (or `reboot simtwin`): this process is the "
+                         "learner, an actor runs the policy on the robot (default: none, "
+                         "a simulated run)")
+    tr.add_argument("--learner", default="tcp://127.0.0.1:5556",
+                    help="with --robot: the address the learner listens on; tcp://*:PORT "
+                         "for an actor on another machine (default: tcp://127.0.0.1:5556)")
+    tr.add_argument("--actor", default="local", choices=["local", "remote"],
+                    help="with --robot: local = start `reboot actor` on this machine (its "
+                         "logs in RUN_DIR/robot_logs); remote = one started where the robot "
+                         "is (default: local)")
 
     sw = sub.add_parser("sweep", help="one of the paper's experiments (sweeps.SPECS), resumable")
     sw.add_argument("name", choices=list(sweeps.SPECS), help="the experiment (sweeps/)")

@@ -42,11 +42,16 @@ def _spec_entry(v) -> dict:
     return {"shape": [int(d) for d in v.shape], "dtype": str(jnp.dtype(v.dtype))}
 
 
-def _export(fn, inputs: dict, platforms) -> jax_export.Exported:
-    """`fn(obs)` over a batch of any size: leading dimension symbolic ("b")."""
+def _export(fn, inputs: dict, platforms, params=None) -> jax_export.Exported:
+    """`fn(obs)` over a batch of any size: leading dimension symbolic ("b"). With `params`
+    (a tree of arrays or shapes), `fn(params, obs)`: the parameters an argument, unbatched,
+    so a robot actor swaps in a learner's new ones without compiling anything."""
     b, = jax_export.symbolic_shape("b")
     args = {k: jax.ShapeDtypeStruct((b,) + tuple(v.shape), v.dtype) for k, v in inputs.items()}
-    return jax_export.export(jax.jit(fn), platforms=tuple(platforms))(args)
+    if params is None:
+        return jax_export.export(jax.jit(fn), platforms=tuple(platforms))(args)
+    spec = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), params)
+    return jax_export.export(jax.jit(fn), platforms=tuple(platforms))(spec, args)
 
 
 def pick_lane(lanes, seed: int | None, lane: str | None) -> int:
@@ -85,14 +90,38 @@ def networks(programs, agent, vice, bc_params: dict | None = None) -> dict:
     return nets
 
 
+def live_networks(programs, agent, vice) -> dict:
+    """name -> (fn(params, obs), input specs, params) of one lane's policy and classifier
+    with their parameters an argument (`_export`): what `reboot train --robot` sends its
+    actor. The policy's params are {"view": `agent.actor_view`, "key": a PRNG key (uint32
+    [2]), "greedy": bool}: sampled actions while training, the deterministic ones when
+    greedy; the classifier's are its VICE parameters."""
+    from algos.vice.update import VICEState
+
+    obs_spec, rl = programs.obs_spec, programs.agent
+    nets = {"policy": (lambda p, obs: rl.act_view(p["view"], obs, p["key"], p["greedy"]),
+                       obs_spec, {"view": rl.actor_view(agent),
+                                  "key": jax.random.PRNGKey(0), "greedy": jnp.zeros((), bool)})}
+    if programs.vice is not None:
+        cams = {k: v for k, v in obs_spec.items() if k != "state"}
+        v = programs.vice
+
+        def classify(params, obs):
+            state = VICEState(params=params, opt_state=(), step=jnp.zeros((), jnp.int32))
+            return {"logit": v.logits(state, obs), "reward": v.reward(state, obs)}
+        nets["classifier"] = (classify, cams, vice.params)
+    return nets
+
+
 def write(out, nets: dict, platforms, header: dict, log=print) -> pathlib.Path:
-    """Lower and serialize `nets` into ART_DIR `out` with its manifest (`header` + format,
+    """Lower and serialize `nets` (name -> (fn, inputs) or, parameters an argument,
+    (fn, inputs, params)) into ART_DIR `out` with its manifest (`header` + format,
     creation time, versions, one entry per artifact); -> the manifest's path."""
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     entries = {}
-    for name, (fn, inputs) in nets.items():
-        exp = _export(fn, inputs, platforms)
+    for name, (fn, inputs, *params) in nets.items():
+        exp = _export(fn, inputs, platforms, *params)
         data = bytes(exp.serialize())
         path = atomic.replace_with(out / f"{name}.jaxexport",
                                    lambda tmp, d=data: pathlib.Path(tmp).write_bytes(d))
@@ -104,6 +133,8 @@ def write(out, nets: dict, platforms, header: dict, log=print) -> pathlib.Path:
                                     exp.out_tree.unflatten(exp.out_avals)),
             "platforms": list(exp.platforms),
             "calling_convention_version": exp.calling_convention_version}
+        if params:  # the leaves, in the order the wire sends them (jax's flattening)
+            entries[name]["params"] = [_spec_entry(x) for x in jax.tree.leaves(params[0])]
         log(f"exported {name}: {len(data) / 1e6:.2f} MB ({', '.join(exp.platforms)})")
     env = environment()
     manifest = {
@@ -136,11 +167,13 @@ def export_run(run_dir, out, seed: int | None = None, lane: str | None = None,
 
 
 def export_lane(run: rundir.Restored, i: int, out, platforms=PLATFORMS,
-                bc_params: dict | None = None, log=print, source=None) -> pathlib.Path:
+                bc_params: dict | None = None, log=print, source=None,
+                nets: dict | None = None) -> pathlib.Path:
     """Write ART_DIR for lane `i` of a restored run; `bc_params` ({"multi", "single"}, for
     a run with learned resets) adds the pick-up policies and what the robot needs to run the
     REBOOT reset (the pick-up's observation and action, its phase clock, the roll);
-    `source`: the RUN_DIR, recorded in the manifest."""
+    `source`: the RUN_DIR, recorded in the manifest; `nets` replace the lane's own by name
+    (`live_networks`: the robot learner's actor)."""
     cfg, programs = run.cfg, run.compiled.programs
     robot = programs.env.robot_spec()
     if robot["privileged"]:
@@ -148,8 +181,8 @@ def export_lane(run: rundir.Restored, i: int, out, platforms=PLATFORMS,
                          "which a robot does not observe; export a run without it")
     at = lambda tree: jax.tree.map(lambda x: x[i], tree)
     has_bc = programs.bc is not None and bc_params is not None
-    nets = networks(programs, at(run.carry.agent), at(run.carry.vice),
-                    bc_params if has_bc else None)
+    nets = {**networks(programs, at(run.carry.agent), at(run.carry.vice),
+                       bc_params if has_bc else None), **(nets or {})}
     rows = [r for r in run.rows if int(r.get("seed", -1)) == int(run.lanes.seeds[i])
             and r.get("lane", "") == run.lanes.label[i]]
     header = {

@@ -101,6 +101,7 @@ class Programs(NamedTuple):
     init: Callable  # (key, hp=None) -> Carry (one lane)
     iteration: Callable  # (carry, prior, goals, learn, resets, use_prior, until) -> (carry, m)
     evaluate: Callable
+    learn: Callable  # (one lane's carry, prior, goals, block, learn) -> (carry, m), robot
     env: Any
     online: replay.Buffer
     prior: replay.Buffer
@@ -190,6 +191,13 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
     # the classifier's conv gradients (and its gradient penalty's) likewise
     vice_update = in_groups(vice.update, r.seed_batch) if use_vice else None
 
+    def agent_step(carry, agent_state, buf, prior_state, k_samp, k_upd):
+        """One agent update (UTD critic steps + actor) on a fresh mixed minibatch: sampled
+        under the seed vmap (a gather from each seed's ring), relabelled and learned from in
+        groups of run.seed_batch seeds. The one update of simulated and robot training."""
+        return grouped_learn(agent_state, carry.vice, sampler(buf, prior_state, k_samp),
+                             k_upd, lane_hp(carry, "agent"))
+
     def no_step(agent_state, buf, k_samp, k_upd, alive):
         return agent_state, (jnp.zeros(()),) * 4
 
@@ -239,10 +247,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         prior_state = prior_state.replace(valid=prior_state.valid & use_prior)
 
         def learn_step(agent_state, buf, k_samp, k_upd):
-            # sampled under the seed vmap (a gather from each seed's ring); relabelled and
-            # learned from in groups of run.seed_batch seeds
-            return grouped_learn(agent_state, carry.vice, sampler(buf, prior_state, k_samp),
-                                 k_upd, lane_hp(carry, "agent"))
+            return agent_step(carry, agent_state, buf, prior_state, k_samp, k_upd)
 
         def learn_steps(agent_state, buf, k_samp, k_upd, alive):
             """One agent update (UTD critic steps + actor) per transition stored: with E
@@ -388,9 +393,49 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         carry, v = vice_step(carry, goals, learn, active)
         return carry, {**s, **v, "active": active}
 
+    def learn(carry, prior_state, goals, block, learn):
+        """Robot training (harness/robot/learner.py), one lane, unvmapped: a stretch of a
+        robot's episode, `block` (leaves `[L, ...]` as `transition` lays out one env's row,
+        and `valid` [L], the stretch's rows first), goes to the online ring in order, each
+        stored row followed by one `agent_step`, as `advance` does after an env step; then
+        one classifier step (`vice_step`), as after a simulated episode. `learn=False`: a
+        warm-up stretch, stored, nothing trained. -> (carry, metrics)."""
+        key, k_steps = jax.random.split(carry.key)
+        keys = jax.random.split(k_steps, block["valid"].shape[0])
+
+        def one(c, x):
+            agent_state, buf, faults = c
+            row, k = x
+            tr = jax.tree.map(lambda v: v[None], {n: v for n, v in row.items() if n != "valid"})
+            stored = row["valid"] & finite_rows(tr)[0]
+            buf = online.add(buf, tr, mask=stored[None])
+            k_samp, k_upd = jax.random.split(k)
+            agent_state, (closs, q, brew, skipped) = jax.lax.cond(
+                learn & stored, lambda a: agent_step(carry, a, buf, prior_state, k_samp, k_upd),
+                lambda a: (a, (jnp.zeros(()),) * 4), agent_state)
+            faults = {"nonfinite_transitions": faults["nonfinite_transitions"]
+                      + (row["valid"] & ~stored), "skipped_updates":
+                      faults["skipped_updates"] + skipped}
+            return (agent_state, buf, faults), (closs, q, brew, stored)
+
+        zero = jnp.zeros((), jnp.float32)
+        (agent_state, buf, faults), (closs, q, brew, stored) = jax.lax.scan(
+            one, (carry.agent, carry.online, {"nonfinite_transitions": zero,
+                                              "skipped_updates": zero}), (block, keys))
+        taken = jnp.sum(block["valid"]).astype(jnp.int32)
+        carry = carry.replace(agent=agent_state, online=buf, key=key,
+                              env_steps=carry.env_steps + taken,
+                              robot_steps=carry.robot_steps + taken,
+                              episodes=carry.episodes + jnp.any(block["last"] & block["valid"]))
+        w = stored.astype(jnp.float32) / jnp.maximum(jnp.sum(stored), 1)
+        carry, v = vice_step(carry, goals, learn, jnp.ones((), bool))
+        return carry, {"stored": jnp.sum(stored), **faults, **v,
+                       **{k: jnp.sum(m * w) for k, m in (("critic_loss", closs), ("q", q),
+                                                         ("batch_reward", brew))}}
+
     evaluate = make_evaluate(env, agent, vice, reset_env, r.eval_episodes, L, seed_axis)
 
-    return Programs(init=init, iteration=iteration, evaluate=evaluate, env=env,
+    return Programs(init=init, iteration=iteration, evaluate=evaluate, learn=learn, env=env,
                     online=online, prior=prior, agent=agent, vice=vice, obs_spec=spec,
                     reset_steps=reset_steps, bc=bc)
 

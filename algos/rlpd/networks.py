@@ -61,13 +61,30 @@ def redq_subset(key: jax.Array, num: int, k: int) -> jax.Array:
     return jax.random.choice(key, num, (k,), replace=False)
 
 
+def actor_view(state) -> dict:
+    """The parameters acting reads (the critic's observation encoder and the actor), all a
+    robot's actor needs: the learner sends these, not the critics or optimisers."""
+    enc = state.critic_params.get("obs_encoder")
+    return {"actor": state.actor_params, **({"obs_encoder": enc} if enc is not None else {})}
+
+
+def act_view(nets: RLPDNetworks, view: dict, obs: dict, key: jax.Array,
+             deterministic=False):
+    """`act` from an `actor_view`; `deterministic` may be a traced bool (one program for
+    both, as the robot's exported actor is)."""
+    enc = {"obs_encoder": view["obs_encoder"]} if "obs_encoder" in view else {}
+    feats = nets.critic.apply({"params": enc}, obs, method=Critic.encode)
+    mean, log_std = nets.actor.apply({"params": view["actor"]}, feats)
+    if isinstance(deterministic, bool) and deterministic:
+        return jnp.tanh(mean)
+    sample = tanh_gaussian_sample(mean, log_std, jax.random.normal(key, mean.shape))[0]
+    return sample if isinstance(deterministic, bool) else jnp.where(deterministic,
+                                                                    jnp.tanh(mean), sample)
+
+
 def act(nets: RLPDNetworks, state, obs: dict, key: jax.Array, deterministic: bool = False):
     """Batched obs (leaves `[n, ...]`) -> actions `[n, A]` in [-1, 1]."""
-    feats = encode(nets, state.critic_params, obs)
-    mean, log_std = nets.actor.apply({"params": state.actor_params}, feats)
-    if deterministic:
-        return jnp.tanh(mean)
-    return tanh_gaussian_sample(mean, log_std, jax.random.normal(key, mean.shape))[0]
+    return act_view(nets, actor_view(state), obs, key, deterministic)
 
 
 def values(nets: RLPDNetworks, state, obs: dict, key: jax.Array):

@@ -41,6 +41,8 @@ class RLPD(NamedTuple):
     losses: "Losses"
     values: Callable  # (state, obs, key) -> (action, log pi, Q of every critic, alpha)
     hparams: Callable  # (overrides=None) -> {LANE_FIELDS name: float32 array}
+    actor_view: Callable  # state -> the parameters acting reads (what a robot actor gets)
+    act_view: Callable  # (view, obs, key, deterministic) -> action, as `act`
 
 
 class Losses(NamedTuple):
@@ -132,7 +134,8 @@ def update(st: Static, state: RLPDState, batch: dict, key: jax.Array, hp: dict |
 
 def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
     """Bind the static layout; `obs_spec` maps names to objects with `.shape`/`.dtype`
-    (unbatched). Returns RLPD(init, update, act, losses, values, hparams)."""
+    (unbatched). Returns RLPD(init, update, act, losses, values, hparams, actor_view,
+    act_view)."""
     nets = networks.make_networks(config, obs_spec, action_size)
     target_entropy = (-action_size / 2.0 if config.target_entropy is None
                       else float(config.target_entropy))
@@ -149,4 +152,5 @@ def make_rlpd(config: RLPDConfig, obs_spec: dict, action_size: int) -> RLPD:
     return RLPD(functools.partial(init, st), functools.partial(update, st),
                 functools.partial(networks.act, nets),
                 Losses(critic, functools.partial(losses.actor_loss, nets), temperature),
-                functools.partial(networks.values, nets), hparams)
+                functools.partial(networks.values, nets), hparams, networks.actor_view,
+                functools.partial(networks.act_view, nets))

@@ -101,9 +101,11 @@ def check_robot(manifest: dict, robot: dict, key: str = "robot") -> None:
 
 
 def _callable(exp) -> Callable:
-    def call(obs: dict) -> Any:
+    """obs -> outputs as numpy; an artifact whose manifest entry lists `params` (the live
+    ones `reboot train --robot` sends) is called as (params, obs)."""
+    def call(*args) -> Any:
         import jax
-        return jax.tree.map(np.asarray, exp.call(obs))
+        return jax.tree.map(np.asarray, exp.call(*args))
     call.exported = exp
     return call
 

@@ -1,4 +1,4 @@
-"""`reboot simtwin | deploy | logs`: the robot side's commands, parsed here so that running
+"""`reboot simtwin | deploy | actor | logs`: the robot side's commands, parsed here so that running
 them imports neither MJX nor the env (`reboot --help` lists them through `add_parsers`)."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import sys
 
 from harness.cli_parser import Parser
 
-COMMANDS = ("simtwin", "deploy", "logs")
+COMMANDS = ("simtwin", "deploy", "actor", "logs")
 
 
 def add_parsers(sub) -> None:
@@ -53,6 +53,32 @@ def add_parsers(sub) -> None:
                          "exported BC pick-up and the roll to palm-up (the paper's reset); "
                          "robot = the robot's own in-hand start (default: learned when the "
                          "export has pick-up policies, else robot)")
+
+    ac = sub.add_parser("actor", help="the robot side of `reboot train --robot`: runs the "
+                                      "learner's live policy on a robot and sends it the "
+                                      "episodes (start it where the robot is)")
+    ac.add_argument("--learner", default="tcp://127.0.0.1:5556",
+                    help="the learner's address (default: tcp://127.0.0.1:5556)")
+    ac.add_argument("--robot", default="tcp://127.0.0.1:5555",
+                    help="robot address (default: tcp://127.0.0.1:5555)")
+    ac.add_argument("--log", type=pathlib.Path, required=True, metavar="LOG_DIR",
+                    help="where the episode logs go (required; a restarted actor continues "
+                         "the episode count there)")
+    ac.add_argument("--episodes", type=int, default=None,
+                    help="stop after this many episodes (default: until the learner is done)")
+    ac.add_argument("--max-step", type=float, default=0.25,
+                    help="rad a finger target may move in one step (default: 0.25)")
+    ac.add_argument("--learner-timeout", type=float, default=5.0,
+                    help="seconds of learner silence after which no new episode starts and "
+                         "the hand holds (default: 5)")
+    ac.add_argument("--wait", type=float, default=600.0,
+                    help="seconds to wait for the learner at the start (default: 600)")
+    ac.add_argument("--camera", nargs="*", default=[], metavar="NAME=SOURCE",
+                    help="read a camera on this machine with OpenCV, as deploy --camera "
+                         "(default: none)")
+    ac.add_argument("--reset", choices=["learned", "robot"], default=None,
+                    help="how an episode starts, as deploy --reset (default: learned when "
+                         "the learner has pick-up policies, else robot)")
 
     lg = sub.add_parser("logs", help="robot episode logs: `recover FILE` salvages a file "
                                      "whose logger died; `to-buffer LOG_DIR --out DIR` makes "
@@ -106,7 +132,37 @@ def main(argv: list[str]) -> int:
             return _fail("logs", e)
         print(f"{args.file} -> {out}: {n} messages salvaged")
         return 0
+    if args.cmd == "actor":
+        return _actor(args)
     return _deploy(args)
+
+
+def _actor(args) -> int:
+    from harness.robot import actor, artifacts, runner
+
+    if args.episodes is not None and args.episodes < 1:
+        return _fail("actor", ValueError(f"--episodes {args.episodes}: allowed an int >= 1"))
+    try:
+        cfg = runner.RunnerConfig(max_step=args.max_step)
+        acfg = actor.ActorConfig(learner_timeout_s=args.learner_timeout,
+                                 hello_timeout_s=args.wait)
+        print(f"actor: waiting for the learner at {args.learner}, then a first inference "
+              "(seconds) ...", flush=True)
+        a = actor.Actor(args.learner, args.robot, args.log, cfg, acfg,
+                        log=lambda s: print(s, flush=True), camera_pairs=args.camera)
+    except (ValueError, ConnectionError, artifacts.ArtifactError) as e:
+        return _fail("actor", e)
+    for sig in (signal.SIGINT, signal.SIGTERM):  # the e-stop: no command after this
+        signal.signal(sig, a.runner.estop)
+    try:
+        n = a.run(args.episodes, reset=args.reset)
+    except (ConnectionError, ValueError) as e:  # the logs written so far stay
+        return _fail("actor", e)
+    a.flush()
+    a.close()
+    print(f"actor: {n} episode(s) run, {a.received} taken by the learner in all"
+          + ("; the learner is done" if a.done else f", {a.waiting()} not sent"), flush=True)
+    return 130 if a.runner.stopped else 0
 
 
 def _deploy(args) -> int:

@@ -27,8 +27,9 @@ def pack(msg: dict) -> bytes:
     return msgpack.packb({"v": VERSION, **msg}, use_bin_type=True)
 
 
-def unpack(data: bytes, kind: str = "request") -> dict:
-    """bytes -> a checked message; `kind` "request" needs a known "op", "reply" an "ok"."""
+def unpack(data: bytes, kind: str = "request", ops=OPS) -> dict:
+    """bytes -> a checked message; `kind` "request" needs an "op" of `ops`, "reply" an
+    "ok"."""
     try:
         msg = msgpack.unpackb(data, raw=False)
     except Exception as e:  # msgpack raises several types for bad bytes
@@ -37,8 +38,8 @@ def unpack(data: bytes, kind: str = "request") -> dict:
         raise ProtocolError(f"expected a map, got {type(msg).__name__}")
     if msg.get("v") != VERSION:
         raise ProtocolError(f"v={msg.get('v')!r}: this side speaks protocol v{VERSION}")
-    if kind == "request" and msg.get("op") not in OPS:
-        raise ProtocolError(f"op={msg.get('op')!r}: allowed {', '.join(OPS)}")
+    if kind == "request" and msg.get("op") not in ops:
+        raise ProtocolError(f"op={msg.get('op')!r}: allowed {', '.join(ops)}")
     if kind == "reply" and not isinstance(msg.get("ok"), bool):
         raise ProtocolError("a reply needs ok: true | false")
     return msg
@@ -92,14 +93,14 @@ class Client:
         self._sock.close(linger=0)
 
 
-def serve_once(sock, handler: Callable[[dict], dict], on_error=None) -> bool:
+def serve_once(sock, handler: Callable[[dict], dict], on_error=None, ops=OPS) -> bool:
     """Answer one waiting request on a REP socket: malformed or wrong-version messages get
     {"ok": false, "error": ...} and never reach `handler`. -> False when none was waiting."""
     if not sock.poll(0, zmq.POLLIN):
         return False
     data = sock.recv()
     try:
-        reply = {"ok": True, **handler(unpack(data))}
+        reply = {"ok": True, **handler(unpack(data, ops=ops))}
     except ProtocolError as e:
         reply = {"ok": False, "error": f"protocol: {e}"}
         if on_error:

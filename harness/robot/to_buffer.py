@@ -59,6 +59,22 @@ class _Episode:
         return out + ([cur] if cur else [])
 
 
+def stretch_arrays(ep: _Episode, run: list[int], cameras) -> dict:
+    """One stretch (`_Episode.stretches`) -> {"obs": {name: [n + 1, ...]} (its last frame
+    included), "action": [n, A], "reward": [n]}: what the learner of `reboot train --robot`
+    receives and what `to_buffer` lays out as prior data."""
+    frames = run + [run[-1] + 1]
+    return {"obs": {c: np.stack([ep.obs[k][c] for k in frames]) for c in ["state", *cameras]},
+            "action": np.stack([ep.actions[k] for k in run]),
+            "reward": np.asarray([ep.rewards[k + 1] for k in run], np.float32)}
+
+
+def episode_stretches(path, cameras) -> list[dict]:
+    """An episode log's whole stretches as `stretch_arrays`."""
+    ep = _read(pathlib.Path(path))
+    return [stretch_arrays(ep, run, cameras) for run in ep.stretches(cameras)]
+
+
 def _read(path: pathlib.Path) -> _Episode:
     try:
         return _Episode(path)
@@ -99,13 +115,13 @@ def to_buffer(log_dir, out) -> tuple[pathlib.Path, int]:
     A = int(manifest["robot"]["action"]["size"])
     for ep in episodes:
         for run in ep.stretches(cams):
-            for k in run + [run[-1] + 1]:
-                last = k == run[-1] + 1  # the stretch's last frame: a slot of its own
-                for c in ["state"] + cams:
-                    slots[c].append(ep.obs[k][c])
-                slots["action"].append(np.zeros(A, np.float32) if last else ep.actions[k])
-                slots["reward"].append(0.0 if last else ep.rewards[k + 1])
-                slots["valid"].append(not last)
+            st = stretch_arrays(ep, run, cams)
+            for c in ["state"] + cams:
+                slots[c] += list(st["obs"][c])
+            # the stretch's last frame: a slot of its own, no action
+            slots["action"] += list(st["action"]) + [np.zeros(A, np.float32)]
+            slots["reward"] += list(st["reward"]) + [0.0]
+            slots["valid"] += [True] * len(run) + [False]
             n += len(run)
     if not n:
         raise ValueError(f"{log_dir}: no whole transitions (every step held, or no step "

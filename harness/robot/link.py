@@ -1,0 +1,59 @@
+"""The actor-learner link of `reboot train --robot`: msgpack maps over ZeroMQ REQ/REP, as the
+robot protocol (protocol.py: same framing, version field and timeouts), with its own ops.
+The learner binds; actors connect.
+
+| op | request | reply (ok) |
+|---|---|---|
+| `hello` | `actor` (a name) | `art`: {file name: bytes} (the live ART_DIR: manifest.json and its programs), `params`, `episodes` (taken so far: the actor's next index), `next_seq`, `warmup_episodes`, `episode_steps`, `session`, `done` |
+| `episode` | `seq`, `index`, `stretches` [{`obs` {name: array [n+1]}, `action` [n], `reward` [n]}], `summary` | `received` (the highest seq taken), `durable` (the highest in a checkpoint), `version`, `done` |
+| `params` | `have` (version), `session` | `version`, `session`, `done`, and `params` when newer than `have` or of another session (a restarted learner counts anew) |
+
+Exactly once: the actor numbers its episodes (`seq` 1, 2, ...) and keeps each until the
+learner says it is `durable`; the learner takes seq `received + 1`, acknowledges one it has
+already taken without storing it again, and refuses a gap. A learner restarted from its
+checkpoint reports the checkpoint's seq, and the actor sends again what came after it.
+
+Arrays travel as {"shape", "dtype", "data" (bytes, C order)}; parameters as
+{"version", "leaves": [array, ...]} in jax's flattening order of the tree the live policy's
+manifest entry lists.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+OPS = ("hello", "episode", "params")
+
+
+def array_to_wire(x) -> dict:
+    x = np.ascontiguousarray(x)
+    return {"shape": list(x.shape), "dtype": str(x.dtype), "data": x.tobytes()}
+
+
+def array_from_wire(m: dict) -> np.ndarray:
+    from harness.robot.protocol import ProtocolError
+
+    try:
+        dtype, shape = np.dtype(m["dtype"]), tuple(int(d) for d in m["shape"])
+        return np.frombuffer(m["data"], dtype).reshape(shape).copy()
+    except (KeyError, TypeError, ValueError) as e:
+        raise ProtocolError(f"not an array message ({type(e).__name__}: {e})") from None
+
+
+def tree_to_wire(tree):
+    """dicts / lists of arrays -> the same with every array as `array_to_wire`."""
+    if isinstance(tree, dict):
+        return {k: tree_to_wire(v) for k, v in tree.items()}
+    if isinstance(tree, (list, tuple)):
+        return [tree_to_wire(v) for v in tree]
+    return array_to_wire(tree)
+
+
+def tree_from_wire(tree):
+    if isinstance(tree, dict) and set(tree) == {"shape", "dtype", "data"}:
+        return array_from_wire(tree)
+    if isinstance(tree, dict):
+        return {k: tree_from_wire(v) for k, v in tree.items()}
+    if isinstance(tree, list):
+        return [tree_from_wire(v) for v in tree]
+    return tree

@@ -1,0 +1,154 @@
+"""Learning on a robot, for real: `reboot simtwin`, `reboot train --robot` (the learner) and
+`reboot actor` as three processes over ZeroMQ, small networks, a few episodes. The learner
+is killed (SIGKILL) after its first checkpoint and started again; the run must end with
+every episode the actor ran before the end stored exactly once, parameters that moved, a
+RUN_DIR that resumes, exports and serves as `--prior`, and logs that `reboot logs
+to-buffer` turns into prior data."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from harness.robot import learner as learner_lib
+from harness.robot import simtwin
+
+pytestmark = pytest.mark.xdist_group("robot_train")
+L = 10  # the smoke preset's episode length
+
+
+def test_stretches_become_learn_blocks_with_their_last_frame():
+    """A stretch of 13 transitions -> two blocks of L rows: next_obs is the following frame,
+    the final stored row is `last` (its next frame the stretch's own last), padding is not
+    valid."""
+    n = 13
+    obs = {"state": np.arange(n + 1, dtype=np.float32)[:, None] * np.ones((1, 3), np.float32),
+           "palm": np.arange(n + 1, dtype=np.uint8)[:, None, None, None]
+           * np.ones((1, 2, 2, 3), np.uint8)}
+    st = {"obs": obs, "action": np.ones((n, 4), np.float32) * 0.5,
+          "reward": -np.arange(n, dtype=np.float32)}
+    blocks = learner_lib.block_of(st, L, 4)
+    assert len(blocks) == 2
+    b0, b1 = blocks
+    assert b0["valid"].all() and b1["valid"].tolist() == [True] * 3 + [False] * 7
+    assert not b0["last"].any() and b1["last"].tolist() == [False, False, True] + [False] * 7
+    np.testing.assert_array_equal(b0["next_obs"]["state"][:, 0], np.arange(1, 11))
+    np.testing.assert_array_equal(b1["obs"]["palm"][:3, 0, 0, 0], [10, 11, 12])
+    np.testing.assert_array_equal(b1["next_obs"]["palm"][:3, 0, 0, 0], [11, 12, 13])
+    np.testing.assert_array_equal(b1["reward"][:3], [-10, -11, -12])
+    assert not b0["terminal"].any()  # a robot reports no drop: truncations only
+    with pytest.raises(ValueError, match="allowed n >= 1 actions"):
+        learner_lib.block_of({**st, "action": np.ones((n, 5), np.float32)}, L, 4)
+
+
+def test_refuses_configs_a_robot_cannot_run():
+    from harness import config
+    for sets, field in (({"run.reward": "ground_truth", "run.pixels": False}, "run.reward"),
+                        ({"run.seeds": 2}, "run.seeds"),
+                        ({"run.envs_per_seed": 2}, "run.envs_per_seed")):
+        cfg = config.build("smoke", "valve_pose_a", sets)
+        with pytest.raises(ValueError, match=field + ".*allowed"):
+            learner_lib.check_config(cfg)
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_for(proc, path, text, timeout_s):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text():
+            return
+        if proc.poll() is not None:
+            break
+        time.sleep(0.5)
+    raise AssertionError(f"{text!r} not in {path} (rc {proc.poll()}):\n"
+                         f"{path.read_text()[-3000:] if path.exists() else ''}")
+
+
+@pytest.fixture(scope="module")
+def twin():
+    proc, address = simtwin.spawn(image_size=32)
+    yield address
+    proc.terminate()
+    proc.wait(timeout=30)
+
+
+def test_learner_killed_and_restarted_stores_every_episode_once(twin, tmp_path):
+    """~3-4 min on 2 CPU cores: two learner starts (the second's programs from the
+    persistent compilation cache) and the twin in real time."""
+    import jax
+
+    from harness import lanes, rundir, train
+    from harness.robot import to_buffer
+
+    run_dir, logs = tmp_path / "run", tmp_path / "logs"
+    bind = f"tcp://127.0.0.1:{_port()}"
+    learn = simtwin.REBOOT + [
+        "train", "--robot", twin, "--task", "valve_pose_a", "--preset", "smoke",
+        "--out", str(run_dir), "--learner", bind, "--actor", "remote",
+        "--set", "run.total_env_steps=60", "run.eval_every=20"]
+    out1, out2, out_a = (tmp_path / f"{n}.log" for n in ("learner1", "learner2", "actor"))
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    first = subprocess.Popen(learn, stdout=out1.open("w"), stderr=subprocess.STDOUT, env=env)
+    actor = subprocess.Popen(simtwin.REBOOT + ["actor", "--learner", bind, "--robot", twin,
+                                               "--log", str(logs), "--learner-timeout", "3"],
+                             stdout=out_a.open("w"), stderr=subprocess.STDOUT, env=env)
+    try:
+        _wait_for(first, out1, "checkpoint 0:", 600)
+        first.send_signal(signal.SIGKILL)
+        first.wait(timeout=30)
+        _wait_for(actor, out_a, "the learner is silent; holding", 60)
+        second = subprocess.Popen(learn, stdout=out2.open("w"), stderr=subprocess.STDOUT,
+                                  env=env)
+        assert second.wait(timeout=600) == 0, out2.read_text()[-3000:]
+        assert actor.wait(timeout=120) == 0, out_a.read_text()[-3000:]
+    finally:
+        for p in (first, actor):
+            if p.poll() is None:
+                p.kill()
+    text2, text_a = out2.read_text(), out_a.read_text()
+    assert "resuming robot run" in text2 and "answers again; resuming" in text_a
+    assert (run_dir / "DONE").exists() and (run_dir / "buffer-seed0.npz").exists()
+
+    rows = rundir.read_results(run_dir)
+    last = rows[-1]
+    assert last["env_step"] >= 60 and last["robot_hours"] > 0
+    assert last["success_source"] == "classifier" and last["success"] is not None
+    # every episode the learner took (seq 1..last) once: its stored steps are exactly the
+    # actor's logged transitions of those episodes, though some went twice over the wire
+    cams = ["overhead", "palm"]
+    got = sum(len(s["action"]) for i in range(last["seq"])
+              for s in to_buffer.episode_stretches(logs / f"episode-{i:04d}.mcap", cams))
+    assert got == last["env_step"], (got, last)
+
+    run = rundir.restore(run_dir)
+    fresh = lanes.initial_carry(run.compiled, run.cfg)
+    moved = jax.tree.map(lambda a, b: float(np.abs(np.asarray(a) - np.asarray(b)).max()),
+                         run.carry.agent.actor_params, fresh.agent.actor_params)
+    assert max(jax.tree.leaves(moved)) > 0
+    assert last["episodes_received"] == last["seq"]
+
+    # the robot run is prior data for the next task, and so are its logs
+    assert int(train._prior_state(run.cfg, [run_dir], None).valid.sum()) > 0
+    prior, n = to_buffer.to_buffer(logs, tmp_path / "prior")
+    assert n >= last["env_step"]
+    assert int(train._prior_state(run.cfg, [prior], None).valid.sum()) == n
+
+
+def test_actor_refuses_a_learner_that_is_not_there(tmp_path, capsys):
+    from harness.robot import cli
+    rc = cli.main(["actor", "--learner", f"tcp://127.0.0.1:{_port()}", "--log",
+                   str(tmp_path / "logs"), "--wait", "1"])
+    assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("reboot actor:") and "\n" not in err and "learner" in err
