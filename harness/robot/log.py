@@ -41,7 +41,7 @@ _RAW_JSONSCHEMA = _image_jsonschema(RAW_SCHEMA, width="integer", height="integer
                                     encoding="string", step="integer")
 # the JSON channels and what each message holds (documented in PROTOCOL.md, "Logs")
 TOPICS = ("/joints", "/command", "/reward", "/classifier", "/timing", "/safety", "/episode",
-          "/obs", "/transition")
+          "/obs", "/transition", "/pickup")
 LIBRARY = "reboot-harness robot log"
 
 

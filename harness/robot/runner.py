@@ -263,11 +263,8 @@ class Runner:
         policy = self.arts.resets[which]
 
         def control(j, reply, frames):
-            q, w = reply["finger_qpos"], reply["wrist_qpos"]
-            obs = {"state": state_vector(self.pickup_layout, q, w, None)[None],
-                   "phase": phase_features(j, phase["horizon"], phase["freqs"])[None],
-                   **{c: f[None] for c, f in frames.items()}}
-            action = np.asarray(policy(obs)[0], np.float64)
+            view = pickup_obs(self.pickup_layout, phase, j, reply, frames)
+            action = np.asarray(policy({k: v[None] for k, v in view.items()})[0], np.float64)
             fingers, events = safe_targets(action[f0:f1], self._last_f, flo, fhi,
                                            a["mode"], a["delta_scale"], self.cfg.max_step)
             wrist = self._last_w.copy()
@@ -277,7 +274,8 @@ class Runner:
                                     wlo[:3], whi[:3])
             elif "nonfinite_action" not in events:
                 events = events + ["nonfinite_action"]
-            return Command(fingers, wrist, events, True)
+            return Command(fingers, wrist, events, True,
+                           pickup={"t": j, "state": view["state"], "phase": view["phase"]})
         return control
 
     def _roll_control(self):
@@ -313,7 +311,7 @@ class Runner:
                 frames, stale = self._frames(reply, now)
                 event = "camera_stale" if stale else None
             cmd = Command(self._last_f, None if name == "inhand" else self._last_w, [], False)
-            out, before = None, self._last_f
+            out, before, before_w = None, self._last_f, self._last_w
             if event is None:
                 ti = time.monotonic()
                 out = control(j, reply, frames)
@@ -350,12 +348,24 @@ class Runner:
                 if event is None and delivered:
                     ep.record("/transition", now, {"step": k, "action": executed_action(
                         cmd.fingers, before, self.lo, self.hi, self.spec["action"])})
+            if out is not None and out.pickup is not None:
+                # the BC policy's view and what was executed in its units: `reboot logs
+                # to-buffer` turns whole pick-ups into BC reset demos
+                for c, f in frames.items():
+                    ep.raw_image(c, now, f)
+                done = event is None and delivered
+                ep.record("/pickup", now, {
+                    "step": k, **out.pickup, "delivered": done,
+                    "action": pickup_action(cmd.fingers, cmd.wrist, before, before_w,
+                                            self.pickup_spec) if done else None})
             if event is None:
                 for c, f in frames.items():
                     ep.image(c, now, f)
                 ep.record("/joints", now, {"step": k, "phase": name,
                                            "finger_qpos": reply["finger_qpos"],
-                                           "wrist_qpos": reply["wrist_qpos"]})
+                                           "wrist_qpos": reply["wrist_qpos"],
+                                           **({"sim": reply["sim"]} if "sim" in reply
+                                              else {})})
                 if score and self.arts.classifier is not None:
                     out = self.arts.classifier({c: f[None] for c, f in frames.items()})
                     r, logit = float(out["reward"][0]), float(out["logit"][0])
@@ -387,6 +397,7 @@ class Command(NamedTuple):
     events: list  # safety events of making the command safe
     inferred: bool  # a network ran (its time counts as inference)
     state: np.ndarray | None = None  # the in-hand policy's `state` input, for the log
+    pickup: dict | None = None  # the pick-up policy's view {t, state, phase}, for the log
 
 
 class _Tally:
@@ -431,6 +442,33 @@ def executed_action(targets, before, lo, hi, action: dict) -> np.ndarray:
     else:
         a = normalized(targets, lo, hi)
     return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+
+def pickup_obs(layout, phase: dict, t: int, reply: dict, frames: dict) -> dict:
+    """The BC pick-up policy's view at pick-up step t from a robot's `observe` reply
+    (unbatched): as `envs.demos.policy_obs` builds it, the pick-up state without the
+    previous action, the phase clock (`phase`: the manifest's {horizon, freqs}) and the
+    preprocessed frames. One function for the runner and `reboot record`, so a recorded
+    demo is exactly what the policy will see."""
+    state = state_vector(layout, reply["finger_qpos"], reply["wrist_qpos"], None)
+    return {"state": state, "phase": phase_features(t, phase["horizon"], phase["freqs"]),
+            **frames}
+
+
+def pickup_action(fingers, wrist, before_f, before_w, spec: dict) -> np.ndarray:
+    """The BC pick-up action ([size] in [-1, 1]) that commands `fingers` and `wrist` from
+    `before_f` / `before_w`: the inverse of `_pickup_control`'s mapping (wrist x/y/z move
+    over `wrist_step`; fingers normalised to their target ranges, or the step over
+    `delta_scale` in delta mode), so logged and teleoperated steps label BC data."""
+    a = spec["action"]
+    f0, f1 = a["finger_slice"]
+    out = np.zeros(int(a["size"]), np.float64)
+    out[:3] = (np.asarray(wrist, np.float64)[:3] - np.asarray(before_w, np.float64)[:3]
+               ) / a["wrist_step"]
+    lo = np.array([r[0] for r in spec["finger_target_range"]])
+    hi = np.array([r[1] for r in spec["finger_target_range"]])
+    out[f0:f1] = executed_action(fingers, before_f, lo, hi, a)
+    return np.clip(out, -1.0, 1.0).astype(np.float32)
 
 
 def phase_features(t, horizon: float, freqs: int) -> np.ndarray:

@@ -75,6 +75,8 @@ class Twin:
                                   for n in self.spec["wrist_joints"]])
         self._lo = np.array([r[0] for r in self.spec["finger_target_range"]])
         self._hi = np.array([r[1] for r in self.spec["finger_target_range"]])
+        self._object = m.body("object").id
+        self._palm = m.site("palm_center").id
         self._wlo = np.array([r[0] for r in self.spec["wrist_target_range"]])
         self._whi = np.array([r[1] for r in self.spec["wrist_target_range"]])
         self._rng = np.random.default_rng(cfg.seed)
@@ -198,7 +200,8 @@ class Twin:
                     "finger_targets": self.data.ctrl[self._finger_u].tolist(),
                     "wrist_targets": self.data.ctrl[self._wrist_u].tolist(),
                     "frames": dict(self._frames) if msg.get("frames", True) else {},
-                    "stopped": self.stopped, "target_range": [lo.tolist(), hi.tolist()]}
+                    "stopped": self.stopped, "target_range": [lo.tolist(), hi.tolist()],
+                    "sim": {"lifted": self._lifted()}}
         if op == "command":
             if self.stopped:
                 raise ValueError("stopped: commands are refused until a reset")
@@ -213,6 +216,15 @@ class Twin:
                 self.data.ctrl[self._wrist_u] = np.clip(w, self._wlo, self._whi)
             return {}
         raise ValueError(f"op={op!r}: not handled")  # unreachable: unpack checked it
+
+    def _lifted(self) -> bool:
+        """The pick-up task's success (envs/rewards.py): the object's centre of mass high
+        enough above the table and close to the palm centre; what a sim knows and a robot
+        does not, so `reboot record` can label demos without an operator's key."""
+        from envs.rewards import HOLD_DISTANCE, LIFT_HEIGHT
+        com = self.data.xipos[self._object]
+        near = np.linalg.norm(com - self.data.site_xpos[self._palm]) <= HOLD_DISTANCE
+        return bool(com[2] >= LIFT_HEIGHT and near)
 
 
 def serve(cfg: TwinConfig, address: str = "tcp://127.0.0.1:5555", log=print,
