@@ -301,6 +301,7 @@ def _parser():
                     help="platforms to lower for (default: cpu cuda)")
 
     robot_cli.add_parsers(sub)
+    _record_parser(sub)
 
     t = sub.add_parser("perf-table", help="print or write the README performance table")
     t.add_argument("--write", type=pathlib.Path, default=None,
@@ -309,6 +310,62 @@ def _parser():
                    metavar="DIR", help="first copy DIR's benchmark JSON (a device call's "
                    "OUT/bench) into analysis/benchmarks under free names")
     return p
+
+
+def _record_parser(sub) -> None:
+    from envs import scene
+    from harness.config import ResetConfig
+    from harness.robot.teleop import INPUTS, KEYS_HELP
+
+    rc = sub.add_parser("record", help="teleoperated BC reset demos from a robot (or `reboot "
+                                       "simtwin`): the wrist and a grasp synergy from the "
+                                       "keyboard or a 3-D mouse, into DEMO_DIR/demos.npz "
+                                       "for `reboot train --demos`")
+    rc.add_argument("--robot", default="tcp://127.0.0.1:5555",
+                    help="robot address (default: tcp://127.0.0.1:5555)")
+    rc.add_argument("--out", type=pathlib.Path, required=True, metavar="DEMO_DIR",
+                    help="folder for demos.npz and demos.json (required; a new one)")
+    rc.add_argument("--object", required=True, choices=list(scene.OBJECTS),
+                    help="the object on the table (required)")
+    rc.add_argument("--episodes", type=int, default=1, help="demos to record (default: 1)")
+    rc.add_argument("--steps", type=int, default=ResetConfig().pickup_steps,
+                    help="control steps a demo (default: %(default)s, reset.pickup_steps')")
+    rc.add_argument("--image-size", type=int, default=64,
+                    help="camera frames, pixels a side; must be the robot's and the run's "
+                         "run.image_size (default: 64)")
+    rc.add_argument("--input", default="keyboard", choices=list(INPUTS),
+                    help=f"operator input: keyboard ({KEYS_HELP}), spacemouse (needs the "
+                         "`spacemouse` extra), script (--script FILE replays keys) "
+                         "(default: keyboard)")
+    rc.add_argument("--script", type=pathlib.Path, default=None,
+                    help="--input script: a text file, one line of keys a control step "
+                         "(default: none)")
+    rc.add_argument("--seed", type=int, default=0,
+                    help="first demo's reset seed, +1 per demo (default: 0)")
+
+
+def _record(args) -> int:
+    from harness import teleop_demos
+    from harness.robot import protocol, teleop
+
+    source = None
+    try:
+        teleop_demos.check_args(args.out, args.episodes, args.steps, args.image_size)
+        source = teleop.open_source(args.input, args.script)
+        summary = teleop_demos.record(protocol.Client(args.robot), args.out, args.object,
+                                      source, args.episodes, args.steps, args.image_size,
+                                      seed=args.seed, input_name=args.input,
+                                      log=lambda s: print(s, flush=True))
+    except (ValueError, ConnectionError) as e:
+        print(f"reboot record: {e}", file=sys.stderr)
+        return 2
+    finally:
+        if source is not None:
+            source.close()
+    print(f"{args.out / teleop_demos.DEMOS}: {len(summary['episodes'])} demos of the "
+          f"{args.object}, success {summary['success_rate']:.2f} (reboot train --demos "
+          f"{args.out / teleop_demos.DEMOS})")
+    return 0
 
 
 def _run_check(cmd: str, check, *args) -> int:
@@ -367,6 +424,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.cmd == "train":
         return _train(args)
+    if args.cmd == "record":
+        return _record(args)
     if args.cmd == "sweep":
         from harness import sweep
         try:

@@ -178,19 +178,39 @@ def export_lane(run: rundir.Restored, i: int, out, platforms=PLATFORMS,
 def reset_spec(cfg, inhand_env) -> dict:
     """What a robot loop needs to run appendix F's reset as training did: which BC policy
     (p_multi), the pick-up's length and phase clock, and the scripted roll's schedule."""
-    from envs import demos
     from harness.resets import ROLL_FRACTION
 
     r = cfg.reset
     return {"p_multi": r.p_multi, "pickup_steps": r.pickup_steps, "roll_steps": r.roll_steps,
             "roll_moving_steps": max(1, int(round(ROLL_FRACTION * r.roll_steps))),
             "wrist_goal": [0.0, 0.0, float(inhand_env.config.palm_height), math.pi],
-            "phase": {"horizon": float(demos.PHASE_HORIZON), "freqs": int(demos.PHASE_FREQS)}}
+            "phase": pickup_phase(), "demos": demo_format(inhand_env.task.object)}
+
+
+def pickup_phase() -> dict:
+    """The BC pick-up policy's clock (envs.demos.phase_features) as plain numbers."""
+    from envs import demos
+    return {"horizon": float(demos.PHASE_HORIZON), "freqs": int(demos.PHASE_FREQS)}
+
+
+def demo_format(obj: str) -> dict:
+    """What `reboot logs to-buffer` needs to write BC demos envs.demos.load reads without
+    importing envs: the format version and the object's name and id."""
+    from envs import demos, scene
+    return {"version": int(demos.FORMAT_VERSION), "object": obj,
+            "object_id": scene.OBJECTS.index(obj)}
+
+
+def pickup_robot_spec(obj: str, overrides: dict) -> dict:
+    """The pick-up env's robot spec (the `state` layout, action mode and scaling, joint and
+    target ranges, cameras, rate): the one source of the manifest's `reset_robot` and of
+    what `reboot record` records demos against. `overrides`: loop.pickup_overrides'."""
+    import envs
+    return envs.make(f"pickup_{obj}", **overrides).robot_spec()
 
 
 def _pickup_robot_spec(cfg) -> dict:
     import envs
     from harness.loop import pickup_overrides
 
-    obj = envs.TASK_SPECS[cfg.task].object
-    return envs.make(f"pickup_{obj}", **pickup_overrides(cfg)).robot_spec()
+    return pickup_robot_spec(envs.TASK_SPECS[cfg.task].object, pickup_overrides(cfg))

@@ -100,6 +100,11 @@ def main(argv: list[str]) -> int:
                     raise ValueError("to-buffer: --out DIR is required (a new folder)")
                 out, n = to_buffer.to_buffer(args.file, args.out)
                 print(f"{args.file} -> {out}: {n} transitions (reboot train --prior {out})")
+                rd = json.loads((out / "robot.json").read_text())["reset_demos"]
+                if rd:
+                    print(f"{args.file} -> {out / rd['file']}: {rd['demos']} pick-up demos, "
+                          f"{rd['skipped']} incomplete left out (reboot train --demos "
+                          f"{out / rd['file']})")
                 return 0
             out, n = log.recover(args.file, args.out)
         except (OSError, ValueError) as e:

@@ -9,7 +9,9 @@ command was held or lost, or whose next observation is missing, end a stretch, a
 stretch is laid out as the online buffer lays out an episode (its last frame in a slot of
 its own). DIR then holds what a finished run leaves for `reboot train --prior`: the
 exported run's config.yaml, buffer-seed0.npz (prior format 2; the object-state field is
-zeros, which VICE prior data never reads) and DONE.
+zeros, which VICE prior data never reads) and DONE; where the logs hold learned-reset
+pick-ups, also reset_demos.npz, BC reset demos (harness/robot/reset_demos.py) that `reboot
+train --demos` reads.
 """
 
 from __future__ import annotations
@@ -20,17 +22,23 @@ import pathlib
 
 import numpy as np
 
-from harness.robot import log
+from harness.robot import log, reset_demos
 
 
 class _Episode:
     def __init__(self, path: pathlib.Path):
         self.path = path
         self.meta = log.metadata(path)
-        obs_at, raw_at = {}, {}
+        obs_at, raw_at, pickup_at = {}, {}, {}
         self.obs, self.actions, self.rewards = {}, {}, {}
+        self.pickup, self.lifted = {}, {}  # pick-up steps {k: record}; the robot's reports
         for topic, t, m in log.read(path):
-            if topic == "/obs":
+            if topic == "/pickup":
+                pickup_at[t] = int(m["step"])
+                self.pickup[int(m["step"])] = {**m, "frames": {}}
+            elif topic == "/joints" and "lifted" in (m.get("sim") or {}):
+                self.lifted[int(m["step"])] = bool(m["sim"]["lifted"])
+            elif topic == "/obs":
                 obs_at[t] = int(m["step"])
                 self.obs[int(m["step"])] = {"state": np.asarray(m["state"], np.float32)}
             elif topic.startswith("/raw/"):
@@ -41,6 +49,8 @@ class _Episode:
                 self.rewards[int(m["step"])] = float(m["reward"])
         for t, step in obs_at.items():
             self.obs[step].update(raw_at.get(t, {}))
+        for t, step in pickup_at.items():
+            self.pickup[step]["frames"].update(raw_at.get(t, {}))
 
     def stretches(self, cameras) -> list[list[int]]:
         """Runs of consecutive steps k that make a whole transition."""
@@ -118,13 +128,20 @@ def to_buffer(log_dir, out) -> tuple[pathlib.Path, int]:
                   terminal=np.zeros(C, bool), valid=np.asarray(slots["valid"]),
                   ptr=np.asarray(0, np.int32))
     arrays[pf["object_field"]] = np.zeros((C, int(pf["object_size"])), np.float32)
+    resets, skipped = reset_demos.collect(episodes, manifest)
     out.mkdir(parents=True, exist_ok=True)
+    if resets is not None:
+        reset_demos.save(out / reset_demos.FILE, resets)
     buf = io.BytesIO()
     np.savez_compressed(buf, format_version=int(pf["version"]),
                         task=manifest["run"]["task"], **arrays)
     (out / "buffer-seed0.npz").write_bytes(buf.getvalue())
     (out / "config.yaml").write_text(yaml.safe_dump(manifest["run_meta"], sort_keys=True))
     (out / "robot.json").write_text(json.dumps(
-        {"logs": [str(p) for p in paths], "transitions": n, "run_id": run_id}, indent=2) + "\n")
+        {"logs": [str(p) for p in paths], "transitions": n, "run_id": run_id,
+         "reset_demos": None if resets is None else {
+             "file": reset_demos.FILE, "demos": sum(resets["meta"]["objects"].values()),
+             "skipped": skipped, "success_from": resets["meta"]["success_from"]}},
+        indent=2) + "\n")
     (out / "DONE").write_text(str(run_id) + "\n")
     return out, n
