@@ -61,7 +61,7 @@ def _train(args) -> int:
         cfg = hconfig.build(args.preset, args.task, sets)
         rows = train.train(cfg, args.out, priors=args.prior,
                            init_transitions=args.init_transitions,
-                           finetune_from=args.finetune_from,
+                           finetune_from=args.finetune_from, demos=args.demos,
                            devices=None if args.devices == 1 else args.devices)
     except (ValueError, FileNotFoundError) as e:
         print(f"reboot train: {e}", file=sys.stderr)
@@ -138,6 +138,12 @@ def _parser():
                     help="prior transitions drawn uniformly (default: all)")
     tr.add_argument("--finetune-from", type=pathlib.Path, default=None,
                     help="finished RUN_DIR: start from its actor and critics, no prior data")
+    tr.add_argument("--demos", type=pathlib.Path, default=None, metavar="DEMO_FILE",
+                    help="BC reset demos in envs/demos.py's format (`reboot record`'s "
+                         "DEMO_DIR/demos.npz, `reboot logs to-buffer`'s reset_demos.npz) "
+                         "that train the pick-up policies instead of the scripted expert's; "
+                         "copied into RUN_DIR/demos.npz; needs reset.oracle=false (default: "
+                         "none: the scripted expert's)")
     tr.add_argument("--set", nargs="*", metavar="SECTION.KEY=VALUE", default=[],
                     help="config overrides, e.g. run.total_env_steps=24000 agent.utd=1")
     tr.add_argument("--lanes", nargs="*", metavar="SECTION.FIELD=V1,V2", default=[],

@@ -46,12 +46,18 @@ def _goals(cfg: TrainConfig, out: pathlib.Path) -> dict:
     return {k: g[k] for k in ("overhead", "palm")}
 
 
-def _resets(cfg: TrainConfig, out: pathlib.Path, log) -> dict:
-    """BC reset policies (Algorithm 1, line 3): the scripted expert's demos (collected once
-    into RUN_DIR/demos.npz), one policy on every object's demos and one on this object's,
-    trained once into RUN_DIR/bc_params.msgpack. {} for the oracle reset."""
+def _resets(cfg: TrainConfig, out: pathlib.Path, log, demos=None) -> dict:
+    """BC reset policies (Algorithm 1, line 3): RUN_DIR/demos.npz (the `--demos` file
+    copied there, else the scripted expert's, collected once), one policy on every object's
+    demos and one on this object's (the same data when the demos hold one object), trained
+    once into RUN_DIR/bc_params.msgpack. {} for the oracle reset. `demos`: a DEMO_FILE
+    `check_demos` passed."""
     if cfg.reset.oracle:
         return {}
+    if demos is not None and not (out / "demos.npz").exists():
+        import shutil
+        atomic.replace_with(out / "demos.npz", lambda tmp: shutil.copyfile(demos, tmp))
+        log(f"{out / 'demos.npz'}: the BC resets train from {demos}")
     from envs import demos as demos_lib
     from harness.loop import pickup_overrides
     from harness.resets import prepare_bc
@@ -77,6 +83,42 @@ def _resets(cfg: TrainConfig, out: pathlib.Path, log) -> dict:
     p = cfg.reset.p_multi
     return {"multi": multi, "single": single,
             "weights": jnp.asarray([p, 1.0 - p, 0.0], jnp.float32)}
+
+
+def check_demos(cfg: TrainConfig, path, out: pathlib.Path) -> pathlib.Path:
+    """`--demos DEMO_FILE` (or a DEMO_DIR holding demos.npz): recorded demos train the BC
+    resets instead of the scripted expert's, if the pick-up env they were recorded in
+    observes what this run's does. -> the file; RunError (one line naming the field)."""
+    from envs import demos as demos_lib
+    from harness.loop import pickup_overrides
+
+    path = pathlib.Path(path)
+    path = path / "demos.npz" if path.is_dir() else path
+    if cfg.reset.oracle:
+        raise RunError("--demos: reset.oracle=true places the object by oracle and trains no "
+                       "BC reset; add --set reset.oracle=false")
+    if not path.is_file():
+        raise RunError(f"--demos {path}: no such file (a demos.npz of `reboot record`)")
+    try:
+        demos = demos_lib.load(path)
+    except (ValueError, OSError, KeyError) as e:
+        raise RunError(f"--demos {path}: not a demo file ({e})") from None
+    meta, want = demos["meta"], pickup_overrides(cfg)
+    for field, where in (("pixels", "run.pixels"), ("image_size", "run.image_size"),
+                         ("privileged", "run.pixels")):
+        if meta.get(field) != want[field]:
+            raise RunError(f"--demos {path}: {field}={meta.get(field)!r}, this run's pick-up "
+                           f"env has {want[field]!r} ({where}); record demos for it")
+    obj = envs_object(cfg.task)
+    if obj not in demos["objects"]:
+        raise RunError(f"--demos {path}: object: it holds demos of "
+                       f"{', '.join(sorted(demos['objects']))}; task {cfg.task} needs the "
+                       f"{obj}'s")
+    have = out / "demos.npz"
+    if have.exists() and have.read_bytes() != path.read_bytes():
+        raise RunError(f"--demos {path}: {have} holds other demos (the run trained its resets "
+                       "from those); start a new RUN_DIR")
+    return path
 
 
 def envs_object(task: str) -> str:
@@ -178,8 +220,10 @@ class ProgressBar:
 def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
           finetune_from=None, log=print, max_chunks: int | None = None,
           progress: Callable[[str, dict], None] | None = None,
-          devices=None) -> list[dict]:
+          devices=None, demos=None) -> list[dict]:
     """Run (or resume) to the end; -> results rows. `max_chunks` stops early (tests).
+    `demos`: a DEMO_FILE that trains the BC resets (`check_demos`), copied into
+    RUN_DIR/demos.npz where `_resets`, a resumed run, reads it.
     `devices` (jax devices, or a count of this host's): the lanes split over them
     (harness/placement.py); None: jax's default device.
 
@@ -216,6 +260,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     # the prior data is checked (and its ring, whose shape is static, built) before
     # anything is written, so a bad --prior / --init-transitions leaves no half-made RUN_DIR
     prior_state = _prior_state(cfg, priors, init_transitions)
+    demo_file = None if demos is None else check_demos(cfg, demos, out)
     out.mkdir(parents=True, exist_ok=True)
     if not resume:
         atomic.write_text(out / "config.yaml", yaml.safe_dump(meta, sort_keys=True))
@@ -230,7 +275,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
         prior_state = programs.prior.init()
     prior_state = place.shared(prior_state)
     goals = place.shared({k: jnp.asarray(v) for k, v in goals.items()})
-    resets = place.shared(_resets(cfg, out, log))
+    resets = place.shared(_resets(cfg, out, log, demo_file))
 
     ln = lanes_lib.of(cfg, programs)
     ln = ln._replace(keys=place.lanes(ln.keys), use_prior=place.lanes(ln.use_prior),

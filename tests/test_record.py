@@ -59,15 +59,23 @@ def _episodes(spy):
     return eps
 
 
-def test_recorded_demos_load_and_their_actions_replay_the_sent_targets(twin, tmp_path):
-    from envs import demos
-    from harness import export, teleop_demos
+@pytest.fixture(scope="module")
+def recorded(twin, tmp_path_factory):
+    """Two demos of T steps recorded through a spying client: (spy, DEMO_DIR, summary)."""
+    from harness import teleop_demos
 
-    _, address = twin
-    spy = _Spy(address)
-    out = tmp_path / "demos"
+    spy = _Spy(twin[1])
+    out = tmp_path_factory.mktemp("rec") / "demos"
     summary = teleop_demos.record(spy, out, "valve", teleop.ScriptedKeys(KEYS), 2, T, SIZE,
                                   seed=5, input_name="script", log=lambda s: None)
+    return spy, out, summary
+
+
+def test_recorded_demos_load_and_their_actions_replay_the_sent_targets(recorded):
+    from envs import demos
+    from harness import export
+
+    spy, out, summary = recorded
     d = demos.load(out / "demos.npz")
     assert d["meta"]["image_size"] == SIZE and d["meta"]["pixels"] is True
     assert d["meta"]["steps"] == T and d["meta"]["objects"] == {"valve": 2}
@@ -166,3 +174,40 @@ def test_bad_input_is_one_line_and_writes_nothing(twin, tmp_path, capsys, monkey
     err = capsys.readouterr().err.strip()
     assert want in err and "\n" not in err, err
     assert not out.exists()
+
+
+def test_train_takes_recorded_demos_for_its_bc_resets(recorded, tmp_path, capsys):
+    """`reboot train --demos`: refused with one line naming the field where the demos do not
+    fit the run (nothing written); accepted, they are RUN_DIR/demos.npz, which the BC reset
+    training reads."""
+    import dataclasses
+
+    from harness import config, train
+
+    _, out, _ = recorded
+    file = out / "demos.npz"
+    base = ["train", "--preset", "smoke", "--demos", str(file)]
+    bc_off = ["--set", "reset.oracle=false"]
+    for argv, want in ((["--task", "valve_pose_a"], "reset.oracle=true"),
+                       (["--task", "valve_pose_a"] + bc_off + ["run.image_size=64"],
+                        "image_size=32"),
+                       (["--task", "tpipe"] + bc_off, "object: it holds demos of valve"),
+                       (["--task", "valve_pose_a", "--demos", str(tmp_path / "none.npz")]
+                        + bc_off, "no such file")):
+        run = tmp_path / "run"
+        assert _cli(base + ["--out", str(run)] + argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert want in err and "\n" not in err, err
+        assert not run.exists()
+    cfg = config.preset("smoke")
+    cfg = dataclasses.replace(cfg, reset=dataclasses.replace(
+        cfg.reset, oracle=False, bc=dataclasses.replace(cfg.reset.bc, steps=2, batch_size=8)))
+    run = tmp_path / "run"
+    run.mkdir()
+    assert train.check_demos(cfg, out, run) == file  # a DEMO_DIR names its demos.npz
+    said = []
+    resets = train._resets(cfg, run, said.append, file)
+    assert (run / "demos.npz").read_bytes() == file.read_bytes()  # a resumed run reads it
+    assert set(resets) == {"multi", "single", "weights"}
+    assert not any("collecting scripted" in s for s in said)  # the recorded demos, not new
+    assert (run / "bc_params.msgpack").exists()

@@ -403,6 +403,7 @@ def test_logs_become_prior_data_that_train_reads(exported, twin, tmp_path, capsy
         else:  # the target itself, normalised to its range
             np.testing.assert_allclose(buf["action"][:5], [2 * (c - lo) / (hi - lo) - 1
                                                            for c in cmds[:5]], atol=1e-6)
+    assert not (out / "reset_demos.npz").exists()  # no learned reset, no pick-up demos
     cfg = rundir.load_config(run_dir)
     prior = train._prior_state(cfg, [out], None)  # what `reboot train --prior DIR` builds
     assert int(prior.valid.sum()) == n
@@ -416,6 +417,56 @@ def test_logs_become_prior_data_that_train_reads(exported, twin, tmp_path, capsy
         err = capsys.readouterr().err.strip()
         assert want in err and "\n" not in err, err
     assert not (tmp_path / "p2").exists()
+
+
+def test_learned_reset_logs_become_bc_reset_demos(exported_with_resets, twin, tmp_path):
+    """Deployed learned resets -> `reboot logs to-buffer` -> DIR/reset_demos.npz, which
+    envs.demos.load reads: each demo step is exactly what the BC policy saw (state, phase
+    clock, raw frames) and the action that commands what was sent."""
+    import json
+
+    from envs import demos
+    from harness.robot import to_buffer
+
+    _, address = twin
+    arts = artifacts.load(exported_with_resets)
+    r = runner.Runner(arts, protocol.Client(address), runner.RunnerConfig(episode_steps=3),
+                      tmp_path / "logs", log=lambda s: None)
+    logs = [r.episode(i, seed=i)["log"] for i in range(2)]
+    out, _ = to_buffer.to_buffer(tmp_path / "logs", tmp_path / "prior")
+    info = json.loads((out / "robot.json").read_text())["reset_demos"]
+    d = demos.load(out / "reset_demos.npz")
+    assert d["meta"]["steps"] == PICKUP and d["meta"]["image_size"] == SIZE
+    assert d["meta"]["success_from"] == "sim"  # the twin reports `lifted`
+    v = d["objects"]["valve"]
+    spec = arts.manifest["reset_robot"]
+    whole = []
+    for path in logs:
+        msgs = list(log.read(path))
+        pick = [(t, m) for topic, t, m in msgs if topic == "/pickup"]
+        assert [m["t"] for _, m in pick] == list(range(PICKUP))
+        if all(m["delivered"] for _, m in pick):  # a busy CI machine may hold a step
+            raw = {(topic, t): m for topic, t, m in msgs if topic.startswith("/raw/")}
+            cmds = [m for topic, _, m in msgs if topic == "/command"][:PICKUP]
+            whole.append((pick, raw, cmds))
+    assert info["demos"] == len(whole) >= 1 and info["skipped"] == 2 - len(whole)
+    assert v["obs"]["state"].shape == (len(whole), PICKUP, 21)
+    lo, hi = (np.array(x) for x in zip(*spec["finger_target_range"]))
+    for i, (pick, raw, cmds) in enumerate(whole):
+        np.testing.assert_array_equal(v["obs"]["state"][i], [m["state"] for _, m in pick])
+        np.testing.assert_array_equal(v["obs"]["phase"][i], [m["phase"] for _, m in pick])
+        np.testing.assert_allclose(v["obs"]["phase"][i], np.asarray(demos.phase_features(
+            np.arange(PICKUP))), atol=2e-6)
+        for cam in ("overhead", "palm"):
+            np.testing.assert_array_equal(v["obs"][cam][i], [
+                log.decode_raw(raw[(f"/raw/{cam}", t)]) for t, _ in pick])
+        # the labels command what was sent: fingers normalised, wrist moves over wrist_step
+        a = v["actions"][i].astype(np.float64)
+        f = np.array([c["finger_targets"] for c in cmds])
+        w = np.array([c["wrist_targets"] for c in cmds])
+        np.testing.assert_allclose(lo + (a[:, 3:] + 1) * 0.5 * (hi - lo), f, atol=1e-5)
+        np.testing.assert_allclose(a[1:, :3] * spec["action"]["wrist_step"],
+                                   np.diff(w[:, :3], axis=0), atol=1e-6)
 
 
 def cli_main(argv):
