@@ -125,7 +125,8 @@ class SpaceMouse:
         s = self._dev.read()
         move = np.array([s.x, s.y, s.z], np.float64)
         move = np.where(np.abs(move) < SPACEMOUSE_DEADZONE, 0.0, np.clip(move, -1.0, 1.0))
-        buttons = list(getattr(s, "buttons", []) or []) + [0, 0]
+        pressed = getattr(s, "buttons", None) or getattr(s, "button", None) or []
+        buttons = list(pressed) + [0, 0]
         return Intent(move, float(bool(buttons[0])) - float(bool(buttons[1])), None)
 
     def close(self):
