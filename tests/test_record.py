@@ -211,3 +211,27 @@ def test_train_takes_recorded_demos_for_its_bc_resets(recorded, tmp_path, capsys
     assert set(resets) == {"multi", "single", "weights"}
     assert not any("collecting scripted" in s for s in said)  # the recorded demos, not new
     assert (run / "bc_params.msgpack").exists()
+
+
+def test_terminal_keys_arrive_without_enter_and_the_terminal_is_given_back():
+    """The keyboard source reads a terminal in cbreak mode without blocking (a pty stands
+    in for the operator's terminal)."""
+    import os
+    import termios
+    import time
+
+    master, slave = os.openpty()
+    with os.fdopen(slave, "rb", buffering=0) as tty_in:
+        before = termios.tcgetattr(slave)
+        keys = teleop.TerminalKeys(tty_in)
+        try:
+            idle = keys.read()  # nothing typed: the zero intent, at once
+            assert not idle.move.any() and idle.grasp == 0 and idle.success is None
+            os.write(master, b"ddc")  # no newline: cbreak delivers each key at once
+            time.sleep(0.05)
+            got = keys.read()
+            assert list(got.move) == [1.0, 0.0, 0.0] and got.grasp == 1.0
+        finally:
+            keys.close()
+        assert termios.tcgetattr(slave) == before
+    os.close(master)
