@@ -14,7 +14,8 @@ An episode is a list of phases on one deadline grid: with the export's BC polici
 learned reset (pick-up from a table start, the scripted roll) before the in-hand phase;
 each phase is a controller (step, reply, frames) -> Command, and the watchdog, clamps,
 e-stop and logging are the same in every phase. In-hand steps also log what the policy saw
-and what was executed, which `reboot logs to-buffer` turns into prior data.
+and what was executed, which `reboot logs to-buffer` turns into prior data; pick-up steps
+likewise (`/pickup`), which it turns into BC reset demos.
 """
 
 from __future__ import annotations
