@@ -78,7 +78,7 @@ def _train(args) -> int:
 
 
 def _train_robot(args, cfg) -> int:
-    from harness.robot import learner
+    from harness import robot_train as learner
 
     if args.finetune_from or args.lanes or args.devices != 1:
         raise ValueError("--robot: --finetune-from, --lanes and --devices are for simulated "

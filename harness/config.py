@@ -216,13 +216,15 @@ class TrainConfig:
         _need(self.reset.oracle or not self.run.auto_reset, "run", "auto_reset",
               self.run.auto_reset, "False with BC pick-up resets (reset.oracle=False): an "
               "env is reset inside the step loop only by the oracle")
+        # the loop vmaps seeds, evaluation episodes and reset programs at different sizes;
+        # a Warp render context holds one fixed batch (checked first: the env's own check
+        # would ask for that batch size instead)
+        renderer = dict(self.env).get("renderer", "jax")
+        _need(renderer == "jax", "env", "renderer", renderer, "'jax' in training runs")
         try:
-            env = self.env_config  # unknown keys / bad values raise here
+            self.env_config  # unknown keys / bad values raise here
         except ValueError as e:
             raise ValueError(f"env: {e}") from None
-        # the loop vmaps seeds, evaluation episodes and reset programs at different sizes;
-        # a Warp render context holds one fixed batch
-        _need(env.renderer == "jax", "env", "renderer", env.renderer, "'jax' in training runs")
 
     @property
     def env_overrides(self) -> dict:

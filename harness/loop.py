@@ -394,7 +394,7 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         return carry, {**s, **v, "active": active}
 
     def learn(carry, prior_state, goals, block, learn):
-        """Robot training (harness/robot/learner.py), one lane, unvmapped: a stretch of a
+        """Robot training (harness/robot_train.py), one lane, unvmapped: a stretch of a
         robot's episode, `block` (leaves `[L, ...]` as `transition` lays out one env's row,
         and `valid` [L], the stretch's rows first), goes to the online ring in order, each
         stored row followed by one `agent_step`, as `advance` does after an env step; then

@@ -41,7 +41,10 @@ def in_groups(fn: Callable, group: int) -> Callable:
             full = [next(it) if b else x for x, b in zip(flat, flags)]
             return fn(*jax.tree.unflatten(tree, full))
 
-        one.__name__ = f"{getattr(fn, '__name__', 'fn')}_in_groups"  # names the map's body
+        # names the map's body (in profiles and HLO); a functools.partial by its function's
+        name = getattr(fn, "__name__", None) or getattr(getattr(fn, "func", None), "__name__",
+                                                       "fn")
+        one.__name__ = f"{name}_in_groups"
 
         if group >= axis_size:
             out = jax.vmap(one)(mapped)

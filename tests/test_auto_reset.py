@@ -15,7 +15,10 @@ import pytest
 from harness import checkpoint, config, lanes as lanes_lib, loop as loop_lib, rundir, train
 
 L, E, SEEDS = 40, 2, 2
+# absolute finger targets: under uniform random actions they drop the object well inside
+# an episode (delta ones, the training default, hardly ever do), which this module needs
 SETS = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged": True,
+        "env.action_mode": "absolute",
         "run.seeds": SEEDS, "run.envs_per_seed": E, "run.auto_reset": True,
         "run.episode_length": L, "run.online_capacity": 8 * L, "run.start_steps": L * E,
         "run.eval_every": 2 * L * E, "run.total_env_steps": 4 * L * E,

@@ -13,8 +13,11 @@ import pytest
 
 from harness import config, lanes as lanes_lib, loop as loop_lib, train
 
+# absolute finger targets: uniform random actions drop the object early in some episodes
+# (delta ones, the training default, hardly ever do), so envs and seeds end at different
+# steps here and in tests/test_scratch_arm.py, which shares this program
 SETS = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged": True,
-        "run.seeds": 2, "run.envs_per_seed": 2}
+        "env.action_mode": "absolute", "run.seeds": 2, "run.envs_per_seed": 2}
 NEVER = jnp.full((2,), 2**30, jnp.int32)
 
 

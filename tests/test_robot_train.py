@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 
-from harness.robot import learner as learner_lib
+from harness import robot_train as learner_lib
 from harness.robot import simtwin
 
 pytestmark = pytest.mark.xdist_group("robot_train")

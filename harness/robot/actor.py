@@ -34,7 +34,7 @@ class ActorConfig:
     poll_s: float = 0.5  # how often the link thread asks for newer parameters
     learner_timeout_s: float = 5.0  # silence after which the actor holds between episodes
     hello_timeout_s: float = 600.0  # how long to wait for a learner at the start
-    # episodes not yet taken by the learner beyond which no new one starts: the robot's
+    # episodes run but not yet learnt from beyond which no new one starts: the robot's
     # data stays near the learner's policy, and the outbox stays small
     max_ahead: int = 4
 
@@ -142,7 +142,7 @@ class Actor:
         self.warmup = int(hello["warmup_episodes"])
         self.index = max(int(hello["episodes"]), len(list(self.log_dir.glob("episode-*.mcap"))))
         self.seq = int(hello["next_seq"])
-        self.received = self.seq - 1
+        self.received = self.learned = self.seq - 1
         self.done = bool(hello["done"])
         self.cams = list(arts.manifest["robot"]["cameras"])
         live = artifacts.Artifacts(arts.manifest, self.live.policy,
@@ -190,6 +190,9 @@ class Actor:
                              f"{got.get('error')}")
                     time.sleep(1.0)
                     continue
+                if int(got["received"]) < todo["seq"] - 1:
+                    self.say(f"actor: the learner has episodes up to {got['received']}; "
+                             "sending from there")
                 self._acknowledged(got)
             elif time.monotonic() - last_poll > self.acfg.poll_s:
                 last_poll = time.monotonic()
@@ -200,14 +203,14 @@ class Actor:
                     self.session = got.get("session", self.session)
                     if "params" in got:
                         self.live.offer(got["params"])
-                    self.done = self.done or bool(got.get("done"))
+                    self._acknowledged(got)
             else:
                 time.sleep(0.02)
 
     def _acknowledged(self, got: dict):
         with self.lock:
             # a restarted learner reports its checkpoint's seq: the rest goes again
-            self.received = int(got["received"])
+            self.received, self.learned = int(got["received"]), int(got["learned"])
             self.outbox = [m for m in self.outbox if m["seq"] > int(got["durable"])]
             self.done = self.done or bool(got.get("done"))
 
@@ -219,6 +222,11 @@ class Actor:
         """Episodes the learner has not taken yet."""
         with self.lock:
             return sum(m["seq"] > self.received for m in self.outbox)
+
+    def ahead(self) -> int:
+        """Episodes run that the learner has not learnt from yet."""
+        with self.lock:
+            return self.seq - 1 - self.learned
 
     def run(self, max_episodes: int | None = None, reset: str | None = None) -> int:
         """Episodes until the learner is done (or `max_episodes`); -> episodes run."""
@@ -235,7 +243,7 @@ class Actor:
             if holding:
                 self.say("actor: the learner answers again; resuming")
                 holding = False
-            if self.waiting() >= self.acfg.max_ahead:  # the learner is behind: let it catch up
+            if self.ahead() >= self.acfg.max_ahead:  # the learner is behind: let it catch up
                 time.sleep(0.05)
                 continue
             self.live.random = self.index < self.warmup

@@ -5,13 +5,15 @@ The learner binds; actors connect.
 | op | request | reply (ok) |
 |---|---|---|
 | `hello` | `actor` (a name) | `art`: {file name: bytes} (the live ART_DIR: manifest.json and its programs), `params`, `episodes` (taken so far: the actor's next index), `next_seq`, `warmup_episodes`, `episode_steps`, `session`, `done` |
-| `episode` | `seq`, `index`, `stretches` [{`obs` {name: array [n+1]}, `action` [n], `reward` [n]}], `summary` | `received` (the highest seq taken), `durable` (the highest in a checkpoint), `version`, `done` |
-| `params` | `have` (version), `session` | `version`, `session`, `done`, and `params` when newer than `have` or of another session (a restarted learner counts anew) |
+| `episode` | `seq`, `index`, `stretches` [{`obs` {name: array [n+1]}, `action` [n], `reward` [n]}], `summary` | progress: `received` (the highest seq taken), `learned` (the highest learnt from), `durable` (the highest in a checkpoint), `version`, `session`, `done` |
+| `params` | `have` (version), `session` | progress, and `params` when newer than `have` or of another session (a restarted learner counts anew) |
 
 Exactly once: the actor numbers its episodes (`seq` 1, 2, ...) and keeps each until the
-learner says it is `durable`; the learner takes seq `received + 1`, acknowledges one it has
-already taken without storing it again, and refuses a gap. A learner restarted from its
-checkpoint reports the checkpoint's seq, and the actor sends again what came after it.
+learner says it is `durable`; the learner takes seq `received + 1` and only that (one it has
+already taken is acknowledged, not stored again; one past it is not stored). A learner
+restarted from its checkpoint reports the checkpoint's seq as `received`, and the actor
+sends again what came after it. The actor starts no episode while `max_ahead` of its
+episodes wait to be learnt from.
 
 Arrays travel as {"shape", "dtype", "data" (bytes, C order)}; parameters as
 {"version", "leaves": [array, ...]} in jax's flattening order of the tree the live policy's

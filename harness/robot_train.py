@@ -1,6 +1,7 @@
-"""`reboot train --robot`: the learner of robot training. A robot's actor (harness/robot/
-actor.py) runs the policy at the control rate and sends each finished episode here over the
-link (link.py); the learner stores it in the online ring and runs the same updates as
+"""`reboot train --robot`: the learner of robot training (the training side: the robot side,
+harness/robot/, imports none of this). A robot's actor (harness/robot/actor.py) runs the
+policy at the control rate and sends each finished episode here over the link
+(harness/robot/link.py); the learner stores it in the online ring and runs the same updates as
 simulated training, `Programs.learn` (one `agent_step` per stored transition, one classifier
 step per episode), while the robot runs the next episode, then hands the actor new
 parameters. Learning is one episode behind acting, as in any asynchronous actor-learner.
@@ -123,7 +124,7 @@ class Learner:
         self.warmup = -(-r.start_steps // self.L)
         last = self.rows[-1] if self.rows else {}
         self.durable = int(last.get("seq", 0))
-        self.received = self.durable
+        self.received = self.learned = self.durable  # seqs queued, and learnt from
         self.hours = float(last.get("robot_hours", 0.0))
         self.wall0 = float(last.get("wall_s", 0.0))
         self.t0 = time.perf_counter()
@@ -197,19 +198,21 @@ class Learner:
                 # another session's version numbers (a restarted learner's) do not compare
                 newer = (msg.get("session") != self.session
                          or self.version > int(msg.get("have", -1)))
-                return {"version": self.version, "session": self.session, "done": self.done,
-                        **({"params": self.params} if newer else {})}
+                return {**self._progress(), **({"params": self.params} if newer else {})}
             seq = int(msg["seq"])
-            if seq > self.received + 1:
-                raise protocol.ProtocolError(f"seq {seq}: expected {self.received + 1} or "
-                                             "lower (send the episodes in order)")
+            # a seq past received + 1 is not stored: the reply's `received` tells the actor
+            # where to go on from (a restarted learner's checkpoint)
             if seq == self.received + 1 and not self.done:
                 blocks = [b for s in msg["stretches"]
                           for b in block_of(link.tree_from_wire(s), self.L, self.A)]
                 self.queue.append((seq, blocks, dict(msg.get("summary") or {})))
                 self.received = seq
-            return {"received": self.received, "durable": self.durable,
-                    "version": self.version, "done": self.done}
+            return self._progress()
+
+    def _progress(self) -> dict:
+        """Where the learner is, in every `episode` and `params` reply."""
+        return {"received": self.received, "durable": self.durable, "learned": self.learned,
+                "version": self.version, "session": self.session, "done": self.done}
 
     # --- the training loop --------------------------------------------------------------
     def run(self, stop=lambda: False, idle_log_s: float = 30.0) -> list[dict]:
@@ -242,6 +245,7 @@ class Learner:
             self.carry, m = self.learn(self.carry, self.prior, self.goals, block, learn)
             self.metrics = m
         self.stored_episodes += 1
+        self.learned = seq
         self.hours += float(summary.get("wall_s", 0.0)) / 3600.0
         self.chunk_eps.append(summary)
         self.version += 1
