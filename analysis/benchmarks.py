@@ -180,22 +180,38 @@ def _reliability_row(record: dict, where: str) -> list[str]:
             where, record["_file"]]
 
 
-def table(bench_dir=BENCH_DIR) -> str:
+def table(bench_dir=BENCH_DIR, newest_only: bool = False) -> str:
     """Every measured entry, except files marked `"invalid": "why"` (kept for provenance;
-    listed under the table with the reason)."""
+    listed under the table with the reason). `newest_only` (the README's table): of rows
+    alike in benchmark, size, settings and card, the newest date's (the last file of it);
+    the others are counted under the table."""
     lines = ["| benchmark | size | result | physics settings | card, date, versions | file |",
              "|---|---|---|---|---|---|"]
     records = load(bench_dir)
-    for record in records:
-        if record.get("invalid"):
-            continue
-        for row in _rows(record):
-            lines.append("| " + " | ".join(row) + " |")
+    rows = [row for record in records if not record.get("invalid") for row in _rows(record)]
+    older = 0
+    if newest_only:
+        def key(row):
+            return (row[0], row[1], row[3], row[4].split(" (")[0])
+
+        def when(row):
+            return (row[4].split(" (")[-1].split(",")[0], row[5])
+
+        newest = {}
+        for row in rows:
+            if key(row) not in newest or when(row) >= when(newest[key(row)]):
+                newest[key(row)] = row
+        kept = [row for row in rows if newest[key(row)] is row]
+        older, rows = len(rows) - len(kept), kept
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
     if len(lines) == 2:
         lines.append("| (no benchmark files yet) | | | | | |")
-    bad = [f"- not in the table: `{r['_file']}`: {r['invalid']}" for r in records
-           if r.get("invalid")]
-    return "\n".join(lines + ([""] + bad if bad else []))
+    notes = [f"- not in the table: `{r['_file']}`: {r['invalid']}" for r in records
+             if r.get("invalid")]
+    if older:
+        notes.append(f"- {older} older measurements of the same benchmark, size, settings and "
+                     "card: `reboot perf-table` prints every row")
+    return "\n".join(lines + ([""] + notes if notes else []))
 
 
 def update_readme(readme: pathlib.Path, bench_dir=BENCH_DIR) -> bool:
@@ -207,7 +223,7 @@ def update_readme(readme: pathlib.Path, bench_dir=BENCH_DIR) -> bool:
         raise ValueError(f"{readme} lacks the markers {BEGIN} ... {END}")
     head, rest = text.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
-    new = f"{head}{BEGIN}\n{table(bench_dir)}\n{END}{tail}"
+    new = f"{head}{BEGIN}\n{table(bench_dir, newest_only=True)}\n{END}{tail}"
     changed = new != text
     if changed:
         readme.write_text(new)

@@ -387,22 +387,24 @@ def test_logs_become_prior_data_that_train_reads(exported, twin, tmp_path, capsy
     obs = [m for m in _messages(logs[0], "/obs")]
     trans = {m["step"]: m for m in _messages(logs[0], "/transition")}
     rewards = {m["step"]: m["reward"] for m in _messages(logs[0], "/classifier")}
-    assert 2 <= n <= 10 and int(buf["valid"].sum()) == n
-    if all(k in trans for k in range(5)):  # no held step (a busy CI machine may hold one)
-        assert list(buf["valid"][:6]) == [True] * 5 + [False]
-        np.testing.assert_array_equal(buf["obs/state"][:6], [o["state"] for o in obs[:6]])
+    # 6 steps an episode, and the final look after the last command: 6 transitions each
+    assert 2 <= n <= 12 and int(buf["valid"].sum()) == n
+    if all(k in trans for k in range(6)):  # no held step (a busy CI machine may hold one)
+        assert len(obs) == 7  # the final observation after the 6th command
+        assert list(buf["valid"][:7]) == [True] * 6 + [False]
+        np.testing.assert_array_equal(buf["obs/state"][:7], [o["state"] for o in obs[:7]])
         raw = [log.decode_raw(m) for m in _messages(logs[0], "/raw/palm")]
-        np.testing.assert_array_equal(buf["obs/palm"][:6], raw[:6])  # lossless
-        np.testing.assert_allclose(buf["reward"][:5], [rewards[k + 1] for k in range(5)])
+        np.testing.assert_array_equal(buf["obs/palm"][:7], raw[:7])  # lossless
+        np.testing.assert_allclose(buf["reward"][:6], [rewards[k + 1] for k in range(6)])
         lo, hi = (np.array(v) for v in zip(*arts.manifest["robot"]["finger_target_range"]))
         cmds = [np.array(c["finger_targets"]) for c in _messages(logs[0], "/command")]
         act = arts.manifest["robot"]["action"]
         if act["mode"] == "delta":  # an action is the step from the last target, scaled
-            np.testing.assert_allclose(buf["action"][1:5], [
-                (cmds[k] - cmds[k - 1]) / act["delta_scale"] for k in range(1, 5)], atol=1e-5)
+            np.testing.assert_allclose(buf["action"][1:6], [
+                (cmds[k] - cmds[k - 1]) / act["delta_scale"] for k in range(1, 6)], atol=1e-5)
         else:  # the target itself, normalised to its range
-            np.testing.assert_allclose(buf["action"][:5], [2 * (c - lo) / (hi - lo) - 1
-                                                           for c in cmds[:5]], atol=1e-6)
+            np.testing.assert_allclose(buf["action"][:6], [2 * (c - lo) / (hi - lo) - 1
+                                                           for c in cmds[:6]], atol=1e-6)
     assert not (out / "reset_demos.npz").exists()  # no learned reset, no pick-up demos
     cfg = rundir.load_config(run_dir)
     prior = train._prior_state(cfg, [out], None)  # what `reboot train --prior DIR` builds

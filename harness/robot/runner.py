@@ -228,6 +228,8 @@ class Runner:
             for name, n, control, score in phases:
                 if not self._phase(ep, name, n, control, score, tally):
                     break
+            else:
+                self._last_look(ep, tally)
             if reset == "learned":
                 info["wrist_targets_after_roll"] = (None if self._last_w is None
                                                     else self._last_w.tolist())
@@ -240,15 +242,60 @@ class Runner:
         a = self.spec["action"]
 
         def control(j, reply, frames):
-            q, w = reply["finger_qpos"], reply["wrist_qpos"]
-            slot = normalized(self._last_f, self.lo, self.hi)
-            obs = {"state": state_vector(self.spec["state_layout"], q, w, slot)[None],
+            obs = {"state": self._inhand_state(reply)[None],
                    **{c: f[None] for c, f in frames.items()}}
             action = self.arts.policy(obs)[0]
             fingers, events = safe_targets(action, self._last_f, self.lo, self.hi, a["mode"],
                                            a["delta_scale"], self.cfg.max_step)
             return Command(fingers, None, events, True, obs["state"][0])
         return control
+
+    def _inhand_state(self, reply) -> np.ndarray:
+        """The in-hand policy's `state` from an observe reply and the last targets."""
+        slot = normalized(self._last_f, self.lo, self.hi)
+        return state_vector(self.spec["state_layout"], reply["finger_qpos"],
+                            reply["wrist_qpos"], slot)
+
+    def _last_look(self, ep, tally):
+        """After the last command has had its period: one more observation, logged as the
+        in-hand steps' are, with no command. It is the outcome frame of the episode's last
+        transition (so an episode of n steps gives n transitions, as in simulation) and the
+        classifier's reading of where the episode ended."""
+        k = self._k
+        if self.stopped:
+            return
+        reply = self.client.request("observe", timeout_s=self.link_timeout)
+        now = time.time_ns()
+        event = ("link_stale" if reply is None else "bad_reply" if not reply.get("ok")
+                 else None)
+        frames = None
+        if event is None:
+            frames, stale = self._frames(reply, now)
+            event = "camera_stale" if stale else None
+        if event is not None:
+            tally.count(event)
+            ep.record("/safety", time.time_ns(), {"step": k, "phase": "final", "event": event})
+            return
+        ep.record("/obs", now, {"step": k, "state": self._inhand_state(reply)})
+        for c, f in frames.items():
+            ep.raw_image(c, now, f)
+            ep.image(c, now, f)
+        ep.record("/joints", now, {"step": k, "phase": "final",
+                                   "finger_qpos": reply["finger_qpos"],
+                                   "wrist_qpos": reply["wrist_qpos"],
+                                   **({"sim": reply["sim"]} if "sim" in reply else {})})
+        self._score(ep, k, now, frames, tally)
+
+    def _score(self, ep, k, now, frames, tally):
+        """The classifier's reward and success of one step's frames, tallied and logged."""
+        if self.arts.classifier is None:
+            return
+        out = self.arts.classifier({c: f[None] for c, f in frames.items()})
+        r, logit = float(out["reward"][0]), float(out["logit"][0])
+        tally.rewards.append(r)
+        tally.successes.append(logit > 0)
+        ep.record("/classifier", now, {"step": k, "logit": logit, "reward": r,
+                                       "success": logit > 0})
 
     def _pickup_control(self, which: str):
         """The BC pick-up policy: its observation as `envs.demos.policy_obs` builds it (the
@@ -367,13 +414,8 @@ class Runner:
                                            "wrist_qpos": reply["wrist_qpos"],
                                            **({"sim": reply["sim"]} if "sim" in reply
                                               else {})})
-                if score and self.arts.classifier is not None:
-                    out = self.arts.classifier({c: f[None] for c, f in frames.items()})
-                    r, logit = float(out["reward"][0]), float(out["logit"][0])
-                    tally.rewards.append(r)
-                    tally.successes.append(logit > 0)
-                    ep.record("/classifier", now, {"step": k, "logit": logit,
-                                                   "reward": r, "success": logit > 0})
+                if score:
+                    self._score(ep, k, now, frames, tally)
             # everything is logged before the wait: a chunk's compression after the
             # deadline would start the next step late
             late = time.monotonic() - deadline
