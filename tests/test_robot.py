@@ -354,8 +354,9 @@ def test_learned_reset_picks_up_rolls_and_hands_over(exported, exported_with_res
     held = np.array([c["finger_targets"] for c in cmds[PICKUP - 1:PICKUP + ROLL]])
     np.testing.assert_array_equal(held, held[:1].repeat(len(held), 0))  # grasp held
     assert all("wrist_targets" not in c for c in cmds[PICKUP + ROLL:])
-    # the classifier scores the in-hand steps only
-    assert [c["step"] for c in _messages(s["log"], "/classifier")] == \
+    # the classifier scores the in-hand steps only, and the final look after the last one
+    final = PICKUP + ROLL + 5
+    assert [c["step"] for c in _messages(s["log"], "/classifier") if c["step"] < final] == \
         [c["step"] for c in cmds[PICKUP + ROLL:] if not c["hold"]]
     seen = protocol.Client(address, timeout_s=5).request("observe", frames=False)
     np.testing.assert_allclose(seen["wrist_targets"], goal, atol=1e-6)
