@@ -117,7 +117,7 @@ _SHARED_GROUPS = {"test_env_smoke": "envs", "test_physics": "envs", "test_render
 # two workers' test time came out 675 and 640 s (in collection order they once ended 94 s
 # apart).
 _LONGEST_FIRST = ("test_train", "envs", "loop_two_envs", "test_bc_reset_loop",
-                  "test_auto_reset", "test_expert", "test_bc")
+                  "test_auto_reset", "test_robot_train", "test_expert", "test_bc")
 
 
 def _group(item) -> str:

@@ -19,7 +19,6 @@ import pytest
 from harness import robot_train as learner_lib
 from harness.robot import simtwin
 
-pytestmark = pytest.mark.xdist_group("robot_train")
 L = 10  # the smoke preset's episode length
 
 
