@@ -57,6 +57,23 @@ def check_config(cfg: TrainConfig) -> None:
             raise RunError(f"--robot: {field}={value!r}; allowed {allowed}")
 
 
+def _bind(address: str):
+    """A REP socket bound at `address`; one RunError line when it cannot be."""
+    import zmq
+    if not address.startswith("tcp://"):
+        raise RunError(f"--learner {address!r}: allowed tcp://HOST:PORT (the address the "
+                       "learner listens on)")
+    sock = zmq.Context.instance().socket(zmq.REP)
+    sock.setsockopt(zmq.LINGER, 0)
+    try:
+        sock.bind(address)
+    except zmq.ZMQError as e:
+        sock.close(linger=0)
+        raise RunError(f"--learner {address}: {e} (another learner there? choose another "
+                       "port)") from None
+    return sock
+
+
 def block_of(stretch: dict, L: int, action_size: int) -> list[dict]:
     """A stretch of n transitions (obs [n + 1], action [n], reward [n]) -> blocks of L
     rows as `Programs.learn` reads them (`transition`'s layout, `valid`), its last stored
@@ -92,6 +109,19 @@ class Learner:
                  platforms=("cpu",), log=print):
         check_config(cfg)
         self.cfg, self.out, self.say = cfg, pathlib.Path(out), log
+        self._sock = _bind(bind)  # before anything is built or written: a taken port fails
+        try:
+            self._setup(priors, init_transitions, platforms)
+        except BaseException:
+            self._sock.close(linger=0)
+            raise
+        self.bind, self._stop = bind, threading.Event()
+        self._server = threading.Thread(target=self._serve, daemon=True)
+        self._server.start()
+
+    def _setup(self, priors, init_transitions, platforms):
+        """The RUN_DIR (new or resumed), the programs, the prior data and the live ART_DIR."""
+        cfg, log = self.cfg, self.say
         priors = [pathlib.Path(p) for p in priors]
         meta = {**rundir.meta(cfg, priors, init_transitions, None), "robot": True}
         resume = rundir.check(self.out, meta)
@@ -138,11 +168,6 @@ class Learner:
         self.session = secrets.token_hex(4)  # this process's: versions count within it
         self.art = self._write_live(platforms)
         self.params = self._params()
-        self.bind, self._stop = bind, threading.Event()
-        self._server = threading.Thread(target=self._serve, daemon=True)
-        self._ready = threading.Event()
-        self._server.start()
-        self._ready.wait(10)
 
     # --- what the actor gets ------------------------------------------------------------
     def _write_live(self, platforms) -> dict:
@@ -169,17 +194,9 @@ class Learner:
 
     # --- the link server ------------------------------------------------------------------
     def _serve(self):
+        """The link server's thread: from here on the only user of the socket."""
         import zmq
-        sock = zmq.Context.instance().socket(zmq.REP)
-        sock.setsockopt(zmq.LINGER, 0)
-        try:
-            sock.bind(self.bind)
-        except zmq.ZMQError as e:
-            self.bind_error = f"--learner {self.bind}: {e}"
-            self._ready.set()
-            return
-        self.bind_error = None
-        self._ready.set()
+        sock = self._sock
         while not self._stop.is_set():
             if not sock.poll(50, zmq.POLLIN):
                 continue
@@ -217,8 +234,6 @@ class Learner:
     # --- the training loop --------------------------------------------------------------
     def run(self, stop=lambda: False, idle_log_s: float = 30.0) -> list[dict]:
         """Train on what arrives until run.total_env_steps (or `stop()`); -> rows."""
-        if self.bind_error:
-            raise RunError(self.bind_error)
         r = self.cfg.run
         self.say(f"learner listening on {self.bind}; {r.total_env_steps:,} env steps of robot "
                  f"data to learn from, {self.warmup} warm-up episode(s) of random actions "
@@ -315,13 +330,7 @@ def train_robot(cfg: TrainConfig, out, robot: str, bind: str, actor: str = "loca
 
     if actor not in ACTORS:
         raise ValueError(f"--actor {actor!r}: allowed {', '.join(ACTORS)}")
-    if not bind.startswith("tcp://"):
-        raise ValueError(f"--learner {bind!r}: allowed tcp://HOST:PORT (the address the "
-                         "learner listens on)")
     learner = Learner(cfg, out, bind, priors, init_transitions, log=log)
-    if learner.bind_error:
-        learner.close()
-        raise RunError(learner.bind_error)
     proc = None
     if actor == "local":
         connect = bind.replace("tcp://*", "tcp://127.0.0.1").replace("0.0.0.0", "127.0.0.1")

@@ -151,3 +151,26 @@ def test_actor_refuses_a_learner_that_is_not_there(tmp_path, capsys):
     assert rc == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("reboot actor:") and "\n" not in err and "learner" in err
+
+
+def test_train_robot_refuses_bad_input_before_writing(tmp_path, capsys):
+    """A taken learner port, an address that is not tcp://, a config a robot cannot run:
+    one line each, exit 2, no RUN_DIR."""
+    import zmq
+
+    from harness import cli
+    taken = zmq.Context.instance().socket(zmq.REP)
+    port = taken.bind_to_random_port("tcp://127.0.0.1")
+    base = ["train", "--robot", "tcp://127.0.0.1:1", "--task", "valve_pose_a", "--preset",
+            "smoke", "--out", str(tmp_path / "run")]
+    try:
+        for extra, want in (
+                (["--learner", f"tcp://127.0.0.1:{port}"], f"--learner tcp://127.0.0.1:{port}"),
+                (["--learner", "localhost:5556"], "allowed tcp://HOST:PORT"),
+                (["--set", "run.seeds=2"], "run.seeds=2; allowed 1")):
+            assert cli.main(base + extra) == 2
+            err = capsys.readouterr().err.strip()
+            assert err.startswith("reboot train: ") and want in err and "\n" not in err, err
+    finally:
+        taken.close(linger=0)
+    assert not (tmp_path / "run").exists()
