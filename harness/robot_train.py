@@ -222,7 +222,8 @@ class Learner:
             if seq == self.received + 1 and not self.done:
                 blocks = [b for s in msg["stretches"]
                           for b in block_of(link.tree_from_wire(s), self.L, self.A)]
-                self.queue.append((seq, blocks, dict(msg.get("summary") or {})))
+                summary = {**dict(msg.get("summary") or {}), "index": msg.get("index")}
+                self.queue.append((seq, blocks, summary))
                 self.received = seq
             return self._progress()
 
@@ -289,6 +290,8 @@ class Learner:
             "vice_accuracy": float(m["vice_accuracy"]) if "vice_accuracy" in m else None,
             "episodes": int(self.carry.episodes), "episodes_received": self.stored_episodes,
             "seq": seq, "params_version": self.version,
+            # the actor's episode numbers (its log files) this row's chunk learnt from
+            "episode_indices": [e.get("index") for e in eps],
             "wall_s": self.wall0 + time.perf_counter() - self.t0})
         write_results(self.out, self.rows)
         checkpoint.save(self.out, self.chunk, jax.tree.map(lambda x: x[None], self.carry),

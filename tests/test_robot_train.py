@@ -1,9 +1,9 @@
 """Learning on a robot, for real: `reboot simtwin`, `reboot train --robot` (the learner) and
-`reboot actor` as three processes over ZeroMQ, small networks, a few episodes. The learner
-is killed (SIGKILL) after its first checkpoint and started again; the run must end with
-every episode the actor ran before the end stored exactly once, parameters that moved, a
-RUN_DIR that resumes, exports and serves as `--prior`, and logs that `reboot logs
-to-buffer` turns into prior data."""
+`reboot actor` as separate processes over ZeroMQ, small networks, a few episodes. The learner
+is killed (SIGKILL) after its first checkpoint and started again, later the actor is stopped
+and another started; the run must end with every episode the learner took stored exactly
+once, parameters that moved, a RUN_DIR that resumes, exports and serves as `--prior`, and
+logs that `reboot logs to-buffer` turns into prior data."""
 
 from __future__ import annotations
 
@@ -82,12 +82,16 @@ def twin():
     proc.wait(timeout=30)
 
 
-def test_learner_killed_and_restarted_stores_every_episode_once(twin, tmp_path):
-    """~3-4 min on 2 CPU cores: two learner starts (the second's programs from the
-    persistent compilation cache) and the twin in real time."""
+def test_killed_learner_and_stopped_actor_resume_and_store_every_episode_once(twin,
+                                                                             tmp_path):
+    """~2-3 min on 2 CPU cores: two learner starts (the second's programs from the
+    persistent compilation cache), two actor starts, the twin in real time. The learner is
+    SIGKILLed after its first checkpoint (the actor holds, then sends again what the
+    checkpoint lacks); later the actor is stopped (SIGTERM, the e-stop) and a new one takes
+    over, continuing the episode count."""
     import jax
 
-    from harness import lanes, rundir, train
+    from harness import config, lanes, rundir, train
     from harness.robot import to_buffer
 
     run_dir, logs = tmp_path / "run", tmp_path / "logs"
@@ -95,38 +99,51 @@ def test_learner_killed_and_restarted_stores_every_episode_once(twin, tmp_path):
     learn = simtwin.REBOOT + [
         "train", "--robot", twin, "--task", "valve_pose_a", "--preset", "smoke",
         "--out", str(run_dir), "--learner", bind, "--actor", "remote",
-        "--set", "run.total_env_steps=60", "run.eval_every=20"]
-    out1, out2, out_a = (tmp_path / f"{n}.log" for n in ("learner1", "learner2", "actor"))
+        "--set", "run.total_env_steps=100", "run.eval_every=20"]
+    act = simtwin.REBOOT + ["actor", "--learner", bind, "--robot", twin, "--log", str(logs),
+                            "--learner-timeout", "3"]
+    out = {n: tmp_path / f"{n}.log" for n in ("learner1", "learner2", "actor1", "actor2")}
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    first = subprocess.Popen(learn, stdout=out1.open("w"), stderr=subprocess.STDOUT, env=env)
-    actor = subprocess.Popen(simtwin.REBOOT + ["actor", "--learner", bind, "--robot", twin,
-                                               "--log", str(logs), "--learner-timeout", "3"],
-                             stdout=out_a.open("w"), stderr=subprocess.STDOUT, env=env)
+
+    def start(cmd, name):
+        return subprocess.Popen(cmd, stdout=out[name].open("w"), stderr=subprocess.STDOUT,
+                                env=env)
+
+    procs = [start(learn, "learner1"), start(act, "actor1")]
     try:
-        _wait_for(first, out1, "checkpoint 0:", 600)
-        first.send_signal(signal.SIGKILL)
-        first.wait(timeout=30)
-        _wait_for(actor, out_a, "the learner is silent; holding", 60)
-        second = subprocess.Popen(learn, stdout=out2.open("w"), stderr=subprocess.STDOUT,
-                                  env=env)
-        assert second.wait(timeout=600) == 0, out2.read_text()[-3000:]
-        assert actor.wait(timeout=120) == 0, out_a.read_text()[-3000:]
+        _wait_for(procs[0], out["learner1"], "checkpoint 0:", 600)
+        procs[0].send_signal(signal.SIGKILL)
+        procs[0].wait(timeout=30)
+        _wait_for(procs[1], out["actor1"], "the learner is silent; holding", 60)
+        procs.append(start(learn, "learner2"))
+        _wait_for(procs[2], out["learner2"], "resuming robot run", 300)
+        _wait_for(procs[2], out["learner2"], "params v2", 300)  # two episodes learnt since
+        procs[1].send_signal(signal.SIGTERM)  # the e-stop: the actor sends what it has, exits
+        assert procs[1].wait(timeout=120) == 130, out["actor1"].read_text()[-3000:]
+        ran = len(list(logs.glob("episode-*.mcap")))
+        procs.append(start(act, "actor2"))
+        assert procs[2].wait(timeout=600) == 0, out["learner2"].read_text()[-3000:]
+        assert procs[3].wait(timeout=120) == 0, out["actor2"].read_text()[-3000:]
     finally:
-        for p in (first, actor):
+        for p in procs:
             if p.poll() is None:
                 p.kill()
-    text2, text_a = out2.read_text(), out_a.read_text()
-    assert "resuming robot run" in text2 and "answers again; resuming" in text_a
+    text_a1, text_a2 = out["actor1"].read_text(), out["actor2"].read_text()
+    assert "answers again; resuming" in text_a1
+    assert f"actor: episode {ran} " in text_a2  # the new actor numbers on from the old one
     assert (run_dir / "DONE").exists() and (run_dir / "buffer-seed0.npz").exists()
 
     rows = rundir.read_results(run_dir)
     last = rows[-1]
-    assert last["env_step"] >= 60 and last["robot_hours"] > 0
+    assert last["env_step"] >= 100 and last["robot_hours"] > 0
     assert last["success_source"] == "classifier" and last["success"] is not None
-    # every episode the learner took (seq 1..last) once: its stored steps are exactly the
-    # actor's logged transitions of those episodes, though some went twice over the wire
+    # every episode the learner took, once, from both actors: its stored steps are exactly
+    # the logged transitions of those episodes, though some crossed the wire twice
+    taken = [i for r in rows for i in r["episode_indices"]]
+    assert len(taken) == len(set(taken)) == last["seq"] == last["episodes_received"]
+    assert max(taken) >= ran  # the second actor's episodes are among them
     cams = ["overhead", "palm"]
-    got = sum(len(s["action"]) for i in range(last["seq"])
+    got = sum(len(s["action"]) for i in taken
               for s in to_buffer.episode_stretches(logs / f"episode-{i:04d}.mcap", cams))
     assert got == last["env_step"], (got, last)
 
@@ -135,13 +152,13 @@ def test_learner_killed_and_restarted_stores_every_episode_once(twin, tmp_path):
     moved = jax.tree.map(lambda a, b: float(np.abs(np.asarray(a) - np.asarray(b)).max()),
                          run.carry.agent.actor_params, fresh.agent.actor_params)
     assert max(jax.tree.leaves(moved)) > 0
-    assert last["episodes_received"] == last["seq"]
 
     # the robot run is prior data for the next task, and so are its logs
-    assert int(train._prior_state(run.cfg, [run_dir], None).valid.sum()) > 0
+    sized = config.override(run.cfg, {"run.prior_capacity": 0})  # the ring sized to the data
+    assert int(train._prior_state(sized, [run_dir], None).valid.sum()) == last["env_step"]
     prior, n = to_buffer.to_buffer(logs, tmp_path / "prior")
     assert n >= last["env_step"]
-    assert int(train._prior_state(run.cfg, [prior], None).valid.sum()) == n
+    assert int(train._prior_state(sized, [prior], None).valid.sum()) == n
 
 
 def test_actor_refuses_a_learner_that_is_not_there(tmp_path, capsys):
