@@ -48,6 +48,9 @@ Programs (each `jit(vmap(..., axis_name=seed_axis))` over seeds, compiled once p
                                  caller can bring every seed to the same evaluation point
   evaluate(agent, vice, key, resets)  N deterministic episodes on fresh envs, ground-truth
                                  success (the learners' states only, not the carry)
+  learn(carry, prior, goals, block, learn)  robot training (harness/robot_train.py), one
+                                 lane unvmapped: a robot's stretch stored, the iteration's
+                                 own agent and classifier steps after it
 Python runs only between chunks of iterations (evaluation, checkpoint, results row).
 """
 

@@ -156,6 +156,7 @@ class Actor:
         self.outbox: list[dict] = []
         self.lock = threading.Lock()
         self.heard = time.monotonic()
+        self.fatal = None  # set by the link thread when it cannot go on
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._link_loop, daemon=True)
         self._thread.start()
@@ -176,6 +177,12 @@ class Actor:
 
     # --- the link thread ------------------------------------------------------------------
     def _link_loop(self):
+        try:
+            self._link()
+        except Exception as e:  # noqa: BLE001 - the control loop stops on it, in one line
+            self.fatal = f"the link to the learner failed: {type(e).__name__}: {e}"
+
+    def _link(self):
         last_poll = 0.0
         while not self._stop.is_set():
             with self.lock:
@@ -233,6 +240,8 @@ class Actor:
         ran, holding = 0, False
         while not self.done and not self.runner.stopped and (max_episodes is None
                                                              or ran < max_episodes):
+            if self.fatal:
+                raise ConnectionError(self.fatal)
             if self.learner_silent():
                 if not holding:
                     self.say(f"actor: the learner is silent; holding the hand, "
