@@ -19,6 +19,7 @@ and the actor, which keeps every episode until it is in a checkpoint, sends the 
 from __future__ import annotations
 
 import collections
+import json
 import pathlib
 import secrets
 import threading
@@ -33,11 +34,12 @@ from harness import atomic, checkpoint, export, rundir, train as train_lib
 from harness.config import TrainConfig
 from harness.lanes import compiled, initial_carry, of as lanes_of
 from harness.prior import OBJECT_FIELD, OBJECT_SIZE
-from harness.robot import link, protocol
+from harness.robot import link, protocol, reset_demos
 from harness.rundir import RunError, write_results
 
 LIVE_DIR = "live"  # RUN_DIR/live: the ART_DIR the actor gets (parameters an argument)
 LOG_DIR = "robot_logs"  # RUN_DIR/robot_logs: where a local actor writes its episode logs
+DEMO_DIR = "reset_demos"  # RUN_DIR/reset_demos: each taken episode's pick-up, a BC demo
 
 
 def check_config(cfg: TrainConfig) -> None:
@@ -72,6 +74,36 @@ def _bind(address: str):
         raise RunError(f"--learner {address}: {e} (another learner there? choose another "
                        "port)") from None
     return sock
+
+
+def keep_demo(out: pathlib.Path, seq: int, wire: dict) -> pathlib.Path:
+    """An episode's pick-up (the actor's `reset_demo`) as RUN_DIR/reset_demos/episode-SEQ
+    .npz; a seq sent again writes the same file."""
+    demo = link.tree_from_wire({k: v for k, v in wire.items() if k != "success_from"})
+    path = pathlib.Path(out) / DEMO_DIR / f"episode-{seq:06d}.npz"
+    path.parent.mkdir(exist_ok=True)
+    flat = {"actions": demo["actions"], "success": demo["success"],
+            "success_from": np.asarray(wire.get("success_from", "none")),
+            **{f"obs/{k}": v for k, v in demo["obs"].items()}}
+    return atomic.replace_with(path, lambda tmp: np.savez_compressed(tmp, **flat))
+
+
+def bundle_demos(out: pathlib.Path, upto: int, manifest: dict) -> pathlib.Path | None:
+    """The kept pick-ups of episodes seq <= `upto` -> RUN_DIR/reset_demos.npz in envs.demos'
+    format (what `reboot train --demos` reads); None when there are none."""
+    paths = [p for p in sorted((pathlib.Path(out) / DEMO_DIR).glob("episode-*.npz"))
+             if int(p.stem.split("-")[1]) <= upto]
+    if not paths:
+        return None
+    good, sources = [], set()
+    for p in paths:
+        with np.load(p) as f:
+            good.append({"obs": {k[4:]: f[k] for k in f.files if k.startswith("obs/")},
+                         "actions": f["actions"], "success": f["success"]})
+            sources.add(str(f["success_from"]))
+    demos = reset_demos.bundle(good, manifest, "sim" if "sim" in sources else "none",
+                               source="robot training")
+    return reset_demos.save(pathlib.Path(out) / reset_demos.FILE, demos)
 
 
 def block_of(stretch: dict, L: int, action_size: int) -> list[dict]:
@@ -223,6 +255,8 @@ class Learner:
                 blocks = [b for s in msg["stretches"]
                           for b in block_of(link.tree_from_wire(s), self.L, self.A)]
                 summary = {**dict(msg.get("summary") or {}), "index": msg.get("index")}
+                if msg.get("reset_demo"):
+                    keep_demo(self.out, seq, msg["reset_demo"])
                 self.queue.append((seq, blocks, summary))
                 self.received = seq
             return self._progress()
@@ -304,6 +338,9 @@ class Learner:
         self.chunk_eps = []
 
     def _finish(self):
+        demos = bundle_demos(self.out, self.received, json.loads(self.art["manifest.json"]))
+        if demos is not None:
+            self.say(f"{demos}: the robot's pick-ups as BC reset demos (reboot train --demos)")
         train_lib._finish(self.cfg, self.c, jax.tree.map(lambda x: x[None], self.carry),
                           self.out)
         with self.lock:
@@ -333,6 +370,8 @@ def train_robot(cfg: TrainConfig, out, robot: str, bind: str, actor: str = "loca
 
     if actor not in ACTORS:
         raise ValueError(f"--actor {actor!r}: allowed {', '.join(ACTORS)}")
+    log(f"learner: preparing {out} (goal images, the programs, the live policy's export: "
+        "minutes on a CPU) ...")
     learner = Learner(cfg, out, bind, priors, init_transitions, log=log)
     proc = None
     if actor == "local":

@@ -191,3 +191,40 @@ def test_train_robot_refuses_bad_input_before_writing(tmp_path, capsys):
     finally:
         taken.close(linger=0)
     assert not (tmp_path / "run").exists()
+
+
+def test_pickups_sent_with_episodes_become_bc_demos(tmp_path):
+    """Learned resets' pick-ups go with their episodes; the learner keeps one file per seq
+    (a seq sent twice: one file) and bundles those taken into demos `envs.demos.load`
+    reads, as `reboot train --demos` does."""
+    from envs import demos as demos_lib
+    from harness import export
+    from harness.robot import link
+
+    T, S = 3, 32
+    manifest = {"reset": {"pickup_steps": T, "demos": export.demo_format("valve")},
+                "reset_robot": {"cameras": ["overhead", "palm"], "privileged": False,
+                                "image_size": S}}
+    rng = np.random.default_rng(0)
+
+    def demo():
+        return {"obs": {"state": rng.normal(size=(T, 30)).astype(np.float32),
+                        "phase": rng.normal(size=(T, 33)).astype(np.float32),
+                        **{c: rng.integers(0, 255, (T, S, S, 3), dtype=np.uint8)
+                           for c in ("overhead", "palm")}},
+                "actions": rng.uniform(-1, 1, (T, 19)).astype(np.float32),
+                "success": np.array([False, False, True])}
+
+    sent = {seq: demo() for seq in (1, 2, 3)}
+    for seq in (1, 2, 2, 3):  # seq 2 crossed the wire twice
+        learner_lib.keep_demo(tmp_path, seq, {**link.tree_to_wire(sent[seq]),
+                                              "success_from": "sim"})
+    assert len(list((tmp_path / learner_lib.DEMO_DIR).iterdir())) == 3
+    path = learner_lib.bundle_demos(tmp_path, 2, manifest)  # seq 3 was never taken
+    got = demos_lib.load(path)
+    valve = got["objects"]["valve"]
+    assert got["meta"]["objects"] == {"valve": 2} and got["meta"]["success_from"] == "sim"
+    for i, seq in enumerate((1, 2)):
+        np.testing.assert_array_equal(valve["obs"]["palm"][i], sent[seq]["obs"]["palm"])
+        np.testing.assert_array_equal(valve["actions"][i], sent[seq]["actions"])
+    assert learner_lib.bundle_demos(tmp_path / "none", 5, manifest) is None

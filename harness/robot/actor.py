@@ -7,6 +7,8 @@ policy, and sends every finished episode to the learner (link.py).
   parameters as an argument, so nothing compiles and no deadline moves).
 * Exploration: the first `warmup_episodes` (the learner's start_steps) act uniformly at
   random, then the policy samples (the deterministic action is for deploy).
+* With the learned reset, each whole pick-up goes with its episode as a BC demo
+  (reset_demos.py), which the learner keeps for the next BC training.
 * Episodes go out from an outbox the actor keeps until the learner reports them in a
   checkpoint; when the learner stops answering for `learner_timeout_s`, the actor finishes
   the episode it is in, starts no other (the robot holds its last targets), and sends the
@@ -26,7 +28,7 @@ import time
 
 import numpy as np
 
-from harness.robot import artifacts, camera, link, protocol, runner, to_buffer
+from harness.robot import artifacts, camera, link, protocol, reset_demos, runner, to_buffer
 
 
 @dataclasses.dataclass(frozen=True)
@@ -259,12 +261,16 @@ class Actor:
             t0 = time.monotonic()
             s = self.runner.episode(self.index, seed=self.index, reset=reset)
             wall = time.monotonic() - t0
-            stretches = to_buffer.episode_stretches(s["log"], self.cams)
+            ep = to_buffer.read_episode(pathlib.Path(s["log"]))
+            stretches = to_buffer.episode_stretches(s["log"], self.cams, ep)
+            demo = reset_demos.episode_demo(ep, self.live.arts.manifest)  # a learned reset's
             summary = {k: s[k] for k in ("steps", "reward", "classifier_success")}
             msg = {"seq": self.seq, "index": self.index, "summary": {
                 **summary, "wall_s": wall, "params_version": self.live.version,
                 "random": self.live.random, "events": s["events"]},
-                "stretches": [link.tree_to_wire(x) for x in stretches]}
+                "stretches": [link.tree_to_wire(x) for x in stretches],
+                "reset_demo": None if demo is None else {
+                    **link.tree_to_wire(demo), "success_from": "sim" if ep.lifted else "none"}}
             with self.lock:
                 self.outbox.append(msg)
             how = "random" if self.live.random else f"policy v{self.live.version}"

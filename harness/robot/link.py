@@ -5,7 +5,7 @@ The learner binds; actors connect.
 | op | request | reply (ok) |
 |---|---|---|
 | `hello` | `actor` (a name) | `art`: {file name: bytes} (the live ART_DIR: manifest.json and its programs), `params`, `episodes` (taken so far: the actor's next index), `next_seq`, `warmup_episodes`, `episode_steps`, `session`, `done` |
-| `episode` | `seq`, `index`, `stretches` [{`obs` {name: array [n+1]}, `action` [n], `reward` [n]}], `summary` | progress: `received` (the highest seq taken), `learned` (the highest learnt from), `durable` (the highest in a checkpoint), `version`, `session`, `done` |
+| `episode` | `seq`, `index`, `stretches` [{`obs` {name: array [n+1]}, `action` [n], `reward` [n]}], `summary`, `reset_demo` (a learned reset's whole pick-up as a BC demo, or null) | progress: `received` (the highest seq taken), `learned` (the highest learnt from), `durable` (the highest in a checkpoint), `version`, `session`, `done` |
 | `params` | `have` (version), `session` | progress, and `params` when newer than `have` or of another session (a restarted learner counts anew) |
 
 Exactly once: the actor numbers its episodes (`seq` 1, 2, ...) and keeps each until the

@@ -54,22 +54,42 @@ def collect(episodes, manifest: dict) -> tuple[dict | None, int]:
     if "demos" not in reset:
         raise ValueError(f"{logged[0].path}: its manifest's reset lacks 'demos' (an older "
                          "export); export the run again to turn pick-ups into demos")
-    fmt, steps, cams = reset["demos"], int(reset["pickup_steps"]), list(spec["cameras"])
+    steps, cams = int(reset["pickup_steps"]), list(spec["cameras"])
     good = [demo_of(ep.pickup, ep.lifted, cams) for ep in logged
             if whole(ep.pickup, steps, cams)]
     if not good:
         return None, len(logged)
+    sim = any(ep.lifted for ep in logged)
+    return bundle(good, manifest, "sim" if sim else "none"), len(logged) - len(good)
+
+
+def episode_demo(ep, manifest: dict) -> dict | None:
+    """One parsed episode's pick-up as a demo (`demo_of`), None unless it is whole."""
+    reset, spec = manifest.get("reset") or {}, manifest.get("reset_robot") or {}
+    if not ep.pickup or "pickup_steps" not in reset:
+        return None
+    cams = list(spec["cameras"])
+    if not whole(ep.pickup, int(reset["pickup_steps"]), cams):
+        return None
+    return demo_of(ep.pickup, ep.lifted, cams)
+
+
+def bundle(good: list[dict], manifest: dict, success_from: str,
+           source: str = "robot logs") -> dict:
+    """Demos (`demo_of`'s) of one export -> envs.demos' layout, its meta from the manifest
+    (`reset.demos`: format version and object; `reset_robot`: what the policy saw)."""
+    reset, spec = manifest.get("reset") or {}, manifest.get("reset_robot") or {}
+    fmt, cams = reset["demos"], list(spec["cameras"])
     data = {"obs": {k: np.stack([g["obs"][k] for g in good]) for k in good[0]["obs"]},
             "actions": np.stack([g["actions"] for g in good]),
             "success": np.stack([g["success"] for g in good]),
             "object_id": int(fmt["object_id"])}
-    sim = any(ep.lifted for ep in logged)
     meta = {"version": int(fmt["version"]), "pixels": bool(cams),
             "privileged": bool(spec["privileged"]), "image_size": spec["image_size"],
-            "steps": steps, "noise": 0.0, "objects": {fmt["object"]: len(good)},
-            "overrides": {}, "source": "robot logs",
-            "success_from": "sim" if sim else "none"}
-    return {"meta": meta, "objects": {fmt["object"]: data}}, len(logged) - len(good)
+            "steps": int(reset["pickup_steps"]), "noise": 0.0,
+            "objects": {fmt["object"]: len(good)}, "overrides": {}, "source": source,
+            "success_from": success_from}
+    return {"meta": meta, "objects": {fmt["object"]: data}}
 
 
 def save(path, demos: dict) -> pathlib.Path:

@@ -79,13 +79,13 @@ def stretch_arrays(ep: _Episode, run: list[int], cameras) -> dict:
             "reward": np.asarray([ep.rewards[k + 1] for k in run], np.float32)}
 
 
-def episode_stretches(path, cameras) -> list[dict]:
-    """An episode log's whole stretches as `stretch_arrays`."""
-    ep = _read(pathlib.Path(path))
+def episode_stretches(path, cameras, ep=None) -> list[dict]:
+    """An episode log's whole stretches as `stretch_arrays` (`ep`: the log, parsed)."""
+    ep = ep or read_episode(pathlib.Path(path))
     return [stretch_arrays(ep, run, cameras) for run in ep.stretches(cameras)]
 
 
-def _read(path: pathlib.Path) -> _Episode:
+def read_episode(path: pathlib.Path) -> _Episode:
     try:
         return _Episode(path)
     except Exception as e:  # noqa: BLE001 - mcap raises its own types for a torn file
@@ -104,7 +104,7 @@ def to_buffer(log_dir, out) -> tuple[pathlib.Path, int]:
                          "--log`)")
     if out.exists() and any(out.iterdir()):
         raise ValueError(f"--out {out}: not empty; the prior data goes to a new folder")
-    episodes = [_read(p) for p in paths]
+    episodes = [read_episode(p) for p in paths]
     manifest = episodes[0].meta.get("manifest") or {}
     for key in ("run_meta", "prior_format", "robot", "run"):
         if key not in manifest:
