@@ -338,7 +338,7 @@ class Learner:
         self.chunk_eps = []
 
     def _finish(self):
-        demos = bundle_demos(self.out, self.received, json.loads(self.art["manifest.json"]))
+        demos = bundle_demos(self.out, self.learned, json.loads(self.art["manifest.json"]))
         if demos is not None:
             self.say(f"{demos}: the robot's pick-ups as BC reset demos (reboot train --demos)")
         train_lib._finish(self.cfg, self.c, jax.tree.map(lambda x: x[None], self.carry),
