@@ -148,7 +148,8 @@ def _parser():
     tr.add_argument("--out", type=pathlib.Path, required=True, help="RUN_DIR")
     tr.add_argument("--preset", default="small", choices=hconfig.PRESETS,
                     help="config preset (default: small)")
-    tr.add_argument("--seeds", type=int, default=None, help="seeds vmapped in one program (default: the preset's)")
+    tr.add_argument("--seeds", type=int, default=None,
+                    help="seeds vmapped in one program (default: the preset's)")
     tr.add_argument("--prior", type=pathlib.Path, nargs="*", default=[],
                     help="finished RUN_DIRs whose buffers initialise the prior buffer")
     tr.add_argument("--init-transitions", type=int, default=None,
@@ -187,7 +188,8 @@ def _parser():
     sw.add_argument("--out", type=pathlib.Path, required=True, help="SWEEP_DIR")
     sw.add_argument("--preset", default="small", choices=hconfig.PRESETS,
                     help="config preset (default: small)")
-    sw.add_argument("--seeds", type=int, default=None, help="every run's vmapped seeds (default: the spec's, else the preset's)")
+    sw.add_argument("--seeds", type=int, default=None,
+                    help="every run's vmapped seeds (default: the spec's, else the preset's)")
     sw.add_argument("--init-transitions", type=int, default=None,
                     help="every prior-data run's (default: the spec's, the paper's 60000)")
     sw.add_argument("--only", nargs="+", default=None,

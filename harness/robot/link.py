@@ -2,11 +2,16 @@
 robot protocol (protocol.py: same framing, version field and timeouts), with its own ops.
 The learner binds; actors connect.
 
-| op | request | reply (ok) |
-|---|---|---|
-| `hello` | `actor` (a name) | `art`: {file name: bytes} (the live ART_DIR: manifest.json and its programs), `params`, `episodes` (taken so far: the actor's next index), `next_seq`, `warmup_episodes`, `episode_steps`, `session`, `done` |
-| `episode` | `seq`, `index`, `stretches` [{`obs` {name: array [n+1]}, `action` [n], `reward` [n]}], `summary`, `reset_demo` (a learned reset's whole pick-up as a BC demo, or null) | progress: `received` (the highest seq taken), `learned` (the highest learnt from), `durable` (the highest in a checkpoint), `version`, `session`, `done` |
-| `params` | `have` (version), `session` | progress, and `params` when newer than `have` or of another session (a restarted learner counts anew) |
+Ops (request fields -> reply fields when ok):
+- `hello`: `actor` (a name) -> `art` {file name: bytes} (the live ART_DIR: manifest.json and
+  its programs), `params`, `episodes` (taken so far: the actor's next index), `next_seq`,
+  `warmup_episodes`, `episode_steps`, `session`, `done`.
+- `episode`: `seq`, `index`, `stretches` [{`obs` {name: array [n+1]}, `action` [n],
+  `reward` [n]}], `summary`, `reset_demo` (a learned reset's whole pick-up as a BC demo, or
+  null) -> progress: `received` (the highest seq taken), `learned` (the highest learnt
+  from), `durable` (the highest in a checkpoint), `version`, `session`, `done`.
+- `params`: `have` (version), `session` -> progress, and `params` when newer than `have` or
+  of another session (a restarted learner counts anew).
 
 Exactly once: the actor numbers its episodes (`seq` 1, 2, ...) and keeps each until the
 learner says it is `durable`; the learner takes seq `received + 1` and only that (one it has
@@ -15,9 +20,9 @@ restarted from its checkpoint reports the checkpoint's seq as `received`, and th
 sends again what came after it. The actor starts no episode while `max_ahead` of its
 episodes wait to be learnt from.
 
-Arrays travel as {"shape", "dtype", "data" (bytes, C order)}; parameters as
-{"version", "leaves": [array, ...]} in jax's flattening order of the tree the live policy's
-manifest entry lists.
+Arrays travel as {"shape", "dtype", "data" (bytes, C order)}; parameters as {"version",
+"policy": [array, ...] (the `actor_view` leaves), "classifier": [array, ...]}, each list in
+jax's flattening order of its tree (the live manifest entry's `params` lists the shapes).
 """
 
 from __future__ import annotations
