@@ -57,7 +57,7 @@ class LivePolicy:
 
         self.arts, self._jax = arts, jax
         self._pending = None
-        self.version = None
+        self.version = self.offered = None
         m = arts.manifest["artifacts"]
         self._like = {n: self._tree(arts, n, m[n]["params"]) for n in ("policy", "classifier")
                       if n in m}
@@ -87,6 +87,7 @@ class LivePolicy:
             tree = self._jax.tree.unflatten(self._jax.tree.structure(view), got)
             new[name] = {**like, "view": tree} if name == "policy" else tree
         self._pending = (params["version"], new)
+        self.offered = params["version"]  # what the link asks past (taken or not yet)
 
     def warm_up(self):
         """Call each live program once on zeros: its first call compiles (seconds),
@@ -205,7 +206,7 @@ class Actor:
                 self._acknowledged(got)
             elif time.monotonic() - last_poll > self.acfg.poll_s:
                 last_poll = time.monotonic()
-                have = -1 if self.live.version is None else self.live.version
+                have = -1 if self.live.offered is None else self.live.offered
                 got = self.link.request("params", have=have, session=self.session)
                 if got is not None and got.get("ok"):
                     self.heard = time.monotonic()
