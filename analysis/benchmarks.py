@@ -44,6 +44,8 @@ def _rows(record: dict) -> list[list[str]]:
     settings = _settings(record)
     if kind == "reliability":  # one row for the whole record, not one per trial or case
         return [_reliability_row(record, where)]
+    if kind == "peer":  # the learners side by side, as the comparison is read
+        return [_peer_row(record, where)]
     rows = []
     for e in record["entries"]:
         if kind == "physics":
@@ -164,6 +166,20 @@ def _loop_memory_row(record: dict, e: dict, where: str) -> list[list[str]]:
         return []
     return [[name, size, f"{e['program_bytes'] / gib:.2f} GiB (scratch "
              f"{e['program_temp_bytes'] / gib:.2f} GiB)", "-", where, record["_file"]]]
+
+
+def _peer_row(record: dict, where: str) -> list[str]:
+    def one(e):
+        reached = (f"{record['target_return']:.0f} at {e['steps_to_target'] / 1000:g}K"
+                   if e["steps_to_target"] is not None else
+                   f"{record['target_return']:.0f} not reached")
+        return (f"{e['method']} {e['final_return']:.0f} (seeds {min(e['final_returns']):.0f}"
+                f"-{max(e['final_returns']):.0f}; {reached})")
+    seeds = sorted({e["seeds"] for e in record["entries"]})
+    return [f"peer: our RLPD vs Brax SAC, Playground `{record['peer_env']}` (state)",
+            f"{'/'.join(map(str, seeds))} seeds x {record['total_env_steps']:,} env steps",
+            "final return " + "; ".join(one(e) for e in record["entries"]), "-", where,
+            record["_file"]]
 
 
 def _reliability_row(record: dict, where: str) -> list[str]:

@@ -57,6 +57,22 @@ def load(*run_dirs) -> "pandas.DataFrame":
     return pd.concat(frames, ignore_index=True)
 
 
+def bench_runs(path) -> "pandas.DataFrame":
+    """A `reboot bench sac` or `bench peer` file's per-seed evaluation rows in `load`'s
+    layout (run: the file's env or task, arm: the learner), so `aggregate` and `plot` draw
+    the learners side by side with their bands."""
+    import pandas as pd
+
+    record = json.loads(pathlib.Path(path).read_text())
+    if record.get("benchmark") not in ("sac", "peer"):
+        raise ValueError(f"path: {path} is a {record.get('benchmark')!r} file; allowed: a "
+                         "'sac' or 'peer' benchmark file")
+    task = record.get("peer_env") or record.get("task")
+    rows = [{**row, "seed": seed, "arm": e["method"], "run": task, "task": task}
+            for e in record["entries"] for seed, run in enumerate(e["runs"]) for row in run]
+    return pd.DataFrame(rows)
+
+
 def ema(values, weight: float) -> np.ndarray:
     """TensorBoard-style smoothing: s_t = weight * s_{t-1} + (1 - weight) * v_t, debiased so
     the first point is v_0 (weight 0 = no smoothing; the paper's long runs use 0.9)."""

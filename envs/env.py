@@ -264,8 +264,8 @@ class HandEnv(Env):
         layout = [["finger_qpos", 16], ["wrist_pos", 3], ["wrist_roll_sin_cos", 2],
                   ["finger_targets_normalized" if c.action_mode == "delta" and A == 16
                    else "previous_action", A]]
-        if c.action_mode == "delta" and A != 16:
-            layout[-1] = ["previous_action_last16_finger_targets_normalized", A]
+        if c.action_mode == "delta" and A != 16:  # the name keeps the prefix BC views cut
+            layout[-1] = ["previous_action_slot_wrist_and_finger_targets_normalized", A]
         if c.privileged:
             layout.append(["object_state", 10])
         rng = lambda names: [[float(v) for v in m.jnt_range[m.joint(n).id]] for n in names]
@@ -290,6 +290,12 @@ class HandEnv(Env):
         """Finger joint targets (rad, 16) -> the [-1, 1] action entries that command them."""
         return 2.0 * (jnp.asarray(targets) - self._finger_lo) / (
             self._finger_hi - self._finger_lo) - 1.0
+
+    def wrist_action(self, targets) -> jax.Array:
+        """Wrist x, y, z targets (m, 3) -> [-1, 1] over their ranges (the observation's view;
+        the action moves them by at most `wrist_step` a step)."""
+        lo, hi = self._wrist_lo[:3], self._wrist_hi[:3]
+        return 2.0 * (jnp.asarray(targets) - lo) / (hi - lo) - 1.0
 
     def hold_action(self) -> np.ndarray:
         """The action that keeps the episode's start pose: in-hand, the neutral cup the
@@ -360,6 +366,10 @@ class HandEnv(Env):
         roll = data.qpos[self._wrist_q[3]]
         if self.config.action_mode == "delta":  # the targets the next delta moves
             action = action.at[-16:].set(self.finger_action(data.ctrl[self._finger_u]))
+            if self.action_size != 16:  # the wrist's too: blocked by the table or the
+                # object, its target runs ahead of its position and the servo presses with
+                # kp x the gap (WRIST_FORCE, 100 N, at 1.25 cm), unseen without it
+                action = action.at[:3].set(self.wrist_action(data.ctrl[self._wrist_u[:3]]))
         parts = [data.qpos[self._finger_q], data.qpos[self._wrist_q[:3]],
                  jnp.stack([jnp.sin(roll), jnp.cos(roll)]), action]
         if self.config.privileged:

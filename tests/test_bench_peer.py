@@ -54,6 +54,9 @@ def _measure(tmp_path, learners, seeds):
     rec = json.loads(path.read_text())
     assert rec["complete"] and rec["peer_env"] == "CartpoleSwingup" and rec["playground"]
     assert [e["method"] for e in rec["entries"]] == list(learners)
+    floors = rec["floors"]["policies"]  # what learning nothing scores, beside the curves
+    assert set(floors) == {"hold", "random"} and rec["floors"]["episode_length"] == 100
+    assert all(0.0 <= f["return"] <= 100.0 for f in floors.values()), floors
     for e in rec["entries"]:
         assert e["seeds"] == seeds and len(e["runs"]) == seeds
         for run in e["runs"]:

@@ -156,3 +156,23 @@ def test_reference_levels_drawn_beside_the_curves(tmp_path, capsys):
     bad.write_text("{}")
     assert cli.main(["plot", str(a), "--out", str(png), "--reference", str(bad)]) == 2
     assert "not a `reboot reference` file" in capsys.readouterr().err
+
+
+def test_bench_runs_put_each_learner_beside_the_others(tmp_path):
+    """A peer benchmark file's seeds become rows `aggregate` bands per learner: the band
+    of each final evaluation spans that learner's seeds' final returns."""
+    e = [{"method": m, "runs": [[{"env_step": 10, "return": r0}, {"env_step": 20, "return": r}]
+                                for r0, r in seeds]}
+         for m, seeds in (("rlpd_utd1", [(1.0, 700.0), (2.0, 800.0)]),
+                          ("brax_sac", [(3.0, 650.0), (4.0, 750.0)]))]
+    path = tmp_path / "peer.json"
+    path.write_text(json.dumps({"benchmark": "peer", "peer_env": "CartpoleSwingup",
+                                "entries": e}))
+    agg = curves.aggregate(curves.bench_runs(path), y="return")
+    last = agg[agg["eval"] == 1].set_index("arm")
+    assert last.loc["rlpd_utd1", "mean"] == 750.0 and last.loc["brax_sac", "mean"] == 700.0
+    assert 700.0 <= last.loc["rlpd_utd1", "ci_lo"] < last.loc["rlpd_utd1", "ci_hi"] <= 800.0
+    assert set(agg["run"]) == {"CartpoleSwingup"} and set(agg["seeds"]) == {2}
+    path.write_text(json.dumps({"benchmark": "loop", "entries": []}))
+    with pytest.raises(ValueError, match="path: .* 'loop' file; allowed: a 'sac' or 'peer'"):
+        curves.bench_runs(path)

@@ -82,6 +82,27 @@ def test_delta_actions_move_targets_from_where_they_are():
         atol=1e-6)
 
 
+def test_delta_observation_carries_the_wrist_targets_where_the_wrist_moves():
+    """Reposition in delta mode: the action slot's wrist entries are the wrist targets
+    (normalized over their ranges), not the last deltas; a wrist pressed against the table
+    lags its target, and the force it presses with follows that gap."""
+    env = envs.make("reposition_valve", action_mode="delta")
+    data = env._data0
+    wrist = env._wrist_u[:3]
+    ctrl = np.asarray(data.ctrl).copy()
+    ctrl[wrist] = [0.05, -0.1, 0.02]  # the lowest z target: below the palm's reach
+    data = data.replace(ctrl=jnp.asarray(ctrl))
+    state = np.asarray(env._obs(data, jnp.full(19, 0.5))["state"])
+    slot = state[21:40]
+    lo, hi = env._wrist_lo[:3], env._wrist_hi[:3]
+    np.testing.assert_allclose(slot[:3], 2 * (ctrl[wrist] - lo) / (hi - lo) - 1, atol=1e-6)
+    np.testing.assert_allclose(slot[:3], [0.25, -0.5, -1.0], atol=1e-6)
+    np.testing.assert_allclose(slot[3:], np.asarray(env.finger_action(ctrl[env._finger_u])),
+                               atol=1e-6)
+    layout = dict(env.robot_spec()["state_layout"])
+    assert layout["previous_action_slot_wrist_and_finger_targets_normalized"] == 19
+
+
 @pytest.mark.parametrize("field,value,allowed", [("action_mode", "relative", "absolute, delta"),
                                                  ("delta_scale", 0.0, "0..0.5 rad")])
 def test_action_mode_fields_are_validated(field, value, allowed):

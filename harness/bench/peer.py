@@ -173,6 +173,32 @@ def brax_runs(env, total: int, eval_every: int, seeds: int, episode_length: int,
             for s in range(seeds)]
 
 
+def floors(env, episode_length: int, episodes: int = 32, seed: int = 0) -> dict:
+    """What learning nothing scores, the floors a curve is drawn against: the zero action
+    (hold still) and uniform random actions, on `episodes` fresh episodes, in the layout of
+    `reboot reference` files ({"policies": {name: {"return", "return_stderr"}}})."""
+    A, L = env.action_size, episode_length
+
+    def episode(key, random):
+        k_reset, k_steps = jax.random.split(key)
+
+        def body(c, k):
+            s, alive, ret = c
+            a = jnp.where(random, jax.random.uniform(k, (A,), minval=-1.0, maxval=1.0), 0.0)
+            nxt = env.step(s, a)
+            return (nxt, alive * (nxt.done <= 0), ret + nxt.reward * alive), None
+        init = (env.reset(k_reset), 1.0, 0.0)
+        return jax.lax.scan(body, init, jax.random.split(k_steps, L))[0][2]
+
+    run = jax.jit(jax.vmap(episode, in_axes=(0, None)))
+    keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
+    out = {}
+    for name, random in (("hold", False), ("random", True)):
+        r = np.asarray(run(keys, random), np.float64)
+        out[name] = {"return": float(r.mean()), "return_stderr": float(r.std() / len(r) ** 0.5)}
+    return {"policies": out, "episodes": episodes, "episode_length": L}
+
+
 def entry(name: str, utd: int, runs: list[list[dict]], wall_s: float, target: float) -> dict:
     curve = mean_curve(runs)
     return {"method": name, "utd": utd, "seeds": len(runs), "runs": runs, "curve": curve,
@@ -221,6 +247,7 @@ def measure(env_name: str = ENV, total: int = 100_000, eval_every: int = 10_000,
                  total_env_steps=total, eval_every=eval_every, eval_episodes=eval_episodes,
                  episode_length=L, target_return=target_return, learners=list(learners),
                  start_steps=START_STEPS, sizes=dict(sizes or {}), **versions())
+    rec.save(floors=floors(env, L, eval_episodes))  # seconds: tiny next to one learner
     for name in learners:
         t0 = time.perf_counter()
         if name == "brax_sac":
