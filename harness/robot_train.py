@@ -28,11 +28,10 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-import yaml
 
 from harness import atomic, checkpoint, export, rundir, train as train_lib
 from harness.config import TrainConfig
-from harness.lanes import compiled, initial_carry, of as lanes_of
+from harness.lanes import initial_carry, of as lanes_of
 from harness.prior import OBJECT_FIELD, OBJECT_SIZE
 from harness.robot import link, protocol, reset_demos
 from harness.rundir import RunError, write_results
@@ -132,6 +131,11 @@ def block_of(stretch: dict, L: int, action_size: int) -> list[dict]:
     return out
 
 
+def on_lane_axis(tree):
+    """The learner's one lane, unvmapped, back on the lane axis the run directory keeps."""
+    return jax.tree.map(lambda x: x[None], tree)
+
+
 class Learner:
     """The learner's state and its link server (a thread: replies go out while an update
     runs). `run()` trains until `run.total_env_steps` of robot data, then saves the prior
@@ -159,18 +163,11 @@ class Learner:
         resume = rundir.check(self.out, meta)
         if resume and (self.out / "DONE").exists():
             raise RunError(f"{self.out}: robot run {cfg.run_id} already finished")
-        prior_state = train_lib._prior_state(cfg, priors, init_transitions)
-        self.out.mkdir(parents=True, exist_ok=True)
-        if not resume:
-            atomic.write_text(self.out / "config.yaml", yaml.safe_dump(meta, sort_keys=True))
-        r = cfg.run
-        self.goals = {k: jnp.asarray(v) for k, v in train_lib._goals(cfg, self.out).items()}
-        cap = (int(prior_state.valid.shape[1]) if prior_state is not None
-               else max(r.prior_capacity, 4))
-        self.c = compiled(cfg, cap)
+        setup = train_lib.prepare(cfg, self.out, meta, resume, priors, init_transitions,
+                                  log=log)
+        r, self.c = cfg.run, setup.c
         programs = self.c.programs
-        self.prior = programs.prior.init() if prior_state is None else prior_state
-        self.resets = train_lib._resets(cfg, self.out, log)
+        self.prior, self.goals, self.resets = setup.prior, setup.goals, setup.resets
         self.lanes = lanes_of(cfg, programs)
         self.arm = "prior" if priors else "scratch"
         like = initial_carry(self.c, cfg, self.lanes)
@@ -206,8 +203,8 @@ class Learner:
         """RUN_DIR/live: the lane's live policy and classifier (export.live_networks) with
         the manifest a deploy export has; -> {file name: bytes} for `hello`."""
         at = self.carry
-        run = rundir.Restored(self.cfg, self.c, self.lanes, self.chunk, jax.tree.map(
-            lambda x: x[None], at), self.rows)
+        run = rundir.Restored(self.cfg, self.c, self.lanes, self.chunk, on_lane_axis(at),
+                              self.rows)
         nets = export.live_networks(self.c.programs, at.agent, at.vice)
         export.export_lane(run, 0, self.out / LIVE_DIR, platforms,
                            None if self.cfg.reset.oracle else
@@ -328,7 +325,7 @@ class Learner:
             "episode_indices": [e.get("index") for e in eps],
             "wall_s": self.wall0 + time.perf_counter() - self.t0})
         write_results(self.out, self.rows)
-        checkpoint.save(self.out, self.chunk, jax.tree.map(lambda x: x[None], self.carry),
+        checkpoint.save(self.out, self.chunk, on_lane_axis(self.carry),
                         self.rows)
         with self.lock:
             self.durable = seq
@@ -341,8 +338,7 @@ class Learner:
         demos = bundle_demos(self.out, self.learned, json.loads(self.art["manifest.json"]))
         if demos is not None:
             self.say(f"{demos}: the robot's pick-ups as BC reset demos (reboot train --demos)")
-        train_lib._finish(self.cfg, self.c, jax.tree.map(lambda x: x[None], self.carry),
-                          self.out)
+        train_lib.finish(self.cfg, self.c, on_lane_axis(self.carry), self.out)
         with self.lock:
             self.done = True
         self.say(f"{self.out}: robot run {self.cfg.run_id} finished "

@@ -17,7 +17,7 @@ from __future__ import annotations
 import pathlib
 import sys
 import time
-from typing import Callable
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -34,7 +34,8 @@ from harness.loop import FAULTS, TASK_IDS, Carry
 ROBOT_STEPS_PER_HOUR = 36_000  # 10 Hz
 
 
-def _goals(cfg: TrainConfig, out: pathlib.Path) -> dict:
+def load_goals(cfg: TrainConfig, out: pathlib.Path) -> dict:
+    """The goal images (appendix E): RUN_DIR/goals.npz, collected once."""
     path = out / "goals.npz"
     if path.exists():
         with rundir.reading(path), np.load(path) as f:
@@ -46,7 +47,7 @@ def _goals(cfg: TrainConfig, out: pathlib.Path) -> dict:
     return {k: g[k] for k in ("overhead", "palm")}
 
 
-def _resets(cfg: TrainConfig, out: pathlib.Path, log, demos=None) -> dict:
+def load_resets(cfg: TrainConfig, out: pathlib.Path, log, demos=None) -> dict:
     """BC reset policies (Algorithm 1, line 3): RUN_DIR/demos.npz (the `--demos` file
     copied there, else the scripted expert's, collected once), one policy on every object's
     demos and one on this object's (the same data when the demos hold one object), trained
@@ -126,7 +127,9 @@ def envs_object(task: str) -> str:
     return envs.TASK_SPECS[task].object
 
 
-def _prior_state(cfg, priors, init_transitions):
+def load_priors(cfg, priors, init_transitions):
+    """The `--prior` runs' buffers as one prior ring (None without them), each checked
+    against this run (finished, same observations, action mode and reward kind)."""
     if not priors:
         return None
     paths, tids = [], []
@@ -217,13 +220,43 @@ class ProgressBar:
               flush=True)
 
 
+class Setup(NamedTuple):
+    """What a run needs before its first iteration, each read back from RUN_DIR when the
+    run resumes: the compiled programs, the prior ring (an empty one without prior data),
+    the goal images ({} unless VICE) and the BC reset policies ({} for the oracle)."""
+    c: Compiled
+    prior: Any
+    goals: dict
+    resets: dict
+
+
+def prepare(cfg: TrainConfig, out: pathlib.Path, meta: dict, resume: bool, priors=(),
+            init_transitions: int | None = None, demos=None, log=print) -> Setup:
+    """The set-up `train` and the robot learner share, after `rundir.check` said whether
+    `out` resumes. The prior data and a `demos` file are checked (and the prior ring, whose
+    shape is static, built) before anything is written, so a bad --prior,
+    --init-transitions or --demos leaves no half-made RUN_DIR."""
+    prior_state = load_priors(cfg, priors, init_transitions)
+    demo_file = None if demos is None else check_demos(cfg, demos, out)
+    out.mkdir(parents=True, exist_ok=True)
+    if not resume:
+        atomic.write_text(out / "config.yaml", yaml.safe_dump(meta, sort_keys=True))
+    goals = load_goals(cfg, out) if cfg.run.reward == "vice" else {}
+    cap = (int(prior_state.valid.shape[1]) if prior_state is not None
+           else max(cfg.run.prior_capacity, 4))
+    c = compiled(cfg, cap)
+    return Setup(c, c.programs.prior.init() if prior_state is None else prior_state,
+                 {k: jnp.asarray(v) for k, v in goals.items()},
+                 load_resets(cfg, out, log, demo_file))
+
+
 def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
           finetune_from=None, log=print, max_chunks: int | None = None,
           progress: Callable[[str, dict], None] | None = None,
           devices=None, demos=None) -> list[dict]:
     """Run (or resume) to the end; -> results rows. `max_chunks` stops early (tests).
     `demos`: a DEMO_FILE that trains the BC resets (`check_demos`), copied into
-    RUN_DIR/demos.npz where `_resets`, a resumed run, reads it.
+    RUN_DIR/demos.npz where `load_resets`, a resumed run, reads it.
     `devices` (jax devices, or a count of this host's): the lanes split over them
     (harness/placement.py); None: jax's default device.
 
@@ -257,25 +290,11 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
                            "empty")
         log(f"{out}: run {cfg.run_id} already finished")
         return rows
-    # the prior data is checked (and its ring, whose shape is static, built) before
-    # anything is written, so a bad --prior / --init-transitions leaves no half-made RUN_DIR
-    prior_state = _prior_state(cfg, priors, init_transitions)
-    demo_file = None if demos is None else check_demos(cfg, demos, out)
-    out.mkdir(parents=True, exist_ok=True)
-    if not resume:
-        atomic.write_text(out / "config.yaml", yaml.safe_dump(meta, sort_keys=True))
-
-    r = cfg.run
-    goals = _goals(cfg, out) if r.reward == "vice" else {}
-    cap = (int(prior_state.valid.shape[1]) if prior_state is not None
-           else max(cfg.run.prior_capacity, 4))
-    c = compiled(cfg, cap)
+    setup = prepare(cfg, out, meta, resume, priors, init_transitions, demos, log)
+    r, c = cfg.run, setup.c
     programs = c.programs
-    if prior_state is None:
-        prior_state = programs.prior.init()
-    prior_state = place.shared(prior_state)
-    goals = place.shared({k: jnp.asarray(v) for k, v in goals.items()})
-    resets = place.shared(_resets(cfg, out, log, demo_file))
+    prior_state, goals, resets = (place.shared(x) for x in (setup.prior, setup.goals,
+                                                              setup.resets))
 
     ln = lanes_lib.of(cfg, programs)
     ln = ln._replace(keys=place.lanes(ln.keys), use_prior=place.lanes(ln.use_prior),
@@ -368,12 +387,12 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
                            "rows": rows[-n_seeds:]})
     if max_chunks is None or n_chunks - start <= max_chunks:
         progress("buffers", {})
-        _finish(cfg, c, carry, out)
+        finish(cfg, c, carry, out)
     progress("end", {})
     return rows
 
 
-def _finish(cfg: TrainConfig, c: Compiled, carry, out: pathlib.Path) -> None:
+def finish(cfg: TrainConfig, c: Compiled, carry, out: pathlib.Path) -> None:
     """Save each seed's buffer with the rewards it keeps as prior data, then DONE."""
     task = cfg.task
     online = carry.online

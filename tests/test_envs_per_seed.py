@@ -64,7 +64,7 @@ def test_run_saves_each_env_row_as_prior_data(cfg, tmp_path):
     assert all(r["env_step"] >= cfg.run.eval_every * (r["chunk"] + 1) for r in rows)
     # a later run draws its prior transitions from all four rings
     later = config.build("smoke", "valve_pose_b", SETS)
-    prior = train._prior_state(later, [out], 30)
+    prior = train.load_priors(later, [out], 30)
     assert int(np.asarray(prior.valid).sum()) == 30
     assert set(np.asarray(prior.data["task_id"])[np.asarray(prior.valid)].tolist()) == {
         train.TASK_IDS["valve_pose_a"]}

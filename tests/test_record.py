@@ -206,7 +206,7 @@ def test_train_takes_recorded_demos_for_its_bc_resets(recorded, tmp_path, capsys
     run.mkdir()
     assert train.check_demos(cfg, out, run) == file  # a DEMO_DIR names its demos.npz
     said = []
-    resets = train._resets(cfg, run, said.append, file)
+    resets = train.load_resets(cfg, run, said.append, file)
     assert (run / "demos.npz").read_bytes() == file.read_bytes()  # a resumed run reads it
     assert set(resets) == {"multi", "single", "weights"}
     assert not any("collecting scripted" in s for s in said)  # the recorded demos, not new

@@ -408,7 +408,7 @@ def test_logs_become_prior_data_that_train_reads(exported, twin, tmp_path, capsy
                                                            for c in cmds[:6]], atol=1e-6)
     assert not (out / "reset_demos.npz").exists()  # no learned reset, no pick-up demos
     cfg = rundir.load_config(run_dir)
-    prior = train._prior_state(cfg, [out], None)  # what `reboot train --prior DIR` builds
+    prior = train.load_priors(cfg, [out], None)  # what `reboot train --prior DIR` builds
     assert int(prior.valid.sum()) == n
     # one line for what cannot become prior data, and nothing written
     for argv, want in ((["to-buffer", str(tmp_path / "logs")], "--out DIR is required"),

@@ -155,10 +155,10 @@ def test_killed_learner_and_stopped_actor_resume_and_store_every_episode_once(tw
 
     # the robot run is prior data for the next task, and so are its logs
     sized = config.override(run.cfg, {"run.prior_capacity": 0})  # the ring sized to the data
-    assert int(train._prior_state(sized, [run_dir], None).valid.sum()) == last["env_step"]
+    assert int(train.load_priors(sized, [run_dir], None).valid.sum()) == last["env_step"]
     prior, n = to_buffer.to_buffer(logs, tmp_path / "prior")
     assert n >= last["env_step"]
-    assert int(train._prior_state(sized, [prior], None).valid.sum()) == n
+    assert int(train.load_priors(sized, [prior], None).valid.sum()) == n
 
 
 def test_actor_refuses_a_learner_that_is_not_there(tmp_path, capsys):

@@ -264,14 +264,7 @@ class Runner:
         k = self._k
         if self.stopped:
             return
-        reply = self.client.request("observe", timeout_s=self.link_timeout)
-        now = time.time_ns()
-        event = ("link_stale" if reply is None else "bad_reply" if not reply.get("ok")
-                 else None)
-        frames = None
-        if event is None:
-            frames, stale = self._frames(reply, now)
-            event = "camera_stale" if stale else None
+        event, reply, frames, now = self._observe()
         if event is not None:
             tally.count(event)
             ep.record("/safety", time.time_ns(), {"step": k, "phase": "final", "event": event})
@@ -279,12 +272,27 @@ class Runner:
         ep.record("/obs", now, {"step": k, "state": self._inhand_state(reply)})
         for c, f in frames.items():
             ep.raw_image(c, now, f)
+        self._log_look(ep, k, "final", now, reply, frames)
+        self._score(ep, k, now, frames, tally)
+
+    def _observe(self):
+        """One observation: -> (its fault event or None, reply, frames, time in ns)."""
+        reply = self.client.request("observe", timeout_s=self.link_timeout)
+        now = time.time_ns()
+        if reply is None or not reply.get("ok"):
+            return ("link_stale" if reply is None else "bad_reply"), reply, None, now
+        frames, stale = self._frames(reply, now)
+        return ("camera_stale" if stale else None), reply, frames, now
+
+    @staticmethod
+    def _log_look(ep, k, phase, now, reply, frames):
+        """A good observation's JPEG frames and joint readings (and the twin's state)."""
+        for c, f in frames.items():
             ep.image(c, now, f)
-        ep.record("/joints", now, {"step": k, "phase": "final",
+        ep.record("/joints", now, {"step": k, "phase": phase,
                                    "finger_qpos": reply["finger_qpos"],
                                    "wrist_qpos": reply["wrist_qpos"],
                                    **({"sim": reply["sim"]} if "sim" in reply else {})})
-        self._score(ep, k, now, frames, tally)
 
     def _score(self, ep, k, now, frames, tally):
         """The classifier's reward and success of one step's frames, tallied and logged."""
@@ -349,15 +357,7 @@ class Runner:
                 return False
             start = time.monotonic()
             deadline = self._t0 + (k + 1) * self.period
-            event, reply = None, self.client.request("observe", timeout_s=self.link_timeout)
-            now = time.time_ns()
-            if reply is None:
-                event = "link_stale"
-            elif not reply.get("ok"):
-                event = "bad_reply"
-            else:
-                frames, stale = self._frames(reply, now)
-                event = "camera_stale" if stale else None
+            event, reply, frames, now = self._observe()
             cmd = Command(self._last_f, None if name == "inhand" else self._last_w, [], False)
             out, before, before_w = None, self._last_f, self._last_w
             if event is None:
@@ -407,13 +407,7 @@ class Runner:
                     "action": pickup_action(cmd.fingers, cmd.wrist, before, before_w,
                                             self.pickup_spec) if done else None})
             if event is None:
-                for c, f in frames.items():
-                    ep.image(c, now, f)
-                ep.record("/joints", now, {"step": k, "phase": name,
-                                           "finger_qpos": reply["finger_qpos"],
-                                           "wrist_qpos": reply["wrist_qpos"],
-                                           **({"sim": reply["sim"]} if "sim" in reply
-                                              else {})})
+                self._log_look(ep, k, name, now, reply, frames)
                 if score:
                     self._score(ep, k, now, frames, tally)
             # everything is logged before the wait: a chunk's compression after the
