@@ -82,6 +82,7 @@ def twin():
     proc.wait(timeout=30)
 
 
+@pytest.mark.slow  # ~2 min; `.ci/run` runs it after `make test` (issue 38's acceptance)
 def test_killed_learner_and_stopped_actor_resume_and_store_every_episode_once(twin,
                                                                              tmp_path):
     """~2-3 min on 2 CPU cores: two learner starts (the second's programs from the

@@ -114,6 +114,8 @@ def test_a_run_dir_of_an_older_format_is_refused(first_run, smoke, tmp_path, cap
     assert sorted(p.name for p in old.iterdir()) == before
 
 
+@pytest.mark.slow  # ~2 min; `.ci/run` runs it after `make test`; in `make test`,
+# test_auto_reset's cut-and-resumed run checks resuming in process
 def test_resume_after_kill_matches_uninterrupted(first_run, smoke, tmp_path):
     """SIGKILL a CLI run right after its first checkpoint, resume in-process: final
     parameters and result rows equal the uninterrupted run's (first_run). The killed run
