@@ -131,8 +131,10 @@ def _reposition(task: Task, meas: dict, info: dict):
     reach = _palm_reach(meas)
     terms = {"distance": dist, "reach": info.get("prev_reach", reach) - reach,
              "off_table": off * dist}
+    # the valve's speed tells a fling (a contact event: > 0.5 m/s within a step) from a
+    # push (the wrist moves at most 0.2 m/s) on the step it leaves the table
     metrics = {"success": success.astype(jnp.float32), "centre_distance": dist,
-               "palm_distance": reach}
+               "palm_distance": reach, "object_speed": jnp.linalg.norm(meas["obj_vel"])}
     return terms, metrics, off, {"prev_reach": reach}
 
 

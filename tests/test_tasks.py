@@ -97,12 +97,12 @@ def test_angle_error_refuses_tasks_without_goal_pose():
         envs.angle_error_deg("pickup_valve", quat([0, 0, 1], 0))
 
 
-def _reposition_step(obj_xy, palm, prev_reach):
+def _reposition_step(obj_xy, palm, prev_reach, vel=(0.0, 0.0, 0.0)):
     from envs import rewards
     task = envs.TASK_SPECS["reposition_valve"]
     meas = {"obj_com": jnp.array([*obj_xy, 0.02]), "palm_center": jnp.asarray(palm),
             "obj_pos": jnp.zeros(3), "obj_quat": jnp.array([1.0, 0, 0, 0]),
-            "obj_vel": jnp.zeros(3)}
+            "obj_vel": jnp.asarray(vel)}
     return rewards.evaluate(task, rewards.scales(task, ()), meas, {"prev_reach": prev_reach})
 
 
@@ -114,8 +114,10 @@ def test_reposition_reward_hand_derived():
     np.testing.assert_allclose(float(reward), -10 * 0.05 + 10 * (0.15 - 0.10), atol=1e-5)
     np.testing.assert_allclose(float(info["prev_reach"]), 0.10, atol=1e-6)
     np.testing.assert_allclose(float(metrics["centre_distance"]), 0.05, atol=1e-6)
-    reward, done, metrics, _ = _reposition_step((0.21, 0.0), (0.21, 0.0, 0.12), 0.10)
+    reward, done, metrics, _ = _reposition_step((0.21, 0.0), (0.21, 0.0, 0.12), 0.10,
+                                                vel=(0.6, 0.0, 0.8))
     assert float(done) == 1.0
+    np.testing.assert_allclose(float(metrics["object_speed"]), 1.0, atol=1e-6)  # m/s
     np.testing.assert_allclose(float(reward), -10 * 0.21 - 1000 * 0.21, atol=1e-3)
     # staying put at that spot for a whole episode costs no more than leaving the table
     assert float(reward) <= -10 * 0.21 * 100

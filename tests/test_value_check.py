@@ -64,6 +64,25 @@ def test_report_counts_the_steps_an_episode_holds():
     assert rep["return_start"] == pytest.approx(g[0, :2].mean())
 
 
+def test_exit_speeds_read_the_step_each_episode_left_the_table():
+    """Reposition's diagnostic: the object's speed on each off-table episode's ending step
+    (a fling is faster than FLING_SPEED), not on any other step."""
+    T, n = 4, 4
+    terminal = np.zeros((T, n), bool)
+    terminal[1, 0] = terminal[2, 1] = terminal[3, 2] = True  # episode 3 runs through
+    speed = np.full((T, n), 9.0)  # steps other than the endings must not be read
+    speed[1, 0], speed[2, 1], speed[3, 2] = 1.5, 0.1, 0.2
+    out = value_check.exit_speeds({"terminal": terminal, "object_speed": speed}, 4)
+    assert out == {"exit_speed_median": pytest.approx(0.2), "flung": pytest.approx(1 / 3)}
+    # past the training episode's length a termination is not an exit
+    out = value_check.exit_speeds({"terminal": terminal, "object_speed": speed}, 3)
+    assert out["exit_speed_median"] == pytest.approx(0.8)
+    none = value_check.exit_speeds({"terminal": np.zeros((T, n), bool),
+                                    "object_speed": speed}, 4)
+    assert none == {"exit_speed_median": None, "flung": None}
+    assert value_check.exit_speeds({"terminal": terminal}, 4) == {}  # in-hand tasks
+
+
 def test_command_refuses_a_directory_without_a_run(tmp_path, capsys):
     assert cli.main(["value-check", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()

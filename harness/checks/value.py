@@ -67,12 +67,31 @@ def _rollout_program(programs, episodes: int, steps: int):
             out = {"reward": reward, "logp": logp, "q": jnp.mean(qs, axis=0),
                    "terminal": nxt.done > 0, "nan": nxt.metrics["nan_reset"] > 0,
                    "alpha": jnp.broadcast_to(alpha, logp.shape)}
+            if "object_speed" in nxt.metrics:  # reposition: how the valve left the table
+                out["object_speed"] = nxt.metrics["object_speed"]
             return nxt, out
 
         _, out = jax.lax.scan(step, state, jnp.arange(steps))
         return out
 
     return jax.jit(run)
+
+
+FLING_SPEED = 0.5  # m/s: faster than any push (the wrist moves at most 0.2 m/s)
+
+
+def exit_speeds(arrays: dict, episode_length: int) -> dict:
+    """Reposition: the valve's speed on the step each episode ended off the table ->
+    {"exit_speed_median" (m/s, None without such episodes), "flung" (the share of them
+    faster than FLING_SPEED)}; {} for tasks without the metric."""
+    if "object_speed" not in arrays:
+        return {}
+    term = np.asarray(arrays["terminal"], bool)[:episode_length]
+    ended = term.any(0)
+    first = term.argmax(0)[ended]
+    speed = np.asarray(arrays["object_speed"], np.float64)[first, np.flatnonzero(ended)]
+    return {"exit_speed_median": float(np.median(speed)) if speed.size else None,
+            "flung": float((speed > FLING_SPEED).mean()) if speed.size else None}
 
 
 def seed_report(arrays: dict, episode_length: int, discount: float, absorbing: bool,
@@ -93,7 +112,8 @@ def seed_report(arrays: dict, episode_length: int, discount: float, absorbing: b
     scale = max(abs(float(gs.mean())), 1e-8) if gs.size else 1.0
     norm = (qs - gs) / scale
     dropped = np.asarray(arrays["terminal"], bool)[:episode_length].any(0)
-    return {"states": int(alive.sum()), "episodes": int(n), "alpha": alpha,
+    return {**exit_speeds(arrays, episode_length),
+            "states": int(alive.sum()), "episodes": int(n), "alpha": alpha,
             "dropped": float(dropped.mean()),
             "q": float(qs.mean()), "return": float(gs.mean()),
             "bias": float((qs - gs).mean()), "normalized_bias": float(norm.mean()),
@@ -139,7 +159,10 @@ def check_run(run_dir, episodes: int = 16, horizon: int = 300, seed: int = 0,
         log(f"seed {row['seed']}{lane}: Q {row['q']:.2f} vs return {row['return']:.2f} "
             f"(normalized bias {row['normalized_bias']:+.2f} +- "
             f"{row['normalized_bias_std']:.2f}, correlation {row['correlation']}), "
-            f"alpha {row['alpha']:.3g}, {row['dropped']:.0%} of episodes dropped")
+            f"alpha {row['alpha']:.3g}, {row['dropped']:.0%} of episodes dropped"
+            + (f" (median exit speed {row['exit_speed_median']:.2f} m/s, "
+               f"{row['flung']:.0%} flung)" if row.get("exit_speed_median") is not None
+               else ""))
     out = {"run_id": cfg.run_id, "task": cfg.task, "reward": cfg.run.reward,
            "episodes": episodes,
            "horizon": horizon, "seed": seed,
