@@ -162,6 +162,48 @@ def test_killed_learner_and_stopped_actor_resume_and_store_every_episode_once(tw
     assert int(train.load_priors(sized, [prior], None).valid.sum()) == n
 
 
+# appendix F's resets at the smoke size (tests/test_bc_reset_loop.py's): barely trained
+# pick-ups, so this checks the mechanics on the robot, not a grasp
+LEARNED_RESET = {"reset.oracle": False, "reset.demos": [["valve", 2]], "reset.bc.steps": 20,
+                 "reset.bc.batch_size": 16, "reset.pickup_steps": 6, "reset.roll_steps": 4}
+
+
+@pytest.mark.slow  # minutes; `.ci/run` runs it after `make test`
+def test_robot_run_with_the_learned_reset_keeps_its_pick_ups_as_demos(twin, tmp_path):
+    """reset.oracle=false on the robot: the learner trains both BC pick-up policies from the
+    scripted expert's demos and sends them with the live policy; the local actor starts every
+    episode with a BC pick-up and the roll on the twin and sends each pick-up with its
+    episode; the finished run bundles the pick-ups of the episodes it learnt from as BC
+    demos (`reboot train --demos` reads them), and its robot hours count the resets."""
+    from envs import demos as demos_lib
+    from harness import config
+    from harness.robot import to_buffer
+
+    cfg = config.build("smoke", "valve_pose_a", {**LEARNED_RESET, "run.total_env_steps": 30,
+                                                 "run.eval_every": 10})
+    run_dir = tmp_path / "run"
+    said = []
+    rows = learner_lib.train_robot(cfg, run_dir, twin, f"tcp://127.0.0.1:{_port()}",
+                                   log=said.append)
+    assert (run_dir / "DONE").exists() and (run_dir / "demos.npz").exists()
+    last = rows[-1]
+    assert last["env_step"] >= 30 and last["seq"] >= 3
+    # each episode: 6 pick-up and 4 roll steps at 10 Hz before its 10 in-hand steps
+    assert last["robot_hours"] * 3600 >= 0.1 * (last["env_step"] + 10 * last["seq"]) * 0.9
+    got = demos_lib.load(run_dir / "reset_demos.npz")
+    valve = got["objects"]["valve"]
+    assert got["meta"]["objects"] == {"valve": last["seq"]}
+    assert valve["actions"].shape[:2] == (last["seq"], 6) and valve["actions"].shape[-1] == 19
+    assert np.isfinite(valve["actions"]).all() and np.abs(valve["actions"]).max() <= 1.0
+    logs = sorted((run_dir / learner_lib.LOG_DIR).glob("episode-*.mcap"))
+    assert len(logs) >= last["seq"]
+    # the in-hand steps of those episodes are what the learner stored
+    taken = [i for r in rows for i in r["episode_indices"]]
+    steps = sum(len(st["action"]) for i in taken for st in to_buffer.episode_stretches(
+        run_dir / learner_lib.LOG_DIR / f"episode-{i:04d}.mcap", ["overhead", "palm"]))
+    assert steps == last["env_step"]
+
+
 def test_actor_refuses_a_learner_that_is_not_there(tmp_path, capsys):
     from harness.robot import cli
     rc = cli.main(["actor", "--learner", f"tcp://127.0.0.1:{_port()}", "--log",
