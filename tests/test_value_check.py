@@ -81,6 +81,10 @@ def test_exit_speeds_read_the_step_each_episode_left_the_table():
                                     "object_speed": speed}, 4)
     assert none == {"exit_speed_median": None, "flung": None}
     assert value_check.exit_speeds({"terminal": terminal}, 4) == {}  # in-hand tasks
+    nan = np.zeros((T, n), bool)
+    nan[1, 0] = True  # episode 0 ended by a NaN restart, not off the table
+    out = value_check.exit_speeds({"terminal": terminal, "nan": nan, "object_speed": speed}, 4)
+    assert out == {"exit_speed_median": pytest.approx(0.15), "flung": 0.0}
 
 
 def test_command_refuses_a_directory_without_a_run(tmp_path, capsys):

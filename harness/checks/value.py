@@ -87,6 +87,8 @@ def exit_speeds(arrays: dict, episode_length: int) -> dict:
     if "object_speed" not in arrays:
         return {}
     term = np.asarray(arrays["terminal"], bool)[:episode_length]
+    if "nan" in arrays:  # a NaN restart also ends an episode; it is not an exit
+        term = term & ~np.asarray(arrays["nan"], bool)[:episode_length]
     ended = term.any(0)
     first = term.argmax(0)[ended]
     speed = np.asarray(arrays["object_speed"], np.float64)[first, np.flatnonzero(ended)]
