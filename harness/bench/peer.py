@@ -75,6 +75,19 @@ def check(total: int, eval_every: int, seeds: int, eval_episodes: int, episode_l
         raise ValueError(f"--learners {' '.join(bad)}: allowed {', '.join(LEARNERS)}")
 
 
+def episode_return(env, episode_length: int, policy, key) -> jax.Array:
+    """One fresh episode's return: the sum of its rewards until `done` or `episode_length`
+    steps, from `env.reset(key)`; `policy(obs, key)` -> action, a key a step."""
+    k_steps = jax.random.fold_in(key, 1)
+
+    def body(c, k):
+        s, alive, ret = c
+        nxt = env.step(s, policy(s.obs, k))
+        return (nxt, alive * (nxt.done <= 0), ret + nxt.reward * alive), None
+    init = (env.reset(key), 1.0, 0.0)
+    return jax.lax.scan(body, init, jax.random.split(k_steps, episode_length))[0][2]
+
+
 def make_rlpd_run(env, cfg: RLPDConfig, total: int, eval_every: int, episode_length: int,
                   eval_episodes: int):
     """-> (init(keys) -> carries, chunk(carries, start) -> carries after `eval_every` env
@@ -121,14 +134,10 @@ def make_rlpd_run(env, cfg: RLPDConfig, total: int, eval_every: int, episode_len
         return jax.lax.scan(body, carries, jnp.arange(eval_every))[0]
 
     def evaluate_one(agent_state, key):
-        def episode(k):
-            def body(c, _):
-                s, alive, ret = c
-                a = agent.act(agent_state, {"state": s.obs[None]}, None, deterministic=True)
-                nxt = env.step(s, a[0])
-                return (nxt, alive * (nxt.done <= 0), ret + nxt.reward * alive), None
-            return jax.lax.scan(body, (env.reset(k), 1.0, 0.0), None, length=L)[0][2]
-        return jnp.mean(jax.vmap(episode)(jax.random.split(key, eval_episodes)))
+        act = lambda obs, _: agent.act(agent_state, {"state": obs[None]}, None,
+                                       deterministic=True)[0]
+        return jnp.mean(jax.vmap(lambda k: episode_return(env, L, act, k))(
+            jax.random.split(key, eval_episodes)))
 
     def evaluate(carries, key):
         keys = jax.random.split(key, carries["t"].shape[0])
@@ -180,15 +189,9 @@ def floors(env, episode_length: int, episodes: int = 32, seed: int = 0) -> dict:
     A, L = env.action_size, episode_length
 
     def episode(key, random):
-        k_reset, k_steps = jax.random.split(key)
-
-        def body(c, k):
-            s, alive, ret = c
-            a = jnp.where(random, jax.random.uniform(k, (A,), minval=-1.0, maxval=1.0), 0.0)
-            nxt = env.step(s, a)
-            return (nxt, alive * (nxt.done <= 0), ret + nxt.reward * alive), None
-        init = (env.reset(k_reset), 1.0, 0.0)
-        return jax.lax.scan(body, init, jax.random.split(k_steps, L))[0][2]
+        act = lambda obs, k: jnp.where(random, jax.random.uniform(k, (A,), minval=-1.0,
+                                                                  maxval=1.0), 0.0)
+        return episode_return(env, L, act, key)
 
     run = jax.jit(jax.vmap(episode, in_axes=(0, None)))
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
