@@ -7,6 +7,7 @@ logs that `reboot logs to-buffer` turns into prior data."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -177,7 +178,7 @@ def test_robot_run_with_the_learned_reset_keeps_its_pick_ups_as_demos(twin, tmp_
     demos (`reboot train --demos` reads them), and its robot hours count the resets."""
     from envs import demos as demos_lib
     from harness import config
-    from harness.robot import to_buffer
+    from harness.robot import reset_demos, to_buffer
 
     cfg = config.build("smoke", "valve_pose_a", {**LEARNED_RESET, "run.total_env_steps": 30,
                                                  "run.eval_every": 10})
@@ -190,15 +191,22 @@ def test_robot_run_with_the_learned_reset_keeps_its_pick_ups_as_demos(twin, tmp_
     assert last["env_step"] >= 30 and last["seq"] >= 3
     # each episode: 6 pick-up and 4 roll steps at 10 Hz before its 10 in-hand steps
     assert last["robot_hours"] * 3600 >= 0.1 * (last["env_step"] + 10 * last["seq"]) * 0.9
-    got = demos_lib.load(run_dir / "reset_demos.npz")
-    valve = got["objects"]["valve"]
-    assert got["meta"]["objects"] == {"valve": last["seq"]}
-    assert valve["actions"].shape[:2] == (last["seq"], 6) and valve["actions"].shape[-1] == 19
-    assert np.isfinite(valve["actions"]).all() and np.abs(valve["actions"]).max() <= 1.0
     logs = sorted((run_dir / learner_lib.LOG_DIR).glob("episode-*.mcap"))
     assert len(logs) >= last["seq"]
-    # the in-hand steps of those episodes are what the learner stored
+    # a pick-up is a demo only when its every step was delivered: a policy overrun holds a
+    # step (a loaded CI machine overran on the first policy episode), so count from the logs
     taken = [i for r in rows for i in r["episode_indices"]]
+    manifest = json.loads((run_dir / learner_lib.LIVE_DIR / "manifest.json").read_text())
+    whole = sum(reset_demos.episode_demo(to_buffer.read_episode(
+        run_dir / learner_lib.LOG_DIR / f"episode-{i:04d}.mcap"), manifest) is not None
+        for i in taken)
+    assert len(taken) == last["seq"] and whole >= 1
+    got = demos_lib.load(run_dir / "reset_demos.npz")
+    valve = got["objects"]["valve"]
+    assert got["meta"]["objects"] == {"valve": whole}
+    assert valve["actions"].shape[:2] == (whole, 6) and valve["actions"].shape[-1] == 19
+    assert np.isfinite(valve["actions"]).all() and np.abs(valve["actions"]).max() <= 1.0
+    # the in-hand steps of those episodes are what the learner stored
     steps = sum(len(st["action"]) for i in taken for st in to_buffer.episode_stretches(
         run_dir / learner_lib.LOG_DIR / f"episode-{i:04d}.mcap", ["overhead", "palm"]))
     assert steps == last["env_step"]
