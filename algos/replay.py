@@ -20,8 +20,10 @@ So every valid slot always has its correct next frame at `i + 1`, the newest tra
 sampleable at once, and an episode boundary costs one slot (1/episode_length of capacity).
 Only valid slots are sampled (uniformly, via their mask).
 
-Prior buffers (earlier tasks) are the same ring with two more per-step fields: `task_id`
-(int32) and the stored reward, which is the *static* reward the earlier run assigned. The
+Prior buffers (earlier tasks) are the same ring with three more per-step fields: `task_id`
+(int32), `source` (int32: which prior data the row belongs to, when lanes of one program
+draw from different prior data, `of_source`) and the stored reward, which is the *static*
+reward the earlier run assigned. The
 mixed sampler draws `floor(batch_size * prior_fraction)` rows from the prior buffer (default
 0.5: exactly half for even batches; for odd batches the online half gets the extra row) and
 the rest from the online buffer; while the prior buffer is empty those rows come from the
@@ -172,17 +174,29 @@ def _draw(key: jax.Array, p: jax.Array, n: int) -> jax.Array:
 
 def make_prior_buffer(capacity: int, example_transition: dict, num_envs: int = 1,
                       extra_fields: tuple[str, ...] = ()) -> Buffer:
-    """A ring for earlier tasks' data: adds `task_id` (int32) per step; `reward` is static."""
+    """A ring for earlier tasks' data: adds `task_id` and `source` (int32) per step;
+    `reward` is static."""
     ex = dict(example_transition)
-    ex.setdefault("task_id", jnp.zeros((), jnp.int32))
+    for k in PRIOR_FIELDS:
+        ex.setdefault(k, jnp.zeros((), jnp.int32))
     return make_buffer(capacity, ex, num_envs=num_envs,
-                       extra_fields=tuple(extra_fields) + ("task_id",))
+                       extra_fields=tuple(extra_fields) + PRIOR_FIELDS)
 
 
-def to_prior(state: BufferState, task_id: int) -> BufferState:
+PRIOR_FIELDS = ("task_id", "source")  # a prior ring's per-step ints (online rows: -1)
+
+
+def to_prior(state: BufferState, task_id: int, source: int = 0) -> BufferState:
     """An online buffer's state -> a prior buffer's state (its rewards become static)."""
     tid = jnp.full(state.valid.shape, task_id, jnp.int32)
-    return state.replace(data={**state.data, "task_id": tid})
+    return state.replace(data={**state.data, "task_id": tid,
+                               "source": jnp.full(state.valid.shape, source, jnp.int32)})
+
+
+def of_source(state: BufferState, source) -> BufferState:
+    """The prior ring as one lane sees it: only rows of prior data `source` (an int32,
+    traced or not) stay valid; a negative source sees an empty ring."""
+    return state.replace(valid=state.valid & (state.data["source"] == source))
 
 
 def make_mixed_sampler(online: Buffer, prior: Buffer, batch_size: int,
@@ -207,6 +221,7 @@ def make_mixed_sampler(online: Buffer, prior: Buffer, batch_size: int,
         k_on, k_pr = jax.random.split(key)
         on = online.sample(online_state, k_on, total)
         on["task_id"] = jnp.full((total,), online_task_id, jnp.int32)
+        on["source"] = jnp.full((total,), -1, jnp.int32)
         on["is_prior"] = jnp.zeros((total,), bool)
         on = jax.tree.map(lambda x: x.reshape((num_batches, batch_size) + x.shape[1:]), on)
         if n_prior == 0:

@@ -195,7 +195,9 @@ def _parser():
     sw.add_argument("--only", nargs="+", default=None,
                     help="these runs and the runs they read (default: every run)")
     sw.add_argument("--no-fuse", action="store_true",
-                    help="run a from-scratch twin of a prior-data run as its own program")
+                    help="run every run as its own program (default: runs of one config "
+                         "that differ only in their prior data, and a from-scratch twin, "
+                         "share one vmapped program)")
     sw.add_argument("--set", nargs="*", metavar="SECTION.KEY=VALUE", default=[],
                     help="overrides for every run")
     sw.add_argument("--lanes", nargs="*", metavar="SECTION.FIELD=V1,V2", default=[],

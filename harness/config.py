@@ -109,6 +109,10 @@ class RunConfig:
     # extra seeds in the same vmapped program that never sample the prior data: the
     # from-scratch control arm of a buffer-initialisation run (rows say `arm`)
     scratch_seeds: int = 0
+    # prior-data arms in the same vmapped program, each `seeds` lanes drawing from its own
+    # prior data (its own --prior runs and init_transitions): runs of a sweep that differ
+    # only in what their prior holds, fused by `reboot sweep` (harness/sweep.py). 1: one
+    prior_groups: int = 1
     # seeds whose agent updates run vmapped together, one group after another; 0 = all at
     # once. Pixel runs on a GPU want 1: conv gradients vmapped over seeds are slow there
     # (harness/seed_groups.py). Same algorithm either way, up to float rounding.
@@ -174,6 +178,8 @@ class RunConfig:
         _need(isinstance(self.seeds, int) and self.seeds >= 1, w, "seeds", self.seeds, ">= 1")
         _need(isinstance(self.scratch_seeds, int) and self.scratch_seeds >= 0, w,
               "scratch_seeds", self.scratch_seeds, "an int >= 0")
+        _need(isinstance(self.prior_groups, int) and self.prior_groups >= 1, w,
+              "prior_groups", self.prior_groups, "an int >= 1")
         _need(isinstance(self.seed_batch, int) and self.seed_batch >= 0, w, "seed_batch",
               self.seed_batch, "an int >= 0 (0: all seeds at once)")
         _need(isinstance(self.auto_reset, bool), w, "auto_reset", self.auto_reset,
@@ -246,8 +252,17 @@ class TrainConfig:
 
     @property
     def run_id(self) -> str:
-        text = json.dumps(self.to_dict(), sort_keys=True)
+        d = self.to_dict()
+        for (section, field), default in LATER_FIELDS.items():  # absent from older ids
+            if d[section][field] == default:
+                del d[section][field]
+        text = json.dumps(d, sort_keys=True)
         return f"{self.task}-{hashlib.sha256(text.encode()).hexdigest()[:10]}"
+
+
+# fields added after run ids were recorded (analysis/runs, RUN_DIRs), with the value that
+# keeps the old behaviour: left out of the hash there, so those ids stay what they were
+LATER_FIELDS = {("run", "prior_groups"): 1}
 
 
 def lane_arms(cfg: TrainConfig) -> list[dict]:
@@ -272,8 +287,9 @@ def arm_label(arm: dict) -> str:
 
 
 def lane_count(cfg: TrainConfig) -> int:
-    """Vmapped lanes of the run's program: (seeds + scratch_seeds) per arm."""
-    return len(lane_arms(cfg)) * (cfg.run.seeds + cfg.run.scratch_seeds)
+    """Vmapped lanes of the run's program: (seeds x prior_groups + scratch_seeds) per arm."""
+    r = cfg.run
+    return len(lane_arms(cfg)) * (r.seeds * r.prior_groups + r.scratch_seeds)
 
 
 def trainable_tasks() -> list[str]:

@@ -25,17 +25,20 @@ class Compiled(NamedTuple):
     vice_reward: Callable | None
 
 
-# the iteration's vmap over seeds: carry, use_prior and until per seed, the rest shared
+# the iteration's vmap over seeds: carry, prior group and until per seed, the rest shared
 ITERATION_AXES = (0, None, None, None, None, 0, 0)
 
 
 class Lanes(NamedTuple):
     """The run's vmapped lanes, in order: per arm of run.lanes (first field slowest), its
-    `seeds` lanes then its `scratch_seeds` lanes. Arms share seed numbers, so each arm's
-    seed k starts from the same networks and env starts (a paired comparison)."""
+    `seeds` lanes of each of its `prior_groups`, then its `scratch_seeds` lanes. Arms and
+    prior groups share seed numbers, so each one's seed k starts from the same networks and
+    env starts (a paired comparison)."""
     seeds: np.ndarray  # seed number of each lane
     keys: jax.Array  # PRNGKey(seed) of each lane
-    use_prior: jax.Array  # bool: the lane samples the prior data (False: scratch lanes)
+    # int32: the prior group whose rows the lane samples (loop.iteration's `use_prior`);
+    # -1 for scratch lanes, which never see the prior data
+    prior_group: jax.Array
     label: list  # each lane's arm of run.lanes ('' without lanes)
     # each lane's scalars, stacked: {"agent": {...}, "vice": {...}}, a section where
     # run.lanes names one of its fields; None without run.lanes
@@ -46,18 +49,23 @@ def of(cfg: TrainConfig, programs=None) -> Lanes:
     """The run's lanes (see `Lanes`); `programs` (the run's, for the lane scalars' checked
     values) is built when not given and run.lanes needs it."""
     r = cfg.run
-    per = r.seeds + r.scratch_seeds
+    with_prior = r.seeds * r.prior_groups
+    per = with_prior + r.scratch_seeds
     arms = lane_arms(cfg)
     idx = np.arange(per * len(arms))
-    seeds = (idx % per + r.seed).astype(np.int64)
+    at = idx % per  # the lane's place in its arm
+    # a prior group's seed k is seed k of every group; scratch seeds follow the seeds
+    seeds = (np.where(at < with_prior, at % r.seeds, at - with_prior + r.seeds)
+             + r.seed).astype(np.int64)
+    group = np.where(at < with_prior, at // r.seeds, -1).astype(np.int32)
     hp = None
     if r.lanes:
         p = programs or compiled(cfg, max(r.prior_capacity, 4)).programs
         sections = {k.partition(".")[0] for k, _ in r.lanes}
         per_arm = [{s: getattr(p, s).hparams(a.get(s, {})) for s in sections} for a in arms]
         hp = jax.tree.map(lambda *v: jnp.repeat(jnp.stack(v), per, axis=0), *per_arm)
-    return Lanes(seeds, jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)),
-                 jnp.asarray(idx % per < r.seeds), [arm_label(arms[i // per]) for i in idx], hp)
+    return Lanes(seeds, jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)), jnp.asarray(group),
+                 [arm_label(arms[i // per]) for i in idx], hp)
 
 
 def initial_carry(c: "Compiled", cfg: TrainConfig, ln: Lanes | None = None):
@@ -79,7 +87,7 @@ def iteration_inputs(programs, cfg: TrainConfig, resets=None) -> tuple:
     goals = ({cam: S((r.goal_images, s, s, 3), jnp.uint8)
               for cam in programs.obs_spec if cam != "state"} if r.reward == "vice" else {})
     return (carry, jax.eval_shape(programs.prior.init), goals, S((), bool),
-            {} if resets is None else resets, S((n,), bool), S((n,), jnp.int32))
+            {} if resets is None else resets, S((n,), jnp.int32), S((n,), jnp.int32))
 
 
 @functools.lru_cache(maxsize=8)
@@ -96,18 +104,21 @@ def compiled(cfg: TrainConfig, prior_capacity: int) -> Compiled:
 
 
 def arm_names(seeds: int, scratch_seeds: int, has_prior: bool, finetune: bool,
-              labels=None) -> list[str]:
+              labels=None, prior_groups: int = 1) -> list[str]:
     """The `arm` of each vmapped lane: the first `seeds` lanes read the prior data (or start
-    from the fine-tuning source), the last `scratch_seeds` never see the prior; repeated per
+    from the fine-tuning source; with several prior groups, `seeds` lanes each, arms
+    'prior/0', 'prior/1', ...), the last `scratch_seeds` never see the prior; repeated per
     arm of run.lanes, whose `labels` (one per lane) are appended: 'scratch[tau=0.01]'."""
     first = "prior" if has_prior else "finetune" if finetune else "scratch"
-    base = [first] * seeds + ["scratch"] * scratch_seeds
+    firsts = [first] if prior_groups == 1 else [f"{first}/{g}" for g in range(prior_groups)]
+    base = [a for a in firsts for _ in range(seeds)] + ["scratch"] * scratch_seeds
     labels = labels or [""] * len(base)
     return [base[i % len(base)] + (f"[{lab}]" if lab else "") for i, lab in enumerate(labels)]
 
 
 def arm_base(arm: str) -> str:
-    """'scratch[tau=0.01]' -> 'scratch': the arm without its run.lanes label."""
+    """'scratch[tau=0.01]' -> 'scratch', 'prior/1[tau=0.1]' -> 'prior/1': the arm without
+    its run.lanes label."""
     return arm.split("[", 1)[0]
 
 

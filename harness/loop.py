@@ -41,11 +41,12 @@ E steps an iteration (one per episode length of experience) however many episode
 Programs (each `jit(vmap(..., axis_name=seed_axis))` over seeds, compiled once per run):
   iteration(carry, prior, goals, learn, resets, use_prior, until)  one training iteration as
                                  above; learn=False is a warm-up episode of uniform random
-                                 actions, stored, no updates; use_prior=False (per seed) never
-                                 samples the prior data: the from-scratch arm in the same
-                                 program; a seed whose env steps already reach `until` (per
-                                 seed) sits the iteration out, its carry unchanged, so the
-                                 caller can bring every seed to the same evaluation point
+                                 actions, stored, no updates; use_prior (per seed): the
+                                 prior data (`source`) the seed samples, -1 (or False)
+                                 none: the from-scratch arm in the same program; a seed
+                                 whose env steps already reach `until` (per seed) sits the
+                                 iteration out, its carry unchanged, so the caller can
+                                 bring every seed to the same evaluation point
   evaluate(agent, vice, key, resets)  N deterministic episodes on fresh envs, ground-truth
                                  success (the learners' states only, not the carry)
   learn(carry, prior, goals, block, learn)  robot training (harness/robot_train.py), one
@@ -245,9 +246,9 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
         vmap `lax.cond` still runs one branch only, and both phases share one program.
         `active=False`: the seed takes no step and its carry comes back unchanged."""
         key, k_reset, k_ep = jax.random.split(carry.key, 3)
-        # an arm without prior data sees an empty prior ring, so the sampler falls back to
-        # online rows exactly as in a run without --prior
-        prior_state = prior_state.replace(valid=prior_state.valid & use_prior)
+        # a lane sees only its own prior data's rows; one without (source -1) sees an empty
+        # ring, so the sampler falls back to online rows exactly as in a run without --prior
+        prior_state = replay.of_source(prior_state, use_prior)
 
         def learn_step(agent_state, buf, k_samp, k_upd):
             return agent_step(carry, agent_state, buf, prior_state, k_samp, k_upd)
@@ -387,11 +388,15 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
     def iteration(carry, prior_state, goals, learn, resets, use_prior=True, until=None):
         """Algorithm 1, one iteration (`learn=False`: a warm-up episode, nothing trained).
         `resets`: the BC reset policies' params and choice weights ({} for the oracle);
-        `use_prior`: a bool, False for a from-scratch arm; `until`: env steps after which
-        the seed sits out (None: never). Metrics say whether the seed ran (`active`)."""
+        `use_prior`: the prior data the seed samples (an int32 `source` of the ring, -1:
+        none, a from-scratch arm; a bool means source 0 or none); `until`: env steps after
+        which the seed sits out (None: never). Metrics say whether the seed ran (`active`)."""
         active = (jnp.ones((), bool) if until is None
                   else carry.env_steps < jnp.asarray(until, jnp.int32))
-        carry, s = episode(carry, prior_state, learn, resets, jnp.asarray(use_prior, bool),
+        source = jnp.asarray(use_prior)
+        if source.dtype == jnp.bool_:
+            source = jnp.where(source, 0, -1)
+        carry, s = episode(carry, prior_state, learn, resets, source.astype(jnp.int32),
                            active)
         carry, v = vice_step(carry, goals, learn, active)
         return carry, {**s, **v, "active": active}

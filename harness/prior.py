@@ -77,7 +77,44 @@ def build_prior(sources: list[dict], num_transitions: int | None, seed: int = 0,
     """-> prior BufferState with leaves [1, C, ...] holding `num_transitions` (None = all)
     transitions drawn uniformly from `sources`; C = `capacity` (padded with empty slots),
     or with 0 the slots needed rounded up to a multiple of 1,024."""
-    rng = np.random.default_rng(seed)
+    return build_groups([(sources, num_transitions)], seed, capacity)
+
+
+def build_groups(groups: list[tuple[list[dict], int | None]], seed: int = 0,
+                 capacity: int = 0):
+    """`build_prior` for several prior data side by side in one ring: group g's rows (its
+    sources, its transition count, drawn as `build_prior` alone draws them) carry
+    `source` g, so a lane reading group g (`replay.of_source`) samples what a run with
+    only that prior data samples."""
+    parts = [_draw(src, n, np.random.default_rng(seed)) for src, n in groups]
+    arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    arrays["source"] = np.concatenate([np.full(len(p["valid"]), g, np.int32)
+                                       for g, p in enumerate(parts)])
+    used = len(arrays["valid"])
+    n = sum(int(p["valid"].sum()) for p in parts)
+    C = capacity or -(-used // 1024) * 1024
+    if used > C:
+        raise ValueError(f"run.prior_capacity={capacity}: {n} prior transitions need {used} "
+                         f"slots; allowed: 0 (sized to the data) or >= {used}")
+    pad = C - used  # empty, never-sampled slots
+    arrays = {k: np.concatenate([v, np.zeros((pad,) + v.shape[1:], v.dtype)])
+              for k, v in arrays.items()}
+    obs = {k.split("/", 1)[1]: jnp.asarray(v)[None] for k, v in arrays.items()
+           if k.startswith("obs/")}
+    data = {"obs": obs, "action": jnp.asarray(arrays["action"])[None],
+            "reward": jnp.asarray(arrays["reward"], jnp.float32)[None],
+            "terminal": jnp.asarray(arrays["terminal"])[None],
+            OBJECT_FIELD: jnp.asarray(arrays[OBJECT_FIELD], jnp.float32)[None],
+            "task_id": jnp.asarray(arrays["task_id"], jnp.int32)[None],
+            "source": jnp.asarray(arrays["source"], jnp.int32)[None]}
+    return replay.BufferState(data=data, valid=jnp.asarray(arrays["valid"])[None],
+                              ptr=jnp.zeros((1,), jnp.int32),
+                              added=jnp.asarray(int(arrays["valid"].sum()), jnp.int32))
+
+
+def _draw(sources: list[dict], num_transitions: int | None, rng) -> dict:
+    """`num_transitions` (None = all) drawn uniformly from `sources` -> flat arrays (the
+    drawn slots and their next frames, chronological per source) with `valid`."""
     # valid slots by chronological position; the last position is always frame-only
     pools = [np.flatnonzero(s["valid"][chronological(s)][:-1]) for s in sources]
     total = sum(len(p) for p in pools)
@@ -101,23 +138,4 @@ def build_prior(sources: list[dict], num_transitions: int | None, seed: int = 0,
                 continue
             pieces.setdefault(k, []).append(s[k][slots])
         pieces["valid"].append(np.isin(keep, drawn))
-    arrays = {k: np.concatenate(v) for k, v in pieces.items()}
-    used = len(arrays["valid"])
-    C = capacity or -(-used // 1024) * 1024
-    if used > C:
-        raise ValueError(f"run.prior_capacity={capacity}: {n} prior transitions need {used} "
-                         f"slots; allowed: 0 (sized to the data) or >= {used}")
-    pad = C - used  # empty, never-sampled slots
-    arrays = {k: np.concatenate([v, np.zeros((pad,) + v.shape[1:], v.dtype)])
-              for k, v in arrays.items()}
-    obs = {k.split("/", 1)[1]: jnp.asarray(v)[None] for k, v in arrays.items()
-           if k.startswith("obs/")}
-    data = {"obs": obs, "action": jnp.asarray(arrays["action"])[None],
-            "reward": jnp.asarray(arrays["reward"], jnp.float32)[None],
-            "terminal": jnp.asarray(arrays["terminal"])[None],
-            OBJECT_FIELD: jnp.asarray(arrays[OBJECT_FIELD], jnp.float32)[None],
-            "task_id": jnp.asarray(arrays["task_id"], jnp.int32)[None]}
-    state = replay.BufferState(data=data, valid=jnp.asarray(arrays["valid"])[None],
-                               ptr=jnp.zeros((1,), jnp.int32),
-                               added=jnp.asarray(int(arrays["valid"].sum()), jnp.int32))
-    return state
+    return {k: np.concatenate(v) for k, v in pieces.items()}

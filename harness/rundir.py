@@ -75,8 +75,13 @@ def read_meta(out) -> dict:
 
 
 def meta(cfg: TrainConfig, priors, init_transitions, finetune_from) -> dict:
+    """config.yaml's content. With run.prior_groups > 1, `prior` holds a list of paths and
+    `init_transitions` a count per group."""
+    paths = [[str(p) for p in g] if isinstance(g, (list, tuple)) else str(g) for g in priors]
+    if isinstance(init_transitions, (list, tuple)):
+        init_transitions = list(init_transitions)
     return {"format": FORMAT, "config": cfg.to_dict(), "run_id": cfg.run_id,
-            "prior": [str(p) for p in priors], "init_transitions": init_transitions,
+            "prior": paths, "init_transitions": init_transitions,
             "finetune_from": str(finetune_from) if finetune_from else None}
 
 

@@ -4,8 +4,10 @@ Runs go in dependency order (a run's `prior` and `finetune_from` runs first), on
 per run under DIR, so a sweep stopped anywhere resumes: finished runs return their rows,
 the unfinished one resumes from its checkpoint. One process matters on a GPU: runs with
 equal configs reuse compiled programs (`lanes.compiled` is cached), jobs started side by
-side on one card time-slice rather than overlap, and a from-scratch run with the same
-config as a prior-data run is fused into it as extra vmapped lanes (`_fuse`).
+side on one card time-slice rather than overlap, and runs with equal configs are fused into
+one program as extra vmapped lanes (`_fuse`): prior-data runs that differ only in their
+prior data (figure 9's prior tasks, figure 10's buffer sizes) as prior groups, a
+from-scratch run as their scratch lanes.
 DIR/results.jsonl (and .parquet) holds every run's rows with a `run` column, the input of
 the figure notebooks.
 """
@@ -34,10 +36,17 @@ class Step(NamedTuple):
     name: str
     cfg: TrainConfig
     out: pathlib.Path
-    priors: tuple[pathlib.Path, ...]
-    init_transitions: int | None
+    # with run.prior_groups > 1: one tuple of paths, and one count, per fused run
+    priors: tuple
+    init_transitions: int | None | tuple
     finetune_from: pathlib.Path | None
     scratch_run: str | None = None  # a from-scratch run fused in as this run's scratch lanes
+    group_runs: tuple[str, ...] = ()  # the fused prior-data runs, prior group g's name at g
+
+    def reads(self) -> set:
+        """The RUN_DIRs this step reads (its prior runs, its fine-tuning source)."""
+        flat = [p for g in self.priors for p in (g if isinstance(g, tuple) else (g,))]
+        return set(flat) | ({self.finetune_from} if self.finetune_from else set())
 
 
 def order(runs: dict, only=None) -> list[str]:
@@ -107,12 +116,15 @@ def plan(spec: dict, out, preset: str = "small", seeds: int | None = None,
 
 
 def _fuse(steps: list[Step], runs: dict) -> list[Step]:
-    """A from-scratch run whose config equals a prior-data run's (figure 5's pose_b_scratch
-    and pose_b_reboot) becomes that run's `run.scratch_seeds` lanes: one vmapped program,
-    one RUN_DIR, its rows relabelled with its own name. Runs that others read take no part
-    (their saved buffers are later runs' prior data)."""
+    """Runs of one config become one vmapped program in one RUN_DIR, each run's rows
+    relabelled with its own name: prior-data runs that differ only in their prior data
+    (figure 9's pose_b_from_*) become `run.prior_groups` (`_fuse_groups`), and a
+    from-scratch run whose config equals a prior-data run's (figure 5's pose_b_scratch and
+    pose_b_reboot) becomes its `run.scratch_seeds` lanes. Runs that others read take no
+    part (their saved buffers are later runs' prior data)."""
     read = {d for r in runs.values() for d in list(r.get("prior", []))
             + ([r["finetune_from"]] if r.get("finetune_from") else [])}
+    steps = _fuse_groups(steps, read)
     fused, out = {}, []
     for s in steps:
         # a run others read keeps only its own lanes: its buffers become their prior data
@@ -120,13 +132,49 @@ def _fuse(steps: list[Step], runs: dict) -> list[Step]:
                 and s.name not in read):
             for x in steps:
                 if (x.name not in read and x.name not in fused.values() and not x.priors
-                        and x.finetune_from is None and x.cfg == s.cfg):
+                        and x.finetune_from is None and x.cfg == _member_cfg(s.cfg)):
                     fused[s.name] = x.name
                     s = s._replace(cfg=config_lib.override(
                         s.cfg, {"run.scratch_seeds": x.cfg.run.seeds}), scratch_run=x.name)
                     break
         out.append(s)
     return [s for s in out if s.name not in fused.values()]
+
+
+def _fuse_groups(steps: list[Step], read: set) -> list[Step]:
+    """Prior-data runs with equal configs, none read by another run nor fine-tuned -> one
+    step with a prior group per run (in plan order), where its last member was: every
+    member's prior runs come before it."""
+    def fusable(s):
+        return bool(s.priors) and s.finetune_from is None and s.name not in read
+
+    members: dict[str, list[Step]] = {}
+    for s in steps:
+        if fusable(s):
+            members.setdefault(s.cfg.run_id, []).append(s)
+    out = []
+    for s in steps:
+        group = members.get(s.cfg.run_id) if fusable(s) else None
+        if not group or len(group) == 1:
+            out.append(s)
+        elif s is group[-1]:
+            first = group[0]
+            cap = first.cfg.run.prior_capacity
+            # each group's rows fit the capacity a member run has: the ring holds them all
+            out.append(first._replace(
+                cfg=config_lib.override(first.cfg, {"run.prior_groups": len(group),
+                                                    "run.prior_capacity": cap * len(group)}),
+                priors=tuple(tuple(g.priors) for g in group),
+                init_transitions=tuple(g.init_transitions for g in group),
+                group_runs=tuple(g.name for g in group)))
+    return out
+
+
+def _member_cfg(cfg: TrainConfig) -> TrainConfig:
+    """A fused step's config -> the config each of its prior-group runs has."""
+    G = cfg.run.prior_groups
+    return cfg if G == 1 else config_lib.override(cfg, {
+        "run.prior_groups": 1, "run.prior_capacity": cfg.run.prior_capacity // G})
 
 
 def _most_transitions(cfg: TrainConfig) -> int:
@@ -167,7 +215,8 @@ def run(name: str, out, preset: str = "small", seeds: int | None = None,
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"sweep": name, "preset": preset, "seeds": seeds, "set": dict(sets or {}),
-            "init_transitions": init_transitions, "fuse": fuse}
+            "init_transitions": init_transitions,
+            "fuse": "prior groups and scratch lanes" if fuse else False}
     path = out / "sweep.yaml"
     if path.exists() and (old := yaml.safe_load(path.read_text())) != meta:
         raise ValueError(f"{out} holds sweep {old.get('sweep')!r} with other arguments "
@@ -181,7 +230,8 @@ def run(name: str, out, preset: str = "small", seeds: int | None = None,
                              columns=None)
 
     def announce(i: int, s: Step) -> None:
-        both = f" + {s.scratch_run} as its scratch lanes" if s.scratch_run else ""
+        both = (f" + {', '.join(s.group_runs[1:])} as prior groups" if s.group_runs else "")
+        both += f" + {s.scratch_run} as its scratch lanes" if s.scratch_run else ""
         log(f"sweep {name}: run {i + 1}/{len(steps)} {s.name}{both} ({s.cfg.task}) -> {s.out}")
 
     if engine == "ray":  # every run is handed to Ray at once; Ray orders them
@@ -197,19 +247,31 @@ def run(name: str, out, preset: str = "small", seeds: int | None = None,
 
 
 def run_step(s: Step, train_fn: Callable, log=print, devices=None) -> list[dict]:
-    """Train (or resume) one step -> its rows, each with its `run` name (a fused scratch
-    twin's lanes under the twin's own name) and task."""
-    from harness.lanes import arm_base
-
+    """Train (or resume) one step -> its rows, each with its `run` name (a fused run's
+    lanes under that run's own name, prior groups' arms 'prior' again) and task."""
     got = train_fn(s.cfg, s.out, priors=s.priors, init_transitions=s.init_transitions,
                    finetune_from=s.finetune_from, log=log,
                    **({} if devices is None else {"devices": devices}))
-    fused = lambda r: s.scratch_run and arm_base(r.get("arm", "")) == "scratch"
-    return [{"run": s.scratch_run if fused(r) else s.name, "task": s.cfg.task, **r}
-            for r in got]
+    rows = []
+    for r in got:
+        w = _whose(s, r.get("arm", ""))
+        rows.append({"run": w["run"], "task": s.cfg.task, **r, **w})
+    return rows
+
+
+def _whose(s: Step, arm: str) -> dict:
+    """A fused step's row -> its `run` (and a prior group's `arm` without its number)."""
+    from harness.lanes import arm_base
+
+    base, label = arm_base(arm), arm[len(arm_base(arm)):]
+    if s.scratch_run and base == "scratch":
+        return {"run": s.scratch_run}
+    if s.group_runs and base.startswith("prior/"):
+        return {"run": s.group_runs[int(base.split("/")[1])], "arm": "prior" + label}
+    return {"run": s.name}
 
 
 def depends_on(s: Step, steps: list[Step]) -> list[Step]:
     """The steps whose RUN_DIRs `s` reads (its prior runs, its fine-tuning source)."""
-    reads = set(s.priors) | ({s.finetune_from} if s.finetune_from else set())
+    reads = s.reads()
     return [x for x in steps if x.out in reads]

@@ -127,11 +127,35 @@ def envs_object(task: str) -> str:
     return envs.TASK_SPECS[task].object
 
 
+def prior_groups(cfg, priors, init_transitions) -> list[tuple[list, int | None]]:
+    """-> [(prior RUN_DIRs, init_transitions)] per prior group: one group of `priors` and
+    `init_transitions` as given, or with run.prior_groups=G > 1 (a sweep's fused runs) G
+    groups, `priors` a list of G lists and `init_transitions` a list of G."""
+    G = cfg.run.prior_groups
+    if G == 1:
+        return [([pathlib.Path(p) for p in priors], init_transitions)] if priors else []
+    n = init_transitions if isinstance(init_transitions, (list, tuple)) else None
+    if (not isinstance(priors, (list, tuple)) or len(priors) != G or n is None
+            or len(n) != G or not all(isinstance(g, (list, tuple)) and g for g in priors)):
+        raise RunError(f"run.prior_groups={G}: allowed only with {G} groups of --prior runs "
+                       f"and {G} init_transitions (a sweep's fused runs), got {priors!r}")
+    return [([pathlib.Path(p) for p in g], k) for g, k in zip(priors, n)]
+
+
 def load_priors(cfg, priors, init_transitions):
     """The `--prior` runs' buffers as one prior ring (None without them), each checked
-    against this run (finished, same observations, action mode and reward kind)."""
-    if not priors:
+    against this run (finished, same observations, action mode and reward kind); with
+    run.prior_groups > 1, each group's (`prior_groups`) side by side, its rows marked
+    with the group's `source`."""
+    groups = prior_groups(cfg, priors, init_transitions)
+    if not groups:
         return None
+    return prior_lib.build_groups([(_sources(cfg, paths), n) for paths, n in groups],
+                                  seed=cfg.run.seed, capacity=cfg.run.prior_capacity)
+
+
+def _sources(cfg, priors) -> list[dict]:
+    """The prior runs' buffers, checked against this run."""
     paths, tids = [], []
     for run in priors:
         run = pathlib.Path(run)
@@ -160,8 +184,7 @@ def load_priors(cfg, priors, init_transitions):
     for path, tid in zip(paths, tids):
         with rundir.reading(path):
             sources += prior_lib.load_sources([path], [tid])
-    return prior_lib.build_prior(sources, init_transitions, seed=cfg.run.seed,
-                                 capacity=cfg.run.prior_capacity)
+    return sources
 
 
 def _finetune(carry: Carry, source: pathlib.Path) -> Carry:
@@ -272,7 +295,11 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
       end         {}
     """
     out = pathlib.Path(out)
-    priors = [pathlib.Path(p) for p in priors]
+    groups = prior_groups(cfg, priors, init_transitions)
+    if groups and cfg.run.prior_groups > 1 and finetune_from is not None:
+        raise RunError(f"run.prior_groups={cfg.run.prior_groups}: not with --finetune-from")
+    priors = ([p for g, _ in groups for p in g] if cfg.run.prior_groups == 1
+              else [[str(p) for p in g] for g, _ in groups])
     if finetune_from is not None and not (pathlib.Path(finetune_from) / "DONE").exists():
         raise RunError(f"--finetune-from {finetune_from}: not a finished run directory")
     if cfg.run.scratch_seeds and (not priors or finetune_from is not None):
@@ -297,7 +324,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
                                                               setup.resets))
 
     ln = lanes_lib.of(cfg, programs)
-    ln = ln._replace(keys=place.lanes(ln.keys), use_prior=place.lanes(ln.use_prior),
+    ln = ln._replace(keys=place.lanes(ln.keys), prior_group=place.lanes(ln.prior_group),
                      hp=None if ln.hp is None else place.lanes(ln.hp))
     n_seeds = len(ln.seeds)  # lanes: seeds (+ scratch seeds) of every run.lanes arm
     if batching.max_batch(n_seeds * r.eval_episodes) < n_seeds * r.eval_episodes:
@@ -306,9 +333,9 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
             f"before `import envs` with fewer than {batching.CPU_POOL_MIN} threads, where "
             "jaxlib 0.10 can hang (envs/batching.py); import envs first, or set "
             f"PJRT_NPROC={batching.CPU_POOL_MIN} before starting Python")
-    seeds, keys, use_prior = ln.seeds, ln.keys, ln.use_prior
+    seeds, keys, use_prior = ln.seeds, ln.keys, ln.prior_group
     arms = arm_names(r.seeds, r.scratch_seeds, bool(priors), finetune_from is not None,
-                     ln.label)
+                     ln.label, r.prior_groups)
     like = place.lanes(initial_carry(c, cfg, ln))
     iteration, evaluate = c.iteration, c.evaluate
 

@@ -41,7 +41,7 @@ def run(cfg):
     ms, snaps = [], []
     for learn in (False, True, True):
         carry, m = c.iteration(carry, prior, {}, jnp.asarray(learn), {},
-                               jnp.ones((SEEDS,), bool), NEVER)
+                               jnp.zeros((SEEDS,), jnp.int32), NEVER)
         ms.append(jax.tree.map(np.asarray, m))
         # copies: the next iteration donates the carry
         snaps.append({"t": np.array(carry.envs["state"].info["t"]),
@@ -128,7 +128,7 @@ def test_a_seed_that_sits_out_is_left_unchanged(cfg):
     prior = c.programs.prior.init()
     carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(SEEDS) + 5))
     carry, _ = c.iteration(carry, prior, {}, jnp.asarray(False), {},
-                           jnp.ones((SEEDS,), bool), NEVER)
+                           jnp.zeros((SEEDS,), jnp.int32), NEVER)
     before = jax.tree.map(np.array, carry)
     until = jnp.asarray([2**30, 0], jnp.int32)  # seed 1 is past its mark
     carry, m = c.iteration(carry, prior, {}, jnp.asarray(True), {},

@@ -11,7 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from harness import config, lanes as lanes_lib, loop as loop_lib, train
+from algos import replay
+from harness import config, lanes as lanes_lib, loop as loop_lib, prior as prior_lib, train
 
 # absolute finger targets: uniform random actions drop the object early in some episodes
 # (delta ones, the training default, hardly ever do), so envs and seeds end at different
@@ -30,14 +31,14 @@ def test_one_update_per_transition_and_one_ring_row_per_env(cfg):
     c = lanes_lib.compiled(cfg, max(cfg.run.prior_capacity, 4))
     prior = c.programs.prior.init()
     carry = c.init(jax.vmap(jax.random.PRNGKey)(np.arange(2)))
-    carry, m = c.iteration(carry, prior, {}, jnp.asarray(False), {}, jnp.ones((2,), bool),
-                           NEVER)  # warm-up: stored, no updates
+    carry, m = c.iteration(carry, prior, {}, jnp.asarray(False), {},
+                           jnp.zeros((2,), jnp.int32), NEVER)  # warm-up: stored, no updates
     warm = np.asarray(carry.env_steps)
     assert (np.asarray(carry.agent.step) == 0).all() and (warm >= 2).all()
     steps = [warm]
     for _ in range(2):
         carry, m = c.iteration(carry, prior, {}, jnp.asarray(True), {},
-                               jnp.ones((2,), bool), NEVER)
+                               jnp.zeros((2,), jnp.int32), NEVER)
         steps.append(np.asarray(carry.env_steps))
     env_steps = np.asarray(carry.env_steps)
     np.testing.assert_array_equal(np.asarray(m["episode_steps"]), steps[2] - steps[1])
@@ -68,6 +69,27 @@ def test_run_saves_each_env_row_as_prior_data(cfg, tmp_path):
     assert int(np.asarray(prior.valid).sum()) == 30
     assert set(np.asarray(prior.data["task_id"])[np.asarray(prior.valid)].tolist()) == {
         train.TASK_IDS["valve_pose_a"]}
+    # two prior groups in one ring (a sweep's fused runs): a lane reading group 1 draws, key
+    # for key, the rows a run with only group 1's prior data draws from its own ring
+    two = config.build("smoke", "valve_pose_b", {**SETS, "run.prior_groups": 2})
+    fused = train.load_priors(two, [[out], [out]], [30, 20])
+    alone = train.load_priors(later, [out], 20)
+    src, valid = np.asarray(fused.data["source"][0]), np.asarray(fused.valid[0])
+    assert [int(valid[src == g].sum()) for g in (0, 1, -1)] == [30, 20, 0]
+
+    def sample(state, g):
+        example = jax.tree.map(lambda x: x[0, 0], {k: v for k, v in state.data.items()
+                                                    if k not in replay.PRIOR_FIELDS})
+        ring = replay.make_prior_buffer(state.valid.shape[1], example,
+                                        extra_fields=(prior_lib.OBJECT_FIELD,))
+        return ring.sample(replay.of_source(state, g), jax.random.PRNGKey(5), 64)
+
+    got, want = sample(fused, 1), sample(alone, 0)
+    assert (np.asarray(got.pop("source")) == 1).all()
+    assert (np.asarray(want.pop("source")) == 0).all()
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert not np.asarray(replay.of_source(fused, -1).valid).any()
 
 
 @pytest.mark.parametrize("value,allowed", [(0, "an int >= 1 dividing"),

@@ -86,7 +86,7 @@ def test_loop_with_seed_groups_learns_what_the_vmap_learns():
         carries = []
         for i in range(2):  # the iteration donates its carry: keep host copies
             carry, _ = c.iteration(carry, prior, {}, jnp.asarray(i > 0), {},
-                                   jnp.ones((2,), bool), never)
+                                   jnp.zeros((2,), jnp.int32), never)
             carries.append(jax.tree.map(np.asarray, carry))
         return carries
 

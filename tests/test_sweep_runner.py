@@ -11,7 +11,7 @@ import pathlib
 import pytest
 
 import sweeps
-from harness import config, lanes as lanes_lib, sweep
+from harness import config, lanes as lanes_lib, sweep, train
 
 
 class FakeTrain:
@@ -21,20 +21,21 @@ class FakeTrain:
     def __call__(self, cfg, out, priors=(), init_transitions=None, finetune_from=None,
                  log=print):
         out = pathlib.Path(out)
-        for p in priors:
+        groups = train.prior_groups(cfg, priors, init_transitions)  # train's own check
+        for p in [p for g, _ in groups for p in g]:
             assert (p / "DONE").exists(), f"{out.name} ran before its prior {p.name}"
         self.calls.append({"out": out, "task": cfg.task, "priors": list(priors),
                            "init": init_transitions, "ft": finetune_from,
                            "seeds": cfg.run.seeds, "scratch": cfg.run.scratch_seeds,
-                           "utd": cfg.agent.utd})
+                           "groups": cfg.run.prior_groups, "utd": cfg.agent.utd,
+                           "prior_capacity": cfg.run.prior_capacity})
         out.mkdir(parents=True, exist_ok=True)
         (out / "DONE").write_text("x")
-        n = cfg.run.seeds + cfg.run.scratch_seeds
-        labels = [config.arm_label(a) for a in config.lane_arms(cfg) for _ in range(n)]
+        ln = lanes_lib.of(cfg)
         arms = lanes_lib.arm_names(cfg.run.seeds, cfg.run.scratch_seeds, bool(priors),
-                               finetune_from is not None, labels)
-        return [{"seed": i % n, "arm": arm, "env_step": 100, "success": 0.5}
-                for i, arm in enumerate(arms)]
+                                   finetune_from is not None, ln.label, cfg.run.prior_groups)
+        return [{"seed": int(seed), "arm": arm, "env_step": 100, "success": 0.5}
+                for seed, arm in zip(ln.seeds, arms)]
 
 
 def test_runs_in_dependency_order_with_paths(tmp_path):
@@ -74,6 +75,43 @@ def test_scratch_run_fused_into_its_prior_twin(tmp_path):
     sweep.run("fig5_pose_b", tmp_path / "unfused", preset="smoke", seeds=2,
               init_transitions=10, fuse=False, train_fn=fake, log=lambda *_: None)
     assert len(fake.calls) == 4 and all(c["scratch"] == 0 for c in fake.calls)
+
+
+def test_runs_differing_only_in_prior_data_fuse_as_prior_groups(tmp_path):
+    """Figure 9: pose_b_from_pose_a, _from_tpipe and _from_football share a config and
+    differ in their prior runs, so they run as one program's three prior groups (their
+    prior ring three groups' worth), with pose_b_none as its scratch lanes; each run's rows
+    come back under its own name, arm 'prior', seeds 0 and 1 as run alone. Unfused, four
+    runs of their own."""
+    fake = FakeTrain()
+    rows = sweep.run("ablation_task_order", tmp_path, preset="smoke", seeds=2,
+                     init_transitions=10, train_fn=fake, log=lambda *_: None)
+    by = {c["out"].name: c for c in fake.calls}
+    assert set(by) == {"pose_a", "tpipe", "football", "pose_b_from_pose_a"}
+    fused, alone = by["pose_b_from_pose_a"], config.build("smoke", "valve_pose_b")
+    assert fused["priors"] == [(tmp_path / "pose_a",), (tmp_path / "tpipe",),
+                               (tmp_path / "football",)]
+    assert (fused["groups"], fused["seeds"], fused["scratch"], fused["init"]) == (
+        3, 2, 2, (10, 10, 10))
+    assert fused["prior_capacity"] == 3 * alone.run.prior_capacity
+    got = sorted((r["run"], r["arm"], r["seed"]) for r in rows if r["task"] == "valve_pose_b")
+    assert got == sorted([(f"pose_b_from_{p}", "prior", s) for p in ("pose_a", "tpipe",
+                                                                        "football")
+                          for s in (0, 1)] + [("pose_b_none", "scratch", 2),
+                                              ("pose_b_none", "scratch", 3)])
+    fake = FakeTrain()
+    sweep.run("ablation_task_order", tmp_path / "unfused", preset="smoke", seeds=2,
+              init_transitions=10, fuse=False, train_fn=fake, log=lambda *_: None)
+    assert len(fake.calls) == 7 and all(c["groups"] == 1 for c in fake.calls)
+
+
+def test_prior_groups_need_a_group_of_prior_runs_each():
+    cfg = config.build("smoke", "valve_pose_b", {"run.prior_groups": 2})
+    with pytest.raises(train.RunError, match=r"^run.prior_groups=2: allowed only with 2 groups"):
+        train.prior_groups(cfg, ["a"], 10)
+    assert [n for _, n in train.prior_groups(cfg, [["a"], ["b", "c"]], [5, None])] == [5, None]
+    with pytest.raises(ValueError, match="prior_groups"):
+        config.build("smoke", "valve_pose_b", {"run.prior_groups": 0})
 
 
 def test_fused_scratch_lanes_keep_their_run_name_with_config_lanes(tmp_path):

@@ -50,7 +50,7 @@ def measure(cfg: config_lib.TrainConfig, iterations: int) -> dict:
              if r.reward == "vice" else {})
     carry = lanes_lib.initial_carry(c, cfg)
     n = int(carry.key.shape[0])
-    use_prior, until = jnp.ones((n,), bool), jnp.full((n,), 2**30, jnp.int32)
+    use_prior, until = jnp.zeros((n,), jnp.int32), jnp.full((n,), 2**30, jnp.int32)
 
     def step(carry, learn):
         return c.iteration(carry, prior, goals, jnp.asarray(learn), {}, use_prior, until)
