@@ -90,6 +90,16 @@ def test_run_saves_each_env_row_as_prior_data(cfg, tmp_path):
     for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert not np.asarray(replay.of_source(fused, -1).valid).any()
+    # a run of both groups (one seed each: this file's program shapes, so its compile is
+    # the cache's) trains each group's lane and, finished, reads its nested priors back
+    both = config.build("smoke", "valve_pose_a", {**SETS, "run.seeds": 1,
+                                                  "run.prior_groups": 2})
+    args = dict(priors=[[out], [out]], init_transitions=[30, 20], log=lambda *a: None)
+    got = train.train(both, tmp_path / "both", **args)
+    assert sorted({(r["arm"], r["seed"]) for r in got}) == [("prior/0", 0), ("prior/1", 0)]
+    assert train.train(both, tmp_path / "both", **args) == got
+    with pytest.raises(train.RunError, match="run.prior_groups=2: allowed only with 2 groups"):
+        train.train(both, tmp_path / "one", priors=[out], init_transitions=30)
 
 
 @pytest.mark.parametrize("value,allowed", [(0, "an int >= 1 dividing"),
