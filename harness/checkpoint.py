@@ -21,6 +21,7 @@ import pathlib
 import shutil
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
@@ -136,6 +137,16 @@ def restore(run_dir, like):
         what = " ".join(str(e).split())[:160] or type(e).__name__
         raise CheckpointError(f"{path}: does not restore into this run's training state "
                               f"({what})") from None
-    carry = jax.tree.map(lambda x, ref: np.zeros(ref.shape, ref.dtype) if _empty(ref) else x,
-                         carry, like)
+    carry = jax.tree.map(lambda x, ref: np.zeros(ref.shape, ref.dtype) if _empty(ref)
+                         else _as_committed(x, ref), carry, like)
     return chunk, carry, rows
+
+
+def _as_committed(x, ref):
+    """A restored array committed to a device only where `ref` is (an array split over
+    devices, placement.py): orbax commits what it restores, and a jitted program called
+    with committed arrays where a fresh run's were not compiles again (a resumed run's
+    first iteration took 21 s instead of 0.6 on the CPU, 2026-12-24)."""
+    committed = (ref.committed if isinstance(ref, jax.Array)
+                 else getattr(ref, "sharding", None) is not None)  # a shape: its sharding
+    return x if committed else jnp.asarray(np.asarray(x))
