@@ -24,12 +24,14 @@ from envs.env import CAMERAS
 
 CLOSED = (0.0, 0.9, 0.8, 0.6)  # a loose cage around the object (abduction, MCP, PIP, DIP)
 CLOSE_STEPS, RANDOM_STEPS = 10, 15  # 1 s and 1.5 s at 10 Hz
-RANDOM_SCALE = 0.15  # random actions: uniform +-0.15 (of the [-1, 1] range) about CLOSED
+# random actions: uniform +-RANDOM_SCALE (of the [-1, 1] range) about CLOSED; the paper
+# gives no scale. `collect(finger_scale=...)` (a run's run.goal_finger_scale) sets another
+RANDOM_SCALE = 0.15
 FORMAT_VERSION = 1
 
 
 @functools.lru_cache(maxsize=8)
-def _rollout(task: str, image_size: int, render_method: str):
+def _rollout(task: str, image_size: int, render_method: str, finger_scale: float):
     env = envs.make(task, reset_offset=0.0, finger_noise=0.0, render_method=render_method)
     obj_q = env.mj_model.jnt_qposadr[env.mj_model.joint("object").id]
     yaw = envs.tasks.goal_yaw(task)
@@ -51,8 +53,8 @@ def _rollout(task: str, image_size: int, render_method: str):
 
         def body(s, tk):
             t, k = tk
-            noise = jax.random.uniform(k, closed.shape, minval=-RANDOM_SCALE,
-                                       maxval=RANDOM_SCALE)
+            noise = jax.random.uniform(k, closed.shape, minval=-finger_scale,
+                                       maxval=finger_scale)
             action = jnp.where(t < CLOSE_STEPS, closed, jnp.clip(closed + noise, -1, 1))
             return env.step(s, action), None
 
@@ -67,18 +69,22 @@ def _rollout(task: str, image_size: int, render_method: str):
 
 
 def collect(task: str, num_images: int = 400, image_size: int = 64, seed: int = 0,
-            render_method: str = envs.EnvConfig.render_method) -> dict:
+            render_method: str = envs.EnvConfig.render_method,
+            finger_scale: float = RANDOM_SCALE) -> dict:
     """-> {"overhead", "palm": uint8[N, S, S, 3], "angle_error", "in_palm", "success"}.
 
     `render_method` is the env option of that name (same images, only the speed differs),
-    so a run's `env.render_method` reaches its goal collection too."""
+    so a run's `env.render_method` reaches its goal collection too. `finger_scale`: the
+    random finger actions' half-width about the closed cage (RANDOM_SCALE)."""
     if envs.TASK_SPECS.get(task) is None or envs.TASK_SPECS[task].kind != "inhand":
         inhand = [t for t in envs.ALL_TASKS if envs.TASK_SPECS[t].kind == "inhand"]
         raise ValueError(f"task={task!r} has no goal images; allowed: {', '.join(inhand)}")
     envs.make_config(image_size=image_size, render_method=render_method)  # validates both
     if num_images < 1:
         raise ValueError(f"num_images={num_images}; allowed: >= 1")
-    fn = _rollout(task, image_size, render_method)
+    if not 0.0 <= finger_scale <= 1.0:
+        raise ValueError(f"finger_scale={finger_scale}; allowed: 0..1")
+    fn = _rollout(task, image_size, render_method, float(finger_scale))
     keys = jax.random.split(jax.random.PRNGKey(seed), num_images)
     images, angle, in_palm = batching.map_chunks(fn, keys, batching.max_batch(num_images))
     angle, in_palm = np.asarray(angle), np.asarray(in_palm) > 0.5

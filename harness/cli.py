@@ -139,7 +139,11 @@ def _parser():
                    help="the goals .npz (a contact sheet PNG beside it)")
     g.add_argument("--num", type=int, default=400, help="goal images (the paper: 400)")
     g.add_argument("--size", type=int, default=64, help="image side, pixels")
-    g.add_argument("--seed", type=int, default=0, help="random seed")
+    g.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    g.add_argument("--finger-scale", type=float, default=0.15,
+                   help="half-width of the random finger actions about the closed cage, of "
+                        "the [-1, 1] action range (default: 0.15; a run's "
+                        "run.goal_finger_scale)")
 
     tr = sub.add_parser("train", help="REBOOT training run (resumable RUN_DIR)")
     tr.add_argument("--task", required=True,
@@ -451,9 +455,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "goals":
         from envs import goals
         try:
-            data = goals.collect(args.task, args.num, args.size, args.seed)
+            data = goals.collect(args.task, args.num, args.size, args.seed,
+                                 finger_scale=args.finger_scale)
         except ValueError as e:
-            print(f"reboot goals: {e}", file=sys.stderr)
+            print(f"reboot goals: {str(e).replace('finger_scale', '--finger-scale')}",
+                  file=sys.stderr)
             return 2
         npz, sheet = goals.save(data, args.out, args.task)
         print(f"wrote {npz} and {sheet}: {len(data['success'])} images, "

@@ -104,6 +104,9 @@ class RunConfig:
     pixels: bool = True
     image_size: int = 64
     goal_images: int = 400
+    # the goal images' random finger actions, half-width about the closed cage (appendix
+    # E gives no scale; envs/goals.py)
+    goal_finger_scale: float = 0.15
     seed: int = 0
     seeds: int = 1
     # extra seeds in the same vmapped program that never sample the prior data: the
@@ -175,6 +178,9 @@ class RunConfig:
         _need(isinstance(self.image_size, int) and 32 <= self.image_size <= 256, w,
               "image_size", self.image_size, "an integer 32..256")
         _need(self.goal_images >= 1, w, "goal_images", self.goal_images, ">= 1")
+        _need(isinstance(self.goal_finger_scale, (int, float))
+              and 0 <= self.goal_finger_scale <= 1, w, "goal_finger_scale",
+              self.goal_finger_scale, "a number in 0..1")
         _need(isinstance(self.seeds, int) and self.seeds >= 1, w, "seeds", self.seeds, ">= 1")
         _need(isinstance(self.scratch_seeds, int) and self.scratch_seeds >= 0, w,
               "scratch_seeds", self.scratch_seeds, "an int >= 0")
@@ -262,7 +268,7 @@ class TrainConfig:
 
 # fields added after run ids were recorded (analysis/runs, RUN_DIRs), with the value that
 # keeps the old behaviour: left out of the hash there, so those ids stay what they were
-LATER_FIELDS = {("run", "prior_groups"): 1}
+LATER_FIELDS = {("run", "prior_groups"): 1, ("run", "goal_finger_scale"): 0.15}
 
 
 def lane_arms(cfg: TrainConfig) -> list[dict]:

@@ -42,7 +42,8 @@ def load_goals(cfg: TrainConfig, out: pathlib.Path) -> dict:
             return {k: f[k] for k in ("overhead", "palm")}
     from envs import goals
     g = goals.collect(cfg.task, cfg.run.goal_images, cfg.run.image_size, seed=cfg.run.seed,
-                      render_method=cfg.env_config.render_method)
+                      render_method=cfg.env_config.render_method,
+                      finger_scale=cfg.run.goal_finger_scale)
     atomic.replace_with(path, lambda tmp: np.savez_compressed(tmp, **g))
     return {k: g[k] for k in ("overhead", "palm")}
 

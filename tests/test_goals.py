@@ -23,6 +23,21 @@ def test_goal_images_written_with_labels(tmp_path, capsys):
     assert "satisfy the success criterion" in capsys.readouterr().out
 
 
+def test_goal_images_with_wider_finger_motion(tmp_path, capsys):
+    """--finger-scale (a run's run.goal_finger_scale): the same seed's fingers move more
+    about the cage, so the pictures differ from the default's; out of 0..1, refused."""
+    assert cli.main(["goals", "--task", "tpipe", "--out", str(tmp_path), "--num", "3",
+                     "--size", "32", "--finger-scale", "0.6"]) == 0
+    wide, default = np.load(tmp_path / "goals-tpipe.npz"), goals.collect("tpipe", 3, 32)
+    assert np.abs(wide["palm"].astype(int) - default["palm"]).max() > 0
+    assert wide["in_palm"].all()
+    assert cli.main(["goals", "--task", "tpipe", "--out", str(tmp_path / "no"),
+                     "--finger-scale", "2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "reboot goals: --finger-scale=2.0; allowed: 0..1"
+    assert not (tmp_path / "no").exists()
+
+
 def test_goal_images_refuse_bad_size(tmp_path, capsys):
     assert cli.main(["goals", "--task", "tpipe", "--out", str(tmp_path), "--size", "8"]) == 2
     assert "image_size" in capsys.readouterr().err

@@ -84,7 +84,8 @@ def check_run(run_dir, states: int = 256, goals: int = 100, seed: int = 1,
     n_seeds = len(ln.seeds)
     size = cfg.run.image_size
     held = goals_lib.collect(cfg.task, goals, size, seed=HELDOUT_SEED + seed,
-                             render_method=cfg.env_config.render_method)
+                             render_method=cfg.env_config.render_method,
+                             finger_scale=cfg.run.goal_finger_scale)
     rs = random_states(cfg.task, states, size, seed=HELDOUT_SEED + seed,
                        render_method=cfg.env_config.render_method)
     logits_fn = jax.jit(c.programs.vice.logits)

@@ -203,9 +203,11 @@ def check(cfg, run_dir=None, steps: int = 1000, goals: int | None = None,
         held_states = random_states(task, states, size, seed=HELDOUT_SEED + seed,
                                     render_method=method)
     from envs import goals as goals_lib
-    train_goals = goals_lib.collect(task, goals, size, seed=seed, render_method=method)
+    scale = cfg.run.goal_finger_scale
+    train_goals = goals_lib.collect(task, goals, size, seed=seed, render_method=method,
+                                    finger_scale=scale)
     held_goals = goals_lib.collect(task, heldout_goals, size, seed=HELDOUT_SEED + seed,
-                                   render_method=method)
+                                   render_method=method, finger_scale=scale)
     data_s = time.perf_counter() - t0
     log(f"data: {goals} goal images, {len(train_states['success'])} negatives to train on; "
         f"held out {heldout_goals} goals and {len(held_states['success'])} states "
