@@ -5,6 +5,8 @@ from __future__ import annotations
 import pathlib
 import sys
 
+from harness.cli_parser import notice, run_check
+
 
 def _overrides(pairs: list[str]) -> dict:
     out = {}
@@ -98,12 +100,11 @@ def _parser():
     import sweeps
     from harness import config as hconfig
     from harness.bench import cli as bench_cli
-    from harness.checks.mppi import MPPIConfig
+    from harness.checks import cli as checks_cli
     from harness.cli_parser import Parser
     from harness.robot import cli as robot_cli
     from harness.sweep import ENGINES
 
-    mppi_defaults = MPPIConfig()
     p = Parser(prog="reboot", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
 
@@ -244,90 +245,7 @@ def _parser():
                     help="`reboot reference` / `reboot mppi` files: their levels as dashed "
                          "lines (default: none)")
 
-    rf = sub.add_parser("reference", help="what policies that learn nothing (hold still, "
-                                          "random) score: reference lines for curves")
-    rf.add_argument("--task", required=True, choices=envs.TASKS, help="the task")
-    rf.add_argument("--episodes", type=int, default=256,
-                    help="rounded up to whole batches (16 a policy on the CPU)")
-    rf.add_argument("--seed", type=int, default=0, help="random seed of the starts")
-    rf.add_argument("--out", type=pathlib.Path, default=None,
-                    help="JSON file (default: analysis/references/TASK.json, never "
-                         "overwritten: -2, -3, ... when it exists)")
-    rf.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
-                    help=f"env overrides: {', '.join(envs.OVERRIDES)} (action_mode=delta "
-                         "for the floors of a training run: training's default)")
-
-    mp = sub.add_parser("mppi", help="a planner with the simulator as its model (MPPI, C "
-                                     "MuJoCo, ground-truth reward): what the task allows")
-    mp.add_argument("--task", required=True, choices=envs.TASKS, help="the task")
-    mp.add_argument("--episodes", type=int, default=16, help="episodes planned")
-    mp.add_argument("--samples", type=int, default=mppi_defaults.samples,
-                    help="action sequences a control step")
-    mp.add_argument("--horizon", type=int, default=mppi_defaults.horizon,
-                    help="control steps a sequence")
-    mp.add_argument("--noise", type=float, default=mppi_defaults.noise,
-                    help="std around the plan, in action units")
-    mp.add_argument("--temperature", type=float, default=mppi_defaults.temperature,
-                    help="of the spread of the sampled returns")
-    mp.add_argument("--unchecked", action="store_true",
-                    help="apply the weighted average unscored, as before 2026-12-22 (default: "
-                         "the best sample where it scores higher than the average)")
-    mp.add_argument("--seed", type=int, default=0, help="random seed")
-    mp.add_argument("--check-mjx", type=int, default=0, metavar="N",
-                    help="step N of the episodes' states once in MJX too and report how far "
-                         "the object lands from C MuJoCo's step")
-    mp.add_argument("--out", type=pathlib.Path, default=None,
-                    help="JSON file (default: analysis/references/TASK-mppi.json, never "
-                         "overwritten: -2, -3, ... when it exists)")
-    mp.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
-                    help=f"env overrides: {', '.join(envs.OVERRIDES)}")
-
-    vc = sub.add_parser("vice-check", help="a VICE run's classifiers vs the ground truth "
-                                           "(held-out goals, random states)")
-    vc.add_argument("run", type=pathlib.Path, help="RUN_DIR of a run with run.reward=vice")
-    vc.add_argument("--states", type=int, default=256, help="random in-hand states")
-    vc.add_argument("--goals", type=int, default=100, help="held-out goal images")
-    vc.add_argument("--seed", type=int, default=1, help="random seed of the states")
-
-    vo = sub.add_parser("vice-offline", help="train a task's VICE classifier before RL (goal "
-                                             "images vs a run's replay) and score it on "
-                                             "held-out goals and states")
-    vo.add_argument("--task", default="valve_pose_a",
-                    choices=[t for t in envs.TASKS if envs.TASK_SPECS[t].kind == "inhand"],
-                    help="an in-hand task with goal images")
-    vo.add_argument("--run", type=pathlib.Path, default=None, metavar="RUN_DIR",
-                    help="finished pixel run (e.g. run.reward=ground_truth) whose replay "
-                         "gives the negatives (default: none: random-action states)")
-    vo.add_argument("--preset", default="small", choices=hconfig.PRESETS,
-                    help="the classifier's config (its vice section)")
-    vo.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
-                    help="config overrides, e.g. vice.batch_size=64 vice.augment=false")
-    vo.add_argument("--size", type=int, default=None, help="image side, pixels (default: "
-                    "the --run's, else the preset's run.image_size)")
-    vo.add_argument("--steps", type=int, default=1000, help="classifier updates")
-    vo.add_argument("--goals", type=int, default=None,
-                    help="goal images to train on (default: the preset's run.goal_images)")
-    vo.add_argument("--heldout-goals", type=int, default=100, help="held-out goal images")
-    vo.add_argument("--states", type=int, default=1024,
-                    help="without --run: random-action states to train on, and as many held "
-                         "out")
-    vo.add_argument("--heldout-fraction", type=float, default=0.25,
-                    help="with --run: the share of replay blocks held out")
-    vo.add_argument("--block", type=int, default=50,
-                    help="with --run: consecutive replay slots held out together")
-    vo.add_argument("--seed", type=int, default=0, help="random seed (goals, split, training)")
-    vo.add_argument("--out", type=pathlib.Path, default=None,
-                    help="JSON file (default: analysis/vice/TASK-offline.json, never "
-                         "overwritten: -2, -3, ... when it exists)")
-
-    vq = sub.add_parser("value-check", help="a run's critics vs the soft returns its policy "
-                                            "gets (REDQ's Q-bias diagnostic)")
-    vq.add_argument("run", type=pathlib.Path, help="RUN_DIR with a checkpoint")
-    vq.add_argument("--episodes", type=int, default=16,
-                    help="oracle starts a seed (at most 32 on the CPU)")
-    vq.add_argument("--horizon", type=int, default=300,
-                    help="steps run past the episode length, so returns are cut off late")
-    vq.add_argument("--seed", type=int, default=0, help="random seed of the starts")
+    checks_cli.add_parsers(sub)
 
     ex = sub.add_parser("export", help="a run's policy, classifier and reset policies as "
                                        "jax.export artifacts + manifest.json, for a robot")
@@ -410,16 +328,6 @@ def _record(args) -> int:
     return 0
 
 
-def _run_check(cmd: str, check, *args) -> int:
-    """A check of a finished RUN_DIR: a bad directory or argument is one line, exit 2."""
-    try:
-        check(*args)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"reboot {cmd}: {e}", file=sys.stderr)
-        return 2
-    return 0
-
-
 def main(argv: list[str] | None = None) -> int:
     from harness.robot import cli as robot_cli
 
@@ -487,8 +395,6 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.cmd == "plot":
         return _plot(args)
-    if args.cmd == "reference":
-        return _reference(args)
     if args.cmd == "report":
         import sweeps
         from analysis import report
@@ -511,24 +417,13 @@ def main(argv: list[str] | None = None) -> int:
         for path in paths:
             print(f"wrote {path}")
         return 0
-    if args.cmd == "mppi":
-        return _mppi(args)
-    if args.cmd == "vice-check":
-        from harness.checks import vice
-        _notice("vice-check", "scoring each seed's classifier")
-        return _run_check(args.cmd, vice.check_run, args.run, args.states,
-                          args.goals, args.seed)
-    if args.cmd == "vice-offline":
-        return _vice_offline(args)
-    if args.cmd == "value-check":
-        from harness.checks import value
-        _notice("value-check", "rolling out each seed's policy")
-        return _run_check(args.cmd, value.check_run, args.run, args.episodes,
-                          args.horizon, args.seed)
+    from harness.checks import cli as checks_cli
+    if args.cmd in checks_cli.COMMANDS:
+        return checks_cli.main(args, _overrides)
     if args.cmd == "export":
         from harness import export
-        _notice("export", "restoring the run and lowering its networks")
-        return _run_check(args.cmd, export.export_run, args.run, args.out, args.seed,
+        notice("export", "restoring the run and lowering its networks")
+        return run_check(args.cmd, export.export_run, args.run, args.out, args.seed,
                           args.lane, tuple(args.platforms))
     if args.cmd == "perf-table":
         from analysis import benchmarks
@@ -553,91 +448,6 @@ def main(argv: list[str] | None = None) -> int:
         from harness.bench import cli as bench_cli
         return bench_cli.main(args, _overrides)
     return 1
-
-
-def _notice(cmd: str, what: str) -> None:
-    """Before work whose first call compiles for long: say so (stdout, flushed)."""
-    print(f"reboot {cmd}: {what} (compiling first: a minute or more on a CPU) ...", flush=True)
-
-
-def _reference(args) -> int:
-    from harness.checks import reference
-    _notice("reference", f"hold-still and random rollouts of {args.task}")
-    try:
-        levels = reference.reference_levels(args.task, args.episodes, args.seed,
-                                            **_overrides(args.set))
-    except ValueError as e:
-        print(f"reboot reference: {e}", file=sys.stderr)
-        return 2
-    out = _write_new(args.out or pathlib.Path("analysis/references") / f"{args.task}.json",
-                     levels)
-    print(reference.format_levels(levels))
-    print(f"wrote {out}")
-    return 0
-
-
-def _write_new(out: pathlib.Path, record: dict) -> pathlib.Path:
-    """Write `record` as JSON to `out`, or to out-2, out-3, ... when it exists (an earlier
-    measurement stays)."""
-    import json
-
-    from harness import atomic
-    stem, n = out, 1
-    while out.exists():
-        n += 1
-        out = stem.with_name(f"{stem.stem}-{n}{stem.suffix}")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    atomic.write_text(out, json.dumps(record, indent=2, sort_keys=True) + "\n")
-    return out
-
-
-def _vice_offline(args) -> int:
-    from harness import config as hconfig
-    from harness.checks import vice_offline
-
-    try:
-        sets = _overrides(args.set)
-        size = args.size
-        if args.run is not None and size is None:
-            size = vice_offline.run_buffers(args.run)[1].run.image_size
-        if size is not None:
-            sets["run.image_size"] = size
-        cfg = hconfig.build(args.preset, args.task, sets)
-        _notice("vice-offline", "collecting goal images and negatives")
-        record = vice_offline.check(cfg, args.run, args.steps, args.goals, args.heldout_goals,
-                                    args.states, args.heldout_fraction, args.block, args.seed)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"reboot vice-offline: {e}", file=sys.stderr)
-        return 2
-    out = _write_new(args.out or pathlib.Path("analysis/vice") / f"{args.task}-offline.json",
-                     record)
-    print(f"wrote {out}")
-    return 0
-
-
-def _mppi(args) -> int:
-    from harness.checks import mppi, reference
-    print(f"reboot mppi: planning {args.episodes} episode(s) of {args.task} with C MuJoCo "
-          "(minutes) ...", flush=True)
-    try:
-        cfg = mppi.MPPIConfig(args.samples, args.horizon, args.noise, args.temperature,
-                              checked=not args.unchecked)
-        levels = mppi.mppi_levels(args.task, args.episodes, args.seed, cfg,
-                                  check_mjx=args.check_mjx, **_overrides(args.set))
-    except ValueError as e:
-        print(f"reboot mppi: {e}", file=sys.stderr)
-        return 2
-    out = _write_new(args.out or pathlib.Path("analysis/references") / f"{args.task}-mppi.json",
-                     levels)
-    print(reference.format_levels(levels))
-    if "mjx_gap" in levels:
-        g = levels["mjx_gap"]
-        print(f"  MJX vs C MuJoCo over one step ({g['steps']} states): object angle "
-              f"{g['angle_gap_deg']['mean']:.2f} deg (it moved "
-              f"{g['angle_change_deg']['mean']:.2f}), position {g['position_gap_mm']['mean']:.2f}"
-              f" mm (moved {g['position_change_mm']['mean']:.2f})")
-    print(f"wrote {out}")
-    return 0
 
 
 def _plot(args) -> int:

@@ -140,12 +140,18 @@ def test_vice_offline_command_end_to_end(tmp_path, monkeypatch):
     from harness import cli
     rng = np.random.default_rng(0)
     yaw = _fake_run(tmp_path / "gt", rng)
-    monkeypatch.setattr(goals_lib, "collect", lambda task, n, size, seed, render_method:
-                        _toy(n, np.random.default_rng(seed), True))
+    scales = []  # the goals' finger motion: run.goal_finger_scale, both sets
+
+    def collect(task, n, size, seed, render_method, finger_scale):
+        scales.append(finger_scale)
+        return _toy(n, np.random.default_rng(seed), True)
+
+    monkeypatch.setattr(goals_lib, "collect", collect)
     out = tmp_path / "r.json"
     args = ["vice-offline", "--run", str(tmp_path / "gt"), "--preset", "smoke", "--steps",
             "4", "--goals", "16", "--heldout-goals", "8", "--block", "10", "--out", str(out)]
     assert cli.main(args) == 0
+    assert scales == [0.15, 0.15]
     r = json.loads(out.read_text())
     assert r["negatives"]["kind"] == "replay" and r["negatives"]["reward"] == "ground_truth"
     assert r["negatives"]["files"] == ["buffer-seed0.npz"]
