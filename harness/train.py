@@ -139,7 +139,8 @@ def prior_groups(cfg, priors, init_transitions) -> list[tuple[list, int | None]]
     if (not isinstance(priors, (list, tuple)) or len(priors) != G or n is None
             or len(n) != G or not all(isinstance(g, (list, tuple)) and g for g in priors)):
         raise RunError(f"run.prior_groups={G}: allowed only with {G} groups of --prior runs "
-                       f"and {G} init_transitions (a sweep's fused runs), got {priors!r}")
+                       f"and {G} init_transitions, as `reboot sweep` fuses runs; allowed for "
+                       "one --prior group: 1")
     return [([pathlib.Path(p) for p in g], k) for g, k in zip(priors, n)]
 
 
