@@ -23,11 +23,11 @@ Only valid slots are sampled (uniformly, via their mask).
 Prior buffers (earlier tasks) are the same ring with three more per-step fields: `task_id`
 (int32), `source` (int32: which prior data the row belongs to, when lanes of one program
 draw from different prior data, `of_source`) and the stored reward, which is the *static*
-reward the earlier run assigned. The
-mixed sampler draws `floor(batch_size * prior_fraction)` rows from the prior buffer (default
-0.5: exactly half for even batches; for odd batches the online half gets the extra row) and
-the rest from the online buffer; while the prior buffer is empty those rows come from the
-online buffer instead (a `jnp.where`, no Python branch on traced values).
+reward the earlier run assigned. The mixed sampler draws `floor(batch_size *
+prior_fraction)` rows from the prior buffer (default 0.5: exactly half for even batches;
+for odd batches the online half gets the extra row) and the rest from the online buffer;
+while the prior buffer is empty those rows come from the online buffer instead (a
+`jnp.where`, no Python branch on traced values).
 """
 
 from __future__ import annotations
