@@ -104,10 +104,11 @@ def _rows(record: dict) -> list[list[str]]:
                 seeds += f", {e['envs_per_seed']} envs a seed"
             if e.get("auto_reset"):
                 seeds += ", auto-reset"
+            sets = " ".join(f"{k}={v}" for k, v in sorted(e.get("set", {}).items())) or "-"
             rows.append([f"training loop `{record['task']}` ({what}, `{e['preset']}`)",
                          f"{seeds}, UTD {e['utd']}, batch {e['batch_size']}",
                          f"{e['env_steps_per_s']:,.0f} env steps/s "
-                         f"({e['env_steps_per_s_per_seed']:,.1f} a seed)", "-", where,
+                         f"({e['env_steps_per_s_per_seed']:,.1f} a seed)", sets, where,
                          record["_file"]])
         elif kind == "sac":
             reached = (f"{e['steps_to_target']:,} env steps / {e['wall_to_target_s']:.0f} s"

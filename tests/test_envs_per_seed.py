@@ -116,21 +116,28 @@ def test_envs_per_seed_is_part_of_the_run_id():
 
 
 def test_loop_benchmark_times_several_envs_a_seed(cfg, tmp_path):
-    """`reboot bench loop --envs-per-seed 2` on this file's config (its program reused)."""
+    """`reboot bench loop --envs-per-seed 2 --set env.action_mode=absolute`: this file's
+    config, so its compiled program is reused (lanes.compiled's cache)."""
     import json
 
     from analysis import benchmarks
     from harness.bench import suite as bench
 
+    absolute = {"env.action_mode": "absolute"}
     path = bench.loop("valve_pose_a", (2,), (0,), False, 32, 1, "smoke", out_dir=tmp_path,
-                      log=lambda *_: None, envs_per_seed=(2,))
+                      log=lambda *_: None, envs_per_seed=(2,), sets=absolute)
     (e,) = json.loads(path.read_text())["entries"]
+    assert e["set"] == absolute
+    with pytest.raises(ValueError, match="^--set: allowed only when timing"):
+        bench.loop("valve_pose_a", (2,), (0,), False, 32, 1, "smoke", out_dir=tmp_path / "m",
+                   memory=True, sets=absolute)
+    assert not (tmp_path / "m").exists()
     L = cfg.run.episode_length
     assert e["envs_per_seed"] == 2 and 0 < e["env_steps"] <= 2 * 2 * L
     # one iteration: every env of every seed waits for the longest episode
     assert e["loop_steps"] <= L and e["env_steps"] <= 2 * 2 * e["loop_steps"]
     (row,) = [r for r in benchmarks.table(tmp_path).splitlines() if "training loop" in r]
-    assert "2 seeds, 2 envs a seed, UTD 2" in row
+    assert "2 seeds, 2 envs a seed, UTD 2" in row and "env.action_mode=absolute" in row
 
 
 def test_loop_memory_account_from_shapes(cfg):

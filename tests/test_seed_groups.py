@@ -133,8 +133,9 @@ def test_pixel_vice_iteration_groups_both_learners(monkeypatch):
 
 
 def test_loop_benchmark_times_the_training_iteration(tmp_path):
-    """`reboot bench loop` on the config of the loop test above (its compiled program is
-    reused: same file, same worker): steps counted as the seeds took them, and the row."""
+    """`reboot bench loop` on the config of the loop test above (`--set` its action mode, so
+    its compiled program is reused: same file, same worker): steps counted as the seeds took
+    them, and the row."""
     from analysis import benchmarks
     from harness.bench import loop as bench_loop
     from harness.bench import suite as bench
@@ -142,7 +143,8 @@ def test_loop_benchmark_times_the_training_iteration(tmp_path):
     with pytest.raises(ValueError, match="iterations=0"):
         bench_loop.run(seeds=(2,), iterations=0)
     path = bench.loop("valve_pose_a", (2,), (1,), False, 32, 2, "smoke", out_dir=tmp_path,
-                      log=lambda *_: None, envs_per_seed=(2,))
+                      log=lambda *_: None, envs_per_seed=(2,),
+                      sets={"env.action_mode": TWO_ENVS["env.action_mode"]})
     rec = json.loads(path.read_text())
     (e,) = rec["entries"]
     L = config.preset("smoke").run.episode_length

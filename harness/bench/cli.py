@@ -149,6 +149,9 @@ def add_parser(sub, tasks, overrides, presets) -> None:
     p.add_argument("--memory", action="store_true",
                    help="XLA's account of the iteration with 200K + 60K buffers at each "
                         "--seeds count, from shapes, instead of timing it (default: off)")
+    p.add_argument("--set", nargs="*", metavar="SECTION.KEY=VALUE", default=[],
+                   help="config overrides of every timed run, as `reboot train --set`, e.g. "
+                        "env.action_mode=absolute (default: none)")
 
     p = bench("robot", "exported policy/classifier latency and 10 Hz loop jitter vs the sim "
                        "twin (CPU)")
@@ -228,7 +231,8 @@ def main(args, overrides) -> int:
             path = bench.loop(args.task, args.seeds, (0,) + tuple(args.seed_batch),
                               args.pixels, args.image_sizes[0], args.steps, args.preset,
                               envs_per_seed=tuple(args.envs_per_seed), memory=args.memory,
-                              auto_resets=tuple(a == "on" for a in args.auto_reset), **kw)
+                              auto_resets=tuple(a == "on" for a in args.auto_reset),
+                              sets=env, **kw)
         elif w == "kill-resume":
             from harness.bench import kill_resume
             print(f"bench kill-resume: two uninterrupted smoke runs, then {args.trials} "

@@ -26,15 +26,16 @@ from harness import config as config_lib
 
 
 def _config(preset: str, task: str, seeds: int, seed_batch: int, pixels: bool,
-            image_size: int, envs_per_seed: int = 1,
-            auto_reset: bool = False) -> config_lib.TrainConfig:
+            image_size: int, envs_per_seed: int = 1, auto_reset: bool = False,
+            extra: dict | None = None) -> config_lib.TrainConfig:
+    """The timed run's config; `extra`: config overrides applied last (`--set`)."""
     sets = {"run.seeds": seeds, "run.seed_batch": seed_batch, "run.pixels": pixels,
             "run.envs_per_seed": envs_per_seed, "run.auto_reset": auto_reset}
     if pixels:
         sets["run.image_size"] = image_size
     else:
         sets.update({"run.reward": "ground_truth", "env.privileged": True})
-    return config_lib.build(preset, task, sets)
+    return config_lib.build(preset, task, {**sets, **(extra or {})})
 
 
 def measure(cfg: config_lib.TrainConfig, iterations: int) -> dict:
@@ -149,17 +150,20 @@ def run_memory(task: str = "valve_pose_a", seeds=(1, 8), pixels: bool = True,
 
 def run(task: str = "valve_pose_a", seeds=(4,), seed_batches=(0,), pixels: bool = True,
         image_size: int = 64, iterations: int = 3, preset: str = "small", log=print,
-        on_entry=lambda e: None, envs_per_seed=(1,), auto_resets=(False,)) -> list[dict]:
+        on_entry=lambda e: None, envs_per_seed=(1,), auto_resets=(False,),
+        sets: dict | None = None) -> list[dict]:
     """One entry per (seed count, group size, envs a seed, auto-reset); every config is
-    built (validated) before anything is compiled."""
+    built (validated) before anything is compiled. `sets`: config overrides for every
+    config (SECTION.KEY: value), recorded in each entry."""
     if not (isinstance(iterations, int) and iterations >= 1):
         raise ValueError(f"iterations={iterations!r}: allowed an int >= 1")
-    cfgs = [_config(preset, task, n, g, pixels, image_size, k, a)
+    cfgs = [_config(preset, task, n, g, pixels, image_size, k, a, sets)
             for n in seeds for g in dict.fromkeys(0 if g >= n else g for g in seed_batches)
             for k in dict.fromkeys(envs_per_seed) for a in dict.fromkeys(auto_resets)]
     entries = []
     for cfg in cfgs:
-        e = {"task": task, "preset": preset, **measure(cfg, iterations)}
+        e = {"task": task, "preset": preset, **measure(cfg, iterations),
+             **({"set": dict(sets)} if sets else {})}
         what = (f"pixels {e['image_size']}x{e['image_size']}, {e['reward']}" if e["pixels"]
                 else "state, ground truth")
         log(f"loop {task} ({what}) seeds={e['seeds']} seed_batch={e['seed_batch']} "

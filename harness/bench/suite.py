@@ -257,12 +257,15 @@ def peer(env_name: str = "CartpoleSwingup", total: int = 100_000, eval_every: in
 def loop(task: str = "valve_pose_a", seeds=(4,), seed_batches=(0,), pixels: bool = True,
          image_size: int = 64, iterations: int = 3, preset: str = "small",
          out_dir=DEFAULT_OUT, log=print, envs_per_seed=(1,),
-         memory: bool = False, auto_resets=(False,)) -> pathlib.Path:
+         memory: bool = False, auto_resets=(False,), sets: dict | None = None) -> pathlib.Path:
     """`memory`: instead of timing, XLA's account of the iteration with 200K + 60K buffer
     slots at each seed count, from shapes (`bench_loop.run_memory`; the last seed group
-    size, the first envs-per-seed and auto-reset values)."""
+    size, the first envs-per-seed and auto-reset values). `sets`: config overrides of the
+    timed runs (not of `memory`, which refuses them)."""
     from harness.bench import loop as bench_loop
 
+    if memory and sets:
+        raise ValueError("--set: allowed only when timing (not with --memory)")
     rec = Record(out_dir, f"loop-{task}", benchmark="loop", task=task, preset=preset)
     if memory:
         bench_loop.run_memory(task, tuple(seeds), pixels, image_size, preset,
@@ -271,5 +274,5 @@ def loop(task: str = "valve_pose_a", seeds=(4,), seed_batches=(0,), pixels: bool
         return rec.save(complete=True)
     bench_loop.run(task, tuple(seeds), tuple(seed_batches), pixels, image_size, iterations,
                    preset, log=log, on_entry=rec.add, envs_per_seed=tuple(envs_per_seed),
-                   auto_resets=tuple(auto_resets))
+                   auto_resets=tuple(auto_resets), sets=sets)
     return rec.save(complete=True)
