@@ -132,7 +132,7 @@ def test_a_seed_that_sits_out_is_left_unchanged(cfg):
     before = jax.tree.map(np.array, carry)
     until = jnp.asarray([2**30, 0], jnp.int32)  # seed 1 is past its mark
     carry, m = c.iteration(carry, prior, {}, jnp.asarray(True), {},
-                           jnp.ones((SEEDS,), bool), until)
+                           jnp.zeros((SEEDS,), jnp.int32), until)
     assert np.asarray(m["active"]).tolist() == [True, False]
     after = jax.tree.map(np.asarray, carry)
     same = jax.tree.map(lambda a, b: np.array_equal(a[1], b[1]), before, after)

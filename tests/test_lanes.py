@@ -82,7 +82,7 @@ def run(cfg):
     carry0 = lanes_lib.initial_carry(c, cfg)
     prior = c.programs.prior.init()
     n = 3
-    yes, never = jnp.ones((n,), bool), jnp.full((n,), 2**30, jnp.int32)
+    yes, never = jnp.zeros((n,), jnp.int32), jnp.full((n,), 2**30, jnp.int32)  # prior source 0
     warm, _ = c.iteration(jax.tree.map(jnp.copy, carry0), prior, {}, jnp.asarray(False), {},
                           yes, never)
     warm_copy = jax.tree.map(jnp.copy, warm)

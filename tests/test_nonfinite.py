@@ -78,8 +78,8 @@ def faulty_run():
         prior, never = p.prior.init(), jnp.full((SEEDS,), 2**30, jnp.int32)
         ms = []
         for learn in (False, True, True, True):
-            carry, m = it(carry, prior, {}, jnp.asarray(learn), {}, jnp.ones((SEEDS,), bool),
-                          never)
+            carry, m = it(carry, prior, {}, jnp.asarray(learn), {},
+                          jnp.zeros((SEEDS,), jnp.int32), never)
             ms.append(jax.tree.map(np.asarray, m))
         return carry, ms
     finally:
