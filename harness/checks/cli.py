@@ -1,7 +1,7 @@
 """The run diagnostics' commands (`reboot reference`, `mppi`, `vice-check`, `vice-offline`,
 `value-check`): their subparsers and handlers, kept beside the checks they run
-(harness/checks/) so harness/cli.py holds the training path's commands. Nothing here
-imports MJX or the envs until a command runs."""
+(harness/checks/) so harness/cli.py holds the training path's commands. Imports happen
+inside the functions, as in harness/cli.py: `reboot deploy` and friends never load this."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ COMMANDS = ("reference", "mppi", "vice-check", "vice-offline", "value-check")
 
 
 def add_parsers(sub) -> None:
+    """The five commands' subparsers on `reboot`'s `sub`, in `reboot --help`'s order."""
     import envs
     from harness import config as hconfig
     from harness.checks.mppi import MPPIConfig
@@ -124,12 +125,12 @@ def main(args, overrides) -> int:
                      args.seed)
 
 
-def _reference(args, _overrides) -> int:
+def _reference(args, overrides) -> int:
     from harness.checks import reference
     notice("reference", f"hold-still and random rollouts of {args.task}")
     try:
         levels = reference.reference_levels(args.task, args.episodes, args.seed,
-                                            **_overrides(args.set))
+                                            **overrides(args.set))
     except ValueError as e:
         print(f"reboot reference: {e}", file=sys.stderr)
         return 2
@@ -155,12 +156,12 @@ def _write_new(out: pathlib.Path, record: dict) -> pathlib.Path:
     return out
 
 
-def _vice_offline(args, _overrides) -> int:
+def _vice_offline(args, overrides) -> int:
     from harness import config as hconfig
     from harness.checks import vice_offline
 
     try:
-        sets = _overrides(args.set)
+        sets = overrides(args.set)
         size = args.size
         if args.run is not None and size is None:
             size = vice_offline.run_buffers(args.run)[1].run.image_size
@@ -179,7 +180,7 @@ def _vice_offline(args, _overrides) -> int:
     return 0
 
 
-def _mppi(args, _overrides) -> int:
+def _mppi(args, overrides) -> int:
     from harness.checks import mppi, reference
     print(f"reboot mppi: planning {args.episodes} episode(s) of {args.task} with C MuJoCo "
           "(minutes) ...", flush=True)
@@ -187,7 +188,7 @@ def _mppi(args, _overrides) -> int:
         cfg = mppi.MPPIConfig(args.samples, args.horizon, args.noise, args.temperature,
                               checked=not args.unchecked)
         levels = mppi.mppi_levels(args.task, args.episodes, args.seed, cfg,
-                                  check_mjx=args.check_mjx, **_overrides(args.set))
+                                  check_mjx=args.check_mjx, **overrides(args.set))
     except ValueError as e:
         print(f"reboot mppi: {e}", file=sys.stderr)
         return 2
