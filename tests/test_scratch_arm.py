@@ -1,9 +1,10 @@
-"""run.scratch_seeds: from-scratch lanes in a --prior run's vmapped program, and the seeds'
-shared episode loop. State-based with the ground-truth reward (cheap compiles on a CPU), a
-synthetic prior, no training run. One prior lane and one scratch lane with two envs each:
-the same program as tests/test_envs_per_seed.py's two seeds (identical lowered HLO, checked
-2026-12-18), so in its xdist group the iteration loads from the persistent compilation cache
-(a speed-up only: nothing here depends on it)."""
+"""run.scratch_seeds and run.prior_groups: from-scratch lanes and lanes of other prior data
+in a --prior run's vmapped program, and the seeds' shared episode loop. State-based with the
+ground-truth reward (cheap compiles on a CPU), a synthetic prior, no training run. One prior
+lane and one scratch lane with two envs each: the same program as
+tests/test_envs_per_seed.py's two seeds (identical lowered HLO, checked 2026-12-18), so in
+its xdist group the iteration loads from the persistent compilation cache (a speed-up only:
+nothing here depends on it). The idle-seed test compiles one of its own (DROPPY)."""
 
 from __future__ import annotations
 
