@@ -300,8 +300,9 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     groups = prior_groups(cfg, priors, init_transitions)
     if groups and cfg.run.prior_groups > 1 and finetune_from is not None:
         raise RunError(f"run.prior_groups={cfg.run.prior_groups}: not with --finetune-from")
+    # one group: a flat list of paths, as before; several: a list of paths per group
     priors = ([p for g, _ in groups for p in g] if cfg.run.prior_groups == 1
-              else [[str(p) for p in g] for g, _ in groups])
+              else [g for g, _ in groups])
     if finetune_from is not None and not (pathlib.Path(finetune_from) / "DONE").exists():
         raise RunError(f"--finetune-from {finetune_from}: not a finished run directory")
     if cfg.run.scratch_seeds and (not priors or finetune_from is not None):

@@ -11,6 +11,22 @@ import sys
 from harness.cli_parser import notice, run_check
 
 COMMANDS = ("reference", "mppi", "vice-check", "vice-offline", "value-check")
+# where each command that writes a JSON file puts it by default: FOLDER/TASK<suffix>.json
+OUT = {"reference": ("analysis/references", ""), "mppi": ("analysis/references", "-mppi"),
+       "vice-offline": ("analysis/vice", "-offline")}
+
+
+def _add_out(p, cmd: str) -> None:
+    folder, suffix = OUT[cmd]
+    p.add_argument("--out", type=pathlib.Path, default=None,
+                   help=f"JSON file (default: {folder}/TASK{suffix}.json, never overwritten: "
+                        "-2, -3, ... when it exists)")
+
+
+def _save(args, record: dict) -> pathlib.Path:
+    """`record` -> --out, or the command's default file (`OUT`), never overwriting one."""
+    folder, suffix = OUT[args.cmd]
+    return _write_new(args.out or pathlib.Path(folder) / f"{args.task}{suffix}.json", record)
 
 
 def add_parsers(sub) -> None:
@@ -26,9 +42,7 @@ def add_parsers(sub) -> None:
     rf.add_argument("--episodes", type=int, default=256,
                     help="rounded up to whole batches (16 a policy on the CPU)")
     rf.add_argument("--seed", type=int, default=0, help="random seed of the starts")
-    rf.add_argument("--out", type=pathlib.Path, default=None,
-                    help="JSON file (default: analysis/references/TASK.json, never "
-                         "overwritten: -2, -3, ... when it exists)")
+    _add_out(rf, "reference")
     rf.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
                     help=f"env overrides: {', '.join(envs.OVERRIDES)} (action_mode=delta "
                          "for the floors of a training run: training's default)")
@@ -52,9 +66,7 @@ def add_parsers(sub) -> None:
     mp.add_argument("--check-mjx", type=int, default=0, metavar="N",
                     help="step N of the episodes' states once in MJX too and report how far "
                          "the object lands from C MuJoCo's step")
-    mp.add_argument("--out", type=pathlib.Path, default=None,
-                    help="JSON file (default: analysis/references/TASK-mppi.json, never "
-                         "overwritten: -2, -3, ... when it exists)")
+    _add_out(mp, "mppi")
     mp.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
                     help=f"env overrides: {', '.join(envs.OVERRIDES)}")
 
@@ -92,9 +104,7 @@ def add_parsers(sub) -> None:
     vo.add_argument("--block", type=int, default=50,
                     help="with --run: consecutive replay slots held out together")
     vo.add_argument("--seed", type=int, default=0, help="random seed (goals, split, training)")
-    vo.add_argument("--out", type=pathlib.Path, default=None,
-                    help="JSON file (default: analysis/vice/TASK-offline.json, never "
-                         "overwritten: -2, -3, ... when it exists)")
+    _add_out(vo, "vice-offline")
 
     vq = sub.add_parser("value-check", help="a run's critics vs the soft returns its policy "
                                             "gets (REDQ's Q-bias diagnostic)")
@@ -134,8 +144,7 @@ def _reference(args, overrides) -> int:
     except ValueError as e:
         print(f"reboot reference: {e}", file=sys.stderr)
         return 2
-    out = _write_new(args.out or pathlib.Path("analysis/references") / f"{args.task}.json",
-                     levels)
+    out = _save(args, levels)
     print(reference.format_levels(levels))
     print(f"wrote {out}")
     return 0
@@ -174,8 +183,7 @@ def _vice_offline(args, overrides) -> int:
     except (ValueError, FileNotFoundError) as e:
         print(f"reboot vice-offline: {e}", file=sys.stderr)
         return 2
-    out = _write_new(args.out or pathlib.Path("analysis/vice") / f"{args.task}-offline.json",
-                     record)
+    out = _save(args, record)
     print(f"wrote {out}")
     return 0
 
@@ -192,8 +200,7 @@ def _mppi(args, overrides) -> int:
     except ValueError as e:
         print(f"reboot mppi: {e}", file=sys.stderr)
         return 2
-    out = _write_new(args.out or pathlib.Path("analysis/references") / f"{args.task}-mppi.json",
-                     levels)
+    out = _save(args, levels)
     print(reference.format_levels(levels))
     if "mjx_gap" in levels:
         g = levels["mjx_gap"]
