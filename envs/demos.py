@@ -49,7 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from envs import batching, expert, scene
+from envs import batching, expert, rollout, scene
 from envs.expert_rollout import expert_policy
 
 FORMAT_VERSION = 2
@@ -88,22 +88,19 @@ def _program(task: str, num_envs: int, steps: int, noise: float, overrides: tupl
     success). With noise > 0 the env executes expert + N(0, noise^2) (clipped) while the
     label stays the expert's clean action (DART-style)."""
     env = envs.make(task, **dict(overrides))
-    policy = jax.vmap(expert_policy(env))
-    step = jax.vmap(env.step)
+    expert_action = jax.vmap(expert_policy(env))
+
+    def noisy(state, k):
+        action = expert_action(state)
+        return jnp.clip(action + noise * jax.random.normal(k, action.shape), -1, 1), action
+
+    def record(state, executed, action, nxt, k):
+        return policy_obs(state.obs, state.info["t"]), action, nxt.metrics["success"] > 0.5
 
     def run(key):
         k_reset, k_noise = jax.random.split(key)
-        state = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))
-
-        def body(state, k):
-            action = policy(state)
-            obs = policy_obs(state.obs, state.info["t"])
-            executed = jnp.clip(action + noise * jax.random.normal(k, action.shape), -1, 1)
-            state = step(state, executed)
-            return state, (obs, action, state.metrics["success"] > 0.5)
-
-        final, traj = jax.lax.scan(body, state, jax.random.split(k_noise, steps))
-        return final, traj
+        return rollout.rollout(env, noisy, rollout.reset(env, k_reset, num_envs),
+                               jax.random.split(k_noise, steps), record)
 
     return jax.jit(run)
 

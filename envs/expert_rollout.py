@@ -8,7 +8,7 @@ import jax
 import numpy as np
 
 import envs
-from envs import expert
+from envs import expert, rollout
 
 EXPERT_STEPS = expert.N_STEPS  # control steps (7 s) to approach, grasp and lift
 
@@ -31,19 +31,13 @@ def expert_policy(env):
 @functools.lru_cache(maxsize=None)
 def _compiled(task: str, num_envs: int, steps: int, overrides: tuple):
     env = envs.make(task, **dict(overrides))
-    policy = jax.vmap(expert_policy(env))
-    step = jax.vmap(env.step)
+    action = jax.vmap(expert_policy(env))
 
     def run(key):
-        state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
-
-        def body(state, _):
-            action = policy(state)
-            state = step(state, action)
-            return state, (state.obs, action, state.metrics["success"])
-
-        final, traj = jax.lax.scan(body, state, None, length=steps)
-        return final, traj
+        return rollout.rollout(
+            env, lambda s, _: (action(s), None), rollout.reset(env, key, num_envs),
+            record=lambda s, a, aux, nxt, _: (nxt.obs, a, nxt.metrics["success"]),
+            length=steps)
 
     return env, jax.jit(run)
 

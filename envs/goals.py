@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from envs import batching, render
+from envs import batching, render, rollout
 from envs.env import CAMERAS
 
 CLOSED = (0.0, 0.9, 0.8, 0.6)  # a loose cage around the object (abduction, MCP, PIP, DIP)
@@ -51,14 +51,14 @@ def _rollout(task: str, image_size: int, render_method: str, finger_scale: float
         keys = jnp.concatenate([jnp.broadcast_to(k1, (CLOSE_STEPS,) + k1.shape),
                                 jax.random.split(k1, RANDOM_STEPS)])
 
-        def body(s, tk):
+        def policy(s, tk):
             t, k = tk
             noise = jax.random.uniform(k, closed.shape, minval=-finger_scale,
                                        maxval=finger_scale)
-            action = jnp.where(t < CLOSE_STEPS, closed, jnp.clip(closed + noise, -1, 1))
-            return env.step(s, action), None
+            return jnp.where(t < CLOSE_STEPS, closed, jnp.clip(closed + noise, -1, 1)), None
 
-        state, _ = jax.lax.scan(body, state, (jnp.arange(steps), keys))
+        state, _ = rollout.rollout(env, policy, state, (jnp.arange(steps), keys),
+                                   batched=False)
         images = {cam: render.render_camera(env.mjx_model, state.pipeline_state, cam,
                                             image_size, image_size,
                                             method=env.config.render_method)[0]

@@ -13,7 +13,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from envs.batching import per_lane
+from envs import rollout
 
 # the metric whose value on an episode's last step is its row's "final_error", by task kind
 FINAL_ERROR = {"inhand": "angle_error", "reposition": "centre_distance",
@@ -37,12 +37,12 @@ def make_evaluate(env, agent, vice, reset_env, episodes: int, episode_length: in
         state = jax.vmap(reset_env, in_axes=(0, None))(keys, resets)
         zeros = jnp.zeros((episodes,), jnp.float32)
 
-        def step(c):
-            t, state, alive, sums = c
+        def policy(state, t):
             # a key a step: a deterministic actor ignores it, a reference policy may not
-            action = agent.act(agent_state, state.obs, jax.random.fold_in(key, t),
-                               deterministic=True)
-            nxt = jax.vmap(env.step)(state, action)
+            return agent.act(agent_state, state.obs, jax.random.fold_in(key, t),
+                             deterministic=True), None
+
+        def add(sums, state, action, aux, nxt, alive):
             on = alive.astype(jnp.float32)
             sums = {**sums, "return": sums["return"] + nxt.reward * on,
                     # success on the episode's step L-1 (0 if it ended before)
@@ -57,23 +57,13 @@ def make_evaluate(env, agent, vice, reset_env, episodes: int, episode_length: in
                 # the classifier's view of the same frames: its mean log p(goal | obs)
                 sums["vice_reward"] = sums["vice_reward"] + vice.reward(vice_state, nxt.obs) * on
                 sums["alive"] = sums["alive"] + on
-            last = (nxt.done > 0) | (nxt.info["t"] >= L)
-            keep = lambda a, b: jnp.where(alive.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
-            return t + 1, jax.tree.map(keep, nxt, state), alive & ~last, sums
-
-        def running(c):
-            alive = jnp.any(c[2]).astype(jnp.int32)
-            if seed_axis is not None:
-                alive = jax.lax.pmax(alive, seed_axis)
-            return (c[0] < L) & (alive > 0)
+            return sums
 
         sums0 = {"return": zeros, "success": zeros, "success_steps": zeros, "drop": zeros,
                  "final_error": zeros}
         if vice is not None:
             sums0 = {**sums0, "vice_reward": zeros, "alive": zeros}
-        # per seed from the start (the counter stays shared): the body is traced once
-        t, _, _, sums = jax.lax.while_loop(running, step, (jnp.zeros((), jnp.int32), *per_lane(
-            (state, jnp.ones((episodes,), bool), sums0), key)))
+        t, _, sums = rollout.episodes(env, policy, state, L, add, sums0, key, seed_axis)
         # the loop stops early only when every episode has ended: none reached step L-1
         res = {"success": jnp.where(t >= L, jnp.mean(sums["success"]), 0.0),
                "return": jnp.mean(sums["return"]),

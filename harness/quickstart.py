@@ -12,7 +12,7 @@ import time
 import jax
 
 import envs
-from harness.rollout import make_random_rollout
+from envs.rollout import make_random_rollout
 
 # pose A from scratch, then pose B with pose A's buffer (REBOOT) and its from-scratch twin
 # (fused into the same program as extra lanes): figure 5a's comparison, state ground truth

@@ -9,7 +9,7 @@ import jax
 import numpy as np
 
 import envs
-from envs import render
+from envs import render, rollout
 
 
 def contact_sheet(task: str, out: pathlib.Path, states: int = 4, size: int = 128,
@@ -19,13 +19,10 @@ def contact_sheet(task: str, out: pathlib.Path, states: int = 4, size: int = 128
     if out.suffix.lower() not in (".png", ".jpg", ".jpeg"):
         raise ValueError(f"--out {out}: allowed suffixes .png, .jpg")
     env = envs.make(task)
-    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
     key, k0 = jax.random.split(jax.random.PRNGKey(seed))
-    state = reset(jax.random.split(k0, states))
-    for _ in range(random_steps):
-        key, k = jax.random.split(key)
-        state = step(state, jax.random.uniform(k, (states, env.action_size), minval=-1,
-                                               maxval=1))
+    state, _ = jax.jit(lambda k0, key: rollout.rollout(
+        env, rollout.random_actions(env), rollout.reset(env, k0, states),
+        jax.random.split(key, random_steps)))(k0, key)
     cams = []
     for cam in ("overhead", "palm"):
         fn = jax.jit(jax.vmap(lambda d, c=cam: render.render_camera(env.mjx_model, d, c,

@@ -120,7 +120,7 @@ def test_pixels_obs_and_validation():
 def test_pixel_rollout_reads_every_rendered_frame():
     """The benchmark rollout's summary depends on the images, so XLA cannot drop the
     rendering as dead code (a rollout that only carried them timed physics alone)."""
-    from harness.rollout import make_random_rollout
+    from envs.rollout import make_random_rollout
     env = envs.make("valve_pose_a", pixels=True, image_size=32)
     out = make_random_rollout(env, 2, 2)(jax.random.PRNGKey(0))
     assert 10.0 < float(out["mean_pixel"]) < 245.0  # a lit scene, neither black nor white

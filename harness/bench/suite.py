@@ -23,7 +23,7 @@ import envs
 from envs import batching, scene
 from harness.bench import hlo_census
 from harness.bench.record import DEFAULT_OUT, Record, env_record, timed
-from harness.rollout import make_random_rollout
+from envs.rollout import make_random_rollout
 
 
 def physics(task: str = "valve_pose_a", sizes=(1024, 4096, 16384), steps: int = 100,

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs import batching
+from envs import batching, rollout
 from harness import atomic
 
 
@@ -57,22 +57,24 @@ def _rollout_program(programs, episodes: int, steps: int):
 
     def run(agent_state, vice_state, key):
         k_reset, k_act = jax.random.split(key)
-        state = jax.vmap(env.reset)(jax.random.split(k_reset, episodes))
 
-        def step(state, t):
-            a, logp, qs, alpha = agent.values(agent_state, state.obs,
-                                              jax.random.fold_in(k_act, t))
-            nxt = jax.vmap(env.step)(state, a)
+        def policy(state, t):
+            a, *values = agent.values(agent_state, state.obs, jax.random.fold_in(k_act, t))
+            return a, values
+
+        def record(state, a, values, nxt, t):
+            logp, qs, alpha = values
             reward = nxt.reward if vice is None else vice.reward(vice_state, nxt.obs)
             out = {"reward": reward, "logp": logp, "q": jnp.mean(qs, axis=0),
                    "terminal": nxt.done > 0, "nan": nxt.metrics["nan_reset"] > 0,
                    "alpha": jnp.broadcast_to(alpha, logp.shape)}
             if "object_speed" in nxt.metrics:  # reposition: how the valve left the table
                 out["object_speed"] = nxt.metrics["object_speed"]
-            return nxt, out
+            return out
 
-        _, out = jax.lax.scan(step, state, jnp.arange(steps))
-        return out
+        # episodes run on past their end: `seed_report` reads the terminals itself
+        return rollout.rollout(env, policy, rollout.reset(env, k_reset, episodes),
+                               jnp.arange(steps), record)[1]
 
     return jax.jit(run)
 

@@ -18,7 +18,7 @@ import numpy as np
 
 import envs
 from analysis.reward_quality import seed_report
-from envs import batching, render
+from envs import batching, render, rollout
 from envs.config import EnvConfig
 from envs.env import CAMERAS
 from harness import atomic
@@ -38,11 +38,8 @@ def random_states(task: str, n: int, image_size: int, seed: int, steps: int = 10
     def one(key):
         k0, k1 = jax.random.split(key)
 
-        def step(s, k):
-            a = jax.random.uniform(k, (env.action_size,), minval=-1.0, maxval=1.0)
-            return env.step(s, a), None
-
-        s, _ = jax.lax.scan(step, env.reset(k0), jax.random.split(k1, steps))
+        s, _ = rollout.rollout(env, rollout.random_actions(env, batched=False), env.reset(k0),
+                               jax.random.split(k1, steps), batched=False)
         images = {c: render.render_camera(env.mjx_model, s.pipeline_state, c, image_size,
                                           image_size, method=render_method)[0]
                   for c in CAMERAS}
