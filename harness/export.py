@@ -237,13 +237,13 @@ def demo_format(obj: str) -> dict:
 def pickup_robot_spec(obj: str, overrides: dict) -> dict:
     """The pick-up env's robot spec (the `state` layout, action mode and scaling, joint and
     target ranges, cameras, rate): the one source of the manifest's `reset_robot` and of
-    what `reboot record` records demos against. `overrides`: loop.pickup_overrides'."""
+    what `reboot record` records demos against. `overrides`: resets.pickup_overrides'."""
     import envs
     return envs.make(f"pickup_{obj}", **overrides).robot_spec()
 
 
 def _pickup_robot_spec(cfg) -> dict:
     import envs
-    from harness.loop import pickup_overrides
+    from harness.resets import pickup_overrides
 
     return pickup_robot_spec(envs.TASK_SPECS[cfg.task].object, pickup_overrides(cfg))

@@ -9,9 +9,10 @@ prior rows), then one VICE step (goal images vs replay observations).
 With VICE rewards (log p <= 0) the transition of a drop is valued as an absorbing state,
 its frame's reward (and the entropy bonus) for ever (`run.vice_terminal`): a zero value
 after it would make dropping the object the cheapest way out of an episode. A NaN restart
-is stored as a truncation, not as a drop (`transition`). No NaN or inf reaches the ring or
-a parameter: a non-finite action becomes the zero action, a non-finite row is not stored, a
-non-finite update is not applied, and each is counted (`FAULTS`, in the results rows).
+is stored as a truncation, not as a drop (`harness.transitions`). No NaN or inf reaches the
+ring or a parameter: a non-finite action becomes the zero action, a non-finite row is not
+stored, a non-finite update is not applied, and each is counted (`transitions.FAULTS`, in
+the results rows).
 
 Episodes end early when the object leaves the palm (the env's `done`). The episode is a
 `while_loop` that runs until every seed's episode has ended (at most `episode_length` steps):
@@ -70,17 +71,14 @@ from algos.vice import make_vice, sample_goals
 from envs import batching
 from harness.config import TrainConfig
 from harness.evaluate import make_evaluate
-from harness.prior import OBJECT_FIELD, OBJECT_SIZE
+from harness.prior import OBJECT_FIELD
 from harness.relabel import make_relabel
+from harness.resets import bc_reset_program
 from harness.seed_groups import in_groups
+from harness.transitions import (add_faults, example_transition, finite_rows,
+                                 keep_if_finite, no_faults, transition)
 
 TASK_IDS = {name: i for i, name in enumerate(envs.ALL_TASKS)}  # new tasks go last: ids stay
-# what the iteration counts of the non-finite values it kept out of the buffers and the
-# parameters (per seed, summed over the iteration's steps): physics restarts (the env's
-# own), policy actions replaced by the zero action, transitions not stored, agent updates
-# not applied (the step's state kept), classifier updates not applied
-FAULTS = ("nan_resets", "nonfinite_actions", "nonfinite_transitions", "skipped_updates",
-          "skipped_vice_updates")
 
 
 @flax.struct.dataclass
@@ -114,13 +112,6 @@ class Programs(NamedTuple):
     obs_spec: dict
     reset_steps: int  # robot control steps a reset costs (0 for the oracle)
     bc: Any  # the BC module of the reset policies (None for the oracle)
-
-
-def example_transition(obs_spec: dict, action_size: int) -> dict:
-    return {"obs": {k: jnp.zeros(v.shape, v.dtype) for k, v in obs_spec.items()},
-            "action": jnp.zeros((action_size,), jnp.float32),
-            "reward": jnp.zeros((), jnp.float32), "terminal": jnp.zeros((), bool),
-            OBJECT_FIELD: jnp.zeros((OBJECT_SIZE,), jnp.float32)}
 
 
 def make_programs(cfg: TrainConfig, prior_capacity: int,
@@ -448,57 +439,6 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
                     reset_steps=reset_steps, bc=bc)
 
 
-def transition(obs, action: jax.Array, nxt, episode_length: int, objects=None) -> dict:
-    """-> the replay row of one control step of E envs (`nxt`: their states after it);
-    `objects`: (before, after) `HandEnv.object_state`s `[E, 5]`, stored as `OBJECT_FIELD`.
-
-    A drop (`done`) is terminal. A NaN restart (`metrics["nan_reset"]`, also `done`) is
-    not an outcome the policy should learn about: as a terminal row it would be an exit
-    worth 0, above any ground-truth episode that does not hold success for long, and its
-    next frame is the fresh start the env restarted at. It is stored as a truncation at
-    the frame before it instead: `last`, not terminal, next frame = its own frame
-    (bootstrap from where the physics broke)."""
-    nan = nxt.metrics["nan_reset"] > 0
-    ended = nxt.done > 0
-    next_obs = jax.tree.map(
-        lambda before, after: jnp.where(nan.reshape(nan.shape + (1,) * (after.ndim - 1)),
-                                        before, after), obs, nxt.obs)
-    row = {"obs": obs, "next_obs": next_obs, "action": action, "reward": nxt.reward,
-           "terminal": ended & ~nan, "last": ended | (nxt.info["t"] >= episode_length)}
-    if objects is not None:
-        before, after = objects
-        after = jnp.where(nan[:, None], before, after)
-        row[OBJECT_FIELD] = jnp.concatenate([before, after], axis=-1)
-    return row
-
-
-def keep_if_finite(new, old):
-    """-> (`new` if every float leaf of it is finite, else `old`; whether it was): an
-    update that met a NaN or inf (in a batch, a loss, a gradient) is not applied."""
-    leaves = [x for x in jax.tree.leaves(new) if jnp.issubdtype(x.dtype, jnp.inexact)]
-    ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves])) if leaves \
-        else jnp.ones((), bool)
-    return jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, old), ok
-
-
-def finite_rows(row: dict) -> jax.Array:
-    """-> [E] whether every float value of each env's replay row is finite."""
-    ok = None
-    for x in jax.tree.leaves(row):
-        if jnp.issubdtype(x.dtype, jnp.inexact):
-            f = jnp.all(jnp.isfinite(x).reshape(x.shape[0], -1), axis=-1)
-            ok = f if ok is None else ok & f
-    return ok
-
-
-def no_faults() -> dict:
-    return {k: jnp.zeros((), jnp.float32) for k in FAULTS if k != "skipped_vice_updates"}
-
-
-def add_faults(sums: dict, step: dict) -> dict:
-    return {k: sums[k] + step[k] for k in sums}
-
-
 def env_keys(key: jax.Array, n: int) -> jax.Array:
     """`n` keys for a seed's envs; with one env, the seed's own key (the same draws as a
     loop written for one env)."""
@@ -523,24 +463,3 @@ def over_envs(fn: Callable, n: int, in_axes=0) -> Callable:
 def rows_of(mask: jax.Array, leaf: jax.Array) -> jax.Array:
     """A per-env mask `[E]` shaped to broadcast over `leaf` `[E, ...]`."""
     return mask.reshape(mask.shape + (1,) * (leaf.ndim - mask.ndim))
-
-
-def pickup_overrides(cfg: TrainConfig) -> dict:
-    """The pick-up env observes what the demos recorded: cameras when the run has pixels,
-    else the privileged object pose (state-only BC could not find the object)."""
-    r = cfg.run
-    return {"pixels": r.pixels, "image_size": r.image_size, "privileged": not r.pixels}
-
-
-def bc_reset_program(cfg: TrainConfig, env):
-    """-> (BC module, reset program(key, multi, single, weights)) for the run's object."""
-    from algos.bc import make_bc
-    from envs import demos as demos_lib
-    from harness.resets import make_reset_program
-
-    pickup = envs.make(f"pickup_{envs.TASK_SPECS[cfg.task].object}", **pickup_overrides(cfg))
-    spec = jax.eval_shape(lambda k: demos_lib.policy_obs(pickup.reset(k).obs, 0),
-                          jax.random.PRNGKey(0))
-    bc = make_bc(cfg.reset.bc, spec, pickup.action_size)
-    program = make_reset_program(env, pickup, bc, cfg.reset.pickup_steps, cfg.reset.roll_steps)
-    return bc, program

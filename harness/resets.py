@@ -38,7 +38,7 @@ axis.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import jax
 import jax.numpy as jnp
@@ -49,6 +49,9 @@ from algos.bc import BC, BCConfig, make_bc, train
 from envs import batching, demos as demos_lib
 from envs.expert_rollout import expert_policy
 from envs.rewards import REST_SPEED
+
+if TYPE_CHECKING:
+    from harness.config import TrainConfig
 
 ROLL_FRACTION = 0.6  # of roll_steps spent moving; the rest holds palm-up so the object settles
 INHAND_TASK = {"valve": "valve_pose_a", "tpipe": "tpipe", "football": "football"}
@@ -281,6 +284,24 @@ def make_envs(obj: str, demos: dict | None = None, **inhand_overrides):
                                                                       **pick_kw)
 
 
-__all__ = ["INHAND_TASK", "ROLL_FRACTION", "choose_policy", "in_palm_at_rest", "make_bc_reset",
-           "make_envs", "make_expert_reset", "make_reset_program", "prepare_bc",
-           "reset_success"]
+def pickup_overrides(cfg: TrainConfig) -> dict:
+    """The pick-up env observes what the demos recorded: cameras when the run has pixels,
+    else the privileged object pose (state-only BC could not find the object)."""
+    r = cfg.run
+    return {"pixels": r.pixels, "image_size": r.image_size, "privileged": not r.pixels}
+
+
+def bc_reset_program(cfg: TrainConfig, env):
+    """-> (BC module, reset program(key, multi, single, weights)) for the run's object."""
+    pickup = envs.make(f"pickup_{envs.TASK_SPECS[cfg.task].object}", **pickup_overrides(cfg))
+    spec = jax.eval_shape(lambda k: demos_lib.policy_obs(pickup.reset(k).obs, 0),
+                          jax.random.PRNGKey(0))
+    bc = make_bc(cfg.reset.bc, spec, pickup.action_size)
+    program = make_reset_program(env, pickup, bc, cfg.reset.pickup_steps, cfg.reset.roll_steps)
+    return bc, program
+
+
+__all__ = ["INHAND_TASK", "ROLL_FRACTION", "bc_reset_program", "choose_policy", "in_palm_at_rest",
+           "make_bc_reset", "make_envs", "make_expert_reset", "make_reset_program",
+           "pickup_overrides", "prepare_bc", "reset_success"]
+

@@ -1,6 +1,6 @@
 """NaN and inf injected into the physics state, the observations, the policy's actions and
 the agent's updates never reach the replay buffer or a parameter, and each is counted in
-the iteration's metrics (the run's results rows: harness.loop.FAULTS).
+the iteration's metrics (the run's results rows: harness.transitions.FAULTS).
 
 The injections wrap the env and the agent the training loop is built from: the physics
 state gets NaN joint positions at one step of each episode, an observation inf at another,

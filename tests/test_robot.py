@@ -269,14 +269,14 @@ def exported_with_resets(exported, tmp_path_factory):
 
     import jax
 
-    from harness import export, loop, rundir
+    from harness import export, resets, rundir
 
     run_dir, _ = exported
     run = rundir.restore(run_dir)
     cfg = dataclasses.replace(run.cfg, reset=dataclasses.replace(
         run.cfg.reset, oracle=False, pickup_steps=PICKUP, roll_steps=ROLL))
     programs = run.compiled.programs
-    bc, _ = loop.bc_reset_program(cfg, programs.env)
+    bc, _ = resets.bc_reset_program(cfg, programs.env)
     params = {k: bc.init(jax.random.PRNGKey(i)).params for i, k in enumerate(("multi",
                                                                                  "single"))}
     run = run._replace(cfg=cfg, compiled=run.compiled._replace(
