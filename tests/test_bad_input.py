@@ -10,16 +10,16 @@ import random
 import pytest
 
 from harness import cli
-from harness.bench import bad_input
+from harness.bench import bad_input, bad_input_cases
 
 PER_FAMILY = {"cli": 10, "range": 6, "config": 10, "run_dir": 10, "artifacts": 4}
 
 
 def _sample(run_dir, art_dir) -> list:
-    pools = {f: [] for f in bad_input.FAMILIES}
-    for case in (bad_input.cli_cases(cli._parser()) + bad_input.range_cases()
-                 + bad_input.config_cases() + bad_input.run_dir_cases(run_dir)
-                 + bad_input.artifact_cases(art_dir)):
+    pools = {f: [] for f in bad_input_cases.FAMILIES}
+    for case in (bad_input_cases.cli_cases(cli._parser()) + bad_input_cases.range_cases()
+                 + bad_input_cases.config_cases() + bad_input_cases.run_dir_cases(run_dir)
+                 + bad_input_cases.artifact_cases(art_dir)):
         pools[case.family].append(case)
     rng = random.Random(1234)
     # range cases that would compile an env before refusing are the benchmark's to run
@@ -47,10 +47,10 @@ def test_generated_bad_inputs_each_get_one_line(sample, exported, tmp_path):
 
 def test_the_population_covers_every_family_and_reader(exported):
     run_dir, art_dir = exported
-    cases = bad_input.generate(run_dir, art_dir, n=1000, seed=0)
+    cases = bad_input_cases.generate(run_dir, art_dir, n=1000, seed=0)
     assert len(cases) == 1000
     families = {c.family for c in cases}
-    assert families == set(bad_input.FAMILIES)
+    assert families == set(bad_input_cases.FAMILIES)
     commands = {c.argv[0] for c in cases}
     for cmd in ("train", "export", "value-check", "vice-check", "deploy", "plot", "bench"):
         assert cmd in commands, cmd

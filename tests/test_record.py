@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from harness.robot import protocol, runner, simtwin, teleop
+from harness.robot import mapping, protocol, simtwin, teleop
 
 SIZE, T = 32, 6
 
@@ -115,7 +115,7 @@ def test_recorded_demos_load_and_their_actions_replay_the_sent_targets(recorded)
             np.testing.assert_allclose(f, cmds[t]["finger_targets"], atol=1e-5)
             w = np.asarray(cmds[t]["wrist_targets"])
             # what the policy would have seen at step t, from that step's readings
-            want = runner.state_vector(layout, obs[t]["finger_qpos"], obs[t]["wrist_qpos"],
+            want = mapping.state_vector(layout, obs[t]["finger_qpos"], obs[t]["wrist_qpos"],
                                        None)
             np.testing.assert_array_equal(v["obs"]["state"][e, t], want)
     a0 = v["actions"][0]

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import zmq
 
-from harness.robot import artifacts, log, protocol, runner, simtwin
+from harness.robot import artifacts, log, mapping, protocol, runner, simtwin
 
 SIZE = 32  # the smoke run's image size
 
@@ -293,12 +293,12 @@ def test_pickup_clock_and_roll_follow_the_training_reset():
 
     for t in (0, 1, 5, 35, 69, 70, 89):
         np.testing.assert_allclose(
-            runner.phase_features(t, demos.PHASE_HORIZON, demos.PHASE_FREQS),
+            mapping.phase_features(t, demos.PHASE_HORIZON, demos.PHASE_FREQS),
             np.asarray(demos.phase_features(t)), rtol=0, atol=2e-6)
     goal, cur, n = np.array([0.0, 0.0, 0.25, np.pi]), np.array([0.1, -0.05, 0.4, 0.0]), 12
     path = []
     for j in range(20):
-        cur = runner.roll_target(cur, goal, j, n)
+        cur = mapping.roll_target(cur, goal, j, n)
         path.append(cur)
     path = np.array(path)
     # harness/resets.py: equal steps from the start to the goal, reached at step n, then held
@@ -322,7 +322,7 @@ def test_pickup_observation_matches_the_pickup_env():
     want = demos.policy_obs(env.reset(jax.random.PRNGKey(3)).obs, 0)["state"]
     layout = [e for e in env.robot_spec()["state_layout"]
               if not e[0].startswith("previous_action")]
-    got = runner.state_vector(layout, reply["finger_qpos"], reply["wrist_qpos"], None)
+    got = mapping.state_vector(layout, reply["finger_qpos"], reply["wrist_qpos"], None)
     np.testing.assert_allclose(got, np.asarray(want), rtol=0, atol=1e-5)
     targets = np.asarray(reply["wrist_targets"])
     assert targets.shape == (4,) and targets[2] > reply["wrist_qpos"][2] - 0.05  # above

@@ -3,13 +3,13 @@
 An episode: `reset` with start=table (the object on the table, the hand open above it,
 where the learned reset begins), then `steps` control steps at the robot's rate. Each step
 observes, builds the BC pick-up policy's view with the runner's own function
-(`runner.pickup_obs`: the pick-up state without the previous action, the phase clock, the
+(`mapping.pickup_obs`: the pick-up state without the previous action, the phase clock, the
 preprocessed frames), reads the operator's intent (harness/robot/teleop.py), turns it into
 targets and commands them. The wrist moves by at most `wrist_step` an axis a step (what one
 BC action can express), the fingers follow a grasp synergy, a scalar g in [0, 1] from the
 `open` to the `closed` hand, at most `max_step` rad a step (the runner's clamp; in delta
 mode also at most `delta_scale`). The label is the BC action that commands what was sent
-(`runner.pickup_action`, the inverse of the runner's mapping), so BC learns exactly the
+(`mapping.pickup_action`, the inverse of the runner's mapping), so BC learns exactly the
 commands the operator gave, in the units the policy will output.
 
 Success per step: the operator's last y/n mark when there is one, else the robot's own
@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from harness.robot import protocol, runner
+from harness.robot import mapping, protocol, runner
 from harness.robot.artifacts import ArtifactError, check_robot
 from harness.robot.camera import preprocess
 
@@ -109,7 +109,7 @@ def record_episode(client: protocol.Client, spec: dict, phase: dict, hand: Hand,
             frames[cam] = preprocess(protocol.frame_from_wire(f), spec["image_size"])
         if j:
             lifted.append(bool(reply.get("sim", {}).get("lifted", False)))
-        views.append(runner.pickup_obs(layout, phase, j, reply, frames))
+        views.append(mapping.pickup_obs(layout, phase, j, reply, frames))
         intent = source.read()
         mark = mark if intent.success is None else intent.success
         marks.append(mark)
@@ -117,7 +117,7 @@ def record_episode(client: protocol.Client, spec: dict, phase: dict, hand: Hand,
                                                max_step)
         _ask(client, "command", period, finger_targets=fingers.tolist(),
              wrist_targets=wrist.tolist())
-        actions.append(runner.pickup_action(fingers, wrist, last_f, last_w, spec))
+        actions.append(mapping.pickup_action(fingers, wrist, last_f, last_w, spec))
         last_f, last_w = fingers, wrist
         if time.monotonic() > deadline:
             overruns += 1

@@ -2,7 +2,7 @@
 
 Every pick-up step the runner logs the BC policy's view (`/pickup`: `state` and `phase`,
 the frames losslessly on `/raw/<camera>` at the same log time) and, when the command was
-delivered, the action that commands what was sent (`runner.pickup_action`). An episode
+delivered, the action that commands what was sent (`mapping.pickup_action`). An episode
 whose every pick-up step is whole (logged, not held, delivered, all frames) becomes one
 demo; the others are counted and left out (a demo is a fixed-length sequence). Success per
 step is the robot's own report of the next observation (`sim.lifted` on /joints, the sim
