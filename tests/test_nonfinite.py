@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from harness import config, lanes as lanes_lib, loop as loop_lib
+from harness.transitions import FAULTS
 
 SEEDS, L = 2, 10
 SETS = {"run.pixels": False, "run.reward": "ground_truth", "run.seeds": SEEDS,
@@ -112,7 +113,7 @@ def test_no_parameter_is_nonfinite(faulty_run):
 
 def test_each_injection_is_counted(faulty_run):
     _, ms = faulty_run
-    total = {k: sum(m[k] for m in ms) for k in loop_lib.FAULTS}
+    total = {k: sum(m[k] for m in ms) for k in FAULTS}
     for k in ("nan_resets", "nonfinite_actions", "nonfinite_transitions", "skipped_updates"):
         assert (total[k] > 0).all(), (k, total[k])
     assert (total["skipped_vice_updates"] == 0).all()  # ground truth: no classifier

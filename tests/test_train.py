@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 import yaml
 
-from harness import checkpoint, config, lanes as lanes_lib, loop as loop_lib, train
+from harness import checkpoint, config, lanes as lanes_lib, train
+from harness.transitions import FAULTS
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
@@ -39,9 +40,9 @@ def test_run_dir_contents(first_run, smoke):
     import pyarrow.parquet as pq
     table = pq.read_table(out / "results.parquet").to_pydict()
     for col in ("run_id", "seed", "env_step", "robot_hours", "success", "return",
-                "vice_accuracy") + loop_lib.FAULTS:
+                "vice_accuracy") + FAULTS:
         assert col in table, col
-    for col in loop_lib.FAULTS:  # counts of what was kept out of buffers and parameters
+    for col in FAULTS:  # counts of what was kept out of buffers and parameters
         assert all(isinstance(v, int) and v >= 0 for v in table[col]), (col, table[col])
     r = smoke.run
     n_evals = -(-r.total_env_steps // r.eval_every)
