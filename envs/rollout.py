@@ -5,10 +5,10 @@ Demos, the expert, goal images, the benchmarks' random rollouts, the run checks 
 evaluation all step envs through `rollout` (a `scan`, every step's record stacked) or
 `episodes` (a `while_loop` that stops once every episode has ended, records summed). Three
 loops step on their own, for reasons of their own: the training iteration
-(harness/loop.py), which stores each transition and updates the agent between steps; the
-learned pick-up-and-roll reset (harness/resets.py), which writes the wrist targets into the
-physics state between steps; and MPPI's planner (harness/checks/mppi.py), which rolls C
-MuJoCo, not the MJX env.
+(harness/loop/iteration.py), which stores each transition and updates the agent between
+steps; the learned pick-up-and-roll reset (harness/loop/resets.py), which writes the wrist
+targets into the physics state between steps; and MPPI's planner (harness/checks/mppi.py),
+which rolls C MuJoCo, not the MJX env.
 
 A policy is `policy(state, x) -> (action, aux)`: `x` is that step's slice of `xs` (a key, a
 step index, or both), `aux` whatever else the policy computed that a record wants (log

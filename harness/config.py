@@ -118,7 +118,7 @@ class RunConfig:
     prior_groups: int = 1
     # seeds whose agent updates run vmapped together, one group after another; 0 = all at
     # once. Pixel runs on a GPU want 1: conv gradients vmapped over seeds are slow there
-    # (harness/seed_groups.py). Same algorithm either way, up to float rounding.
+    # (harness/loop/seed_groups.py). Same algorithm either way, up to float rounding.
     seed_batch: int = 0
     # envs each seed's agent acts in side by side (beyond the paper, which has one robot).
     # An iteration is then E episodes, one per env, and each env step's E transitions get

@@ -211,7 +211,7 @@ def export_lane(run: rundir.Restored, i: int, out, platforms=PLATFORMS,
 def reset_spec(cfg, inhand_env) -> dict:
     """What a robot loop needs to run appendix F's reset as training did: which BC policy
     (p_multi), the pick-up's length and phase clock, and the scripted roll's schedule."""
-    from harness.resets import ROLL_FRACTION
+    from harness.loop.resets import ROLL_FRACTION
 
     r = cfg.reset
     return {"p_multi": r.p_multi, "pickup_steps": r.pickup_steps, "roll_steps": r.roll_steps,
@@ -244,6 +244,6 @@ def pickup_robot_spec(obj: str, overrides: dict) -> dict:
 
 def _pickup_robot_spec(cfg) -> dict:
     import envs
-    from harness.resets import pickup_overrides
+    from harness.loop.resets import pickup_overrides
 
     return pickup_robot_spec(envs.TASK_SPECS[cfg.task].object, pickup_overrides(cfg))

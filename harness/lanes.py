@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from harness.config import TrainConfig, arm_label, lane_arms, lane_count
-from harness.loop import make_programs
+from harness.loop.iteration import make_programs
 
 SEED_AXIS = "seeds"  # the vmap axis of the run's lanes (the episode loops reduce over it)
 

@@ -8,7 +8,7 @@ RUN_DIR layout:
   demos.npz           the scripted pick-up demos the BC reset policies learn from
   bc_params.msgpack   the two trained BC pick-up policies (multi-object, this object)
   results.parquet     one row per evaluation per lane (also results.jsonl, same rows);
-                      the chunk's non-finite values kept out (harness.transitions.FAULTS) too
+                      the chunk's non-finite values kept out (loop.transitions.FAULTS) too
   ckpt/               orbax checkpoints of the whole carry (harness/checkpoint.py)
   buffer-seed<k>.npz  each lane's final online buffer with its static rewards (prior data);
                       with run.envs_per_seed > 1 one file per env row (-env<e> added)
@@ -30,7 +30,7 @@ import yaml
 from harness import atomic, checkpoint
 from harness import lanes as lanes_lib
 from harness.config import TrainConfig, from_dict
-from harness.transitions import FAULTS
+from harness.loop.transitions import FAULTS
 
 RESULT_COLUMNS = ("run_id", "seed", "arm", "lane", "env_step", "robot_hours", "success", "return",
                   "success_steps", "drop_rate", "final_error", "vice_accuracy", "vice_reward",

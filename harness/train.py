@@ -29,8 +29,8 @@ from harness import atomic, checkpoint, lanes as lanes_lib, placement, prior as 
 from harness.config import TrainConfig, lane_count
 from harness.lanes import Compiled, arm_names, compiled, eval_keys, initial_carry
 from harness.rundir import RunError, write_results
-from harness.loop import TASK_IDS, Carry
-from harness.transitions import FAULTS
+from harness.loop.iteration import TASK_IDS, Carry
+from harness.loop.transitions import FAULTS
 
 ROBOT_STEPS_PER_HOUR = 36_000  # 10 Hz
 
@@ -62,8 +62,8 @@ def load_resets(cfg: TrainConfig, out: pathlib.Path, log, demos=None) -> dict:
         atomic.replace_with(out / "demos.npz", lambda tmp: shutil.copyfile(demos, tmp))
         log(f"{out / 'demos.npz'}: the BC resets train from {demos}")
     from envs import demos as demos_lib
-    from harness.resets import pickup_overrides
-    from harness.resets import prepare_bc
+    from harness.loop.resets import pickup_overrides
+    from harness.loop.resets import prepare_bc
 
     saved = out / rundir.BC_PARAMS
     if saved.exists():  # trained once per run: a resumed run and `reboot export` read these
@@ -93,7 +93,7 @@ def check_demos(cfg: TrainConfig, path, out: pathlib.Path) -> pathlib.Path:
     resets instead of the scripted expert's, if the pick-up env they were recorded in
     observes what this run's does. -> the file; RunError (one line naming the field)."""
     from envs import demos as demos_lib
-    from harness.resets import pickup_overrides
+    from harness.loop.resets import pickup_overrides
 
     path = pathlib.Path(path)
     path = path / "demos.npz" if path.is_dir() else path

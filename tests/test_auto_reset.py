@@ -12,7 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from harness import checkpoint, config, lanes as lanes_lib, loop as loop_lib, rundir, train
+from harness import checkpoint, config, lanes as lanes_lib, rundir, train
+from harness.loop import iteration as loop_lib
 
 L, E, SEEDS = 40, 2, 2
 # absolute finger targets: under uniform random actions they drop the object well inside

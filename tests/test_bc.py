@@ -15,7 +15,7 @@ import pytest
 import envs
 from algos.bc import BCConfig, make_bc, train
 from envs import demos as demos_lib
-from harness import resets
+from harness.loop import resets
 
 STARTS = 4
 PICKUP, ROLL = 70, 20

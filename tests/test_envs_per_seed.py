@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from algos import replay
-from harness import config, lanes as lanes_lib, loop as loop_lib, prior as prior_lib, train
+from harness import config, lanes as lanes_lib, prior as prior_lib, train
+from harness.loop import iteration as loop_lib
 
 # absolute finger targets: uniform random actions drop the object early in some episodes
 # (delta ones, the training default, hardly ever do), so envs and seeds end at different

@@ -9,7 +9,8 @@ import pytest
 
 import envs
 from envs import rewards
-from harness import loop, prior, relabel
+from harness import prior
+from harness.loop import iteration as loop, relabel
 from tests.conftest import BATCH
 
 

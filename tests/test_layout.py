@@ -53,8 +53,7 @@ def test_the_robot_side_needs_only_the_artifacts():
     assert len(files) >= 5
     banned = ("envs", "algos", "mujoco", "flax", "optax", "orbax", "brax", "harness.train",
               "harness.loop", "harness.lanes", "harness.rundir", "harness.config",
-              "harness.export", "harness.transitions", "harness.resets", "harness.bench",
-              "harness.checks")
+              "harness.export", "harness.bench", "harness.checks")
     assert _offenders(files, banned) == []
 
 

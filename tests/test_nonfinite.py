@@ -1,6 +1,6 @@
 """NaN and inf injected into the physics state, the observations, the policy's actions and
 the agent's updates never reach the replay buffer or a parameter, and each is counted in
-the iteration's metrics (the run's results rows: harness.transitions.FAULTS).
+the iteration's metrics (the run's results rows: harness.loop.transitions.FAULTS).
 
 The injections wrap the env and the agent the training loop is built from: the physics
 state gets NaN joint positions at one step of each episode, an observation inf at another,
@@ -16,8 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from harness import config, lanes as lanes_lib, loop as loop_lib
-from harness.transitions import FAULTS
+from harness import config, lanes as lanes_lib
+from harness.loop import iteration as loop_lib
+from harness.loop.transitions import FAULTS
 
 SEEDS, L = 2, 10
 SETS = {"run.pixels": False, "run.reward": "ground_truth", "run.seeds": SEEDS,

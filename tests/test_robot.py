@@ -269,7 +269,8 @@ def exported_with_resets(exported, tmp_path_factory):
 
     import jax
 
-    from harness import export, resets, rundir
+    from harness import export, rundir
+    from harness.loop import resets
 
     run_dir, _ = exported
     run = rundir.restore(run_dir)
@@ -288,7 +289,7 @@ def exported_with_resets(exported, tmp_path_factory):
 
 def test_pickup_clock_and_roll_follow_the_training_reset():
     """The runner's numpy copies of the pick-up policy's phase clock and the roll schedule
-    give what envs.demos and harness.resets compute."""
+    give what envs.demos and harness.loop.resets compute."""
     from envs import demos
 
     for t in (0, 1, 5, 35, 69, 70, 89):
@@ -301,7 +302,7 @@ def test_pickup_clock_and_roll_follow_the_training_reset():
         cur = mapping.roll_target(cur, goal, j, n)
         path.append(cur)
     path = np.array(path)
-    # harness/resets.py: equal steps from the start to the goal, reached at step n, then held
+    # harness/loop/resets.py: equal steps from start to goal, reached at step n, then held
     np.testing.assert_allclose(np.diff(path[:n], axis=0), np.diff(path[:n], axis=0)[:1]
                                .repeat(n - 1, 0), atol=1e-12)
     np.testing.assert_allclose(path[n - 1:], goal[None].repeat(20 - n + 1, 0), atol=1e-12)

@@ -1,5 +1,5 @@
 """run.seed_batch: agent updates of vmapped seeds run in groups one after another
-(harness/seed_groups.py). The grouped schedule must compute what the plain vmap computes,
+(harness/loop/seed_groups.py). The grouped schedule must compute what the plain vmap computes,
 in the wrapper alone and in the training loop; the field is part of the run id. Also
 `reboot bench loop`, which times the same compiled iteration (one file: one worker, one
 compile)."""
@@ -13,8 +13,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from harness import config, lanes as lanes_lib, loop as loop_lib, rundir
-from harness.seed_groups import in_groups
+from harness import config, lanes as lanes_lib, rundir
+from harness.loop import iteration as loop_lib
+from harness.loop.seed_groups import in_groups
 from tests.test_envs_per_seed import SETS as TWO_ENVS  # 2 seeds x 2 envs: one compile for both
 
 STATE_GT = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged": True}

@@ -20,7 +20,7 @@ import pytest
 import yaml
 
 from harness import checkpoint, config, lanes as lanes_lib, train
-from harness.transitions import FAULTS
+from harness.loop.transitions import FAULTS
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 

@@ -1,7 +1,7 @@
-"""The rewards a VICE run's agent learns from (harness.relabel.vice_rewards), on a hand-made
-minibatch with a stand-in classifier: which rows the classifier relabels, which keep their
-stored reward, and which the critic values as absorbing; and how a step's replay row marks
-a drop, a time-out and a NaN restart (harness.transitions.transition)."""
+"""The rewards a VICE run's agent learns from (harness.loop.relabel.vice_rewards), on a
+hand-made minibatch with a stand-in classifier: which rows the classifier relabels, which
+keep their stored reward, and which the critic values as absorbing; and how a step's replay
+row marks a drop, a time-out and a NaN restart (harness.loop.transitions.transition)."""
 
 from types import SimpleNamespace
 
@@ -10,8 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from harness.transitions import transition
-from harness.relabel import vice_rewards
+from harness.loop.transitions import transition
+from harness.loop.relabel import vice_rewards
 
 # a classifier whose log p is read off the frame: pixel value v -> reward -v / 100
 VICE = SimpleNamespace(reward=lambda state, obs: -obs["overhead"][:, 0, 0, 0] / 100.0)

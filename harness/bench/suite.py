@@ -161,7 +161,7 @@ def resets(objects=scene.OBJECTS, starts: int = 100, pixels: bool = False,
     expert + roll on the same starts (paper, real robot: 0.61 / 0.67 / 0.37)."""
     from algos.bc import BCConfig
     from envs import demos as demos_lib
-    from harness import resets as resets_lib
+    from harness.loop import resets as resets_lib
 
     for name, v in (("bc_steps", bc_steps), ("starts", starts)):
         if not (isinstance(v, int) and v >= 1):  # checked before minutes of demo collection

@@ -23,7 +23,7 @@ from algos import drq, replay
 from algos.encoders import pixel_keys
 from algos.rlpd import RLPDConfig, make_rlpd, redq_subset
 from harness.bench import flops, hlo_census, kernel_profile
-from harness.transitions import example_transition
+from harness.loop.transitions import example_transition
 
 
 def obs_spec(kind: str, state_dim: int = 50, image_size: int = 64) -> dict:

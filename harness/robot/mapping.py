@@ -100,7 +100,7 @@ def phase_features(t, horizon: float, freqs: int) -> np.ndarray:
 
 
 def roll_target(current, goal, j: int, moving_steps: int) -> np.ndarray:
-    """Wrist targets at roll step j (harness/resets.py's schedule): the rest of the way to
+    """Wrist targets at roll step j (harness/loop/resets.py's schedule): the rest of the way to
     `goal` split evenly over the moving steps left, then `goal`."""
     current, goal = np.asarray(current, np.float64), np.asarray(goal, np.float64)
     if j >= moving_steps:

@@ -302,7 +302,7 @@ class Runner:
         return control
 
     def _roll_control(self):
-        """The scripted roll (harness/resets.py): fingers hold the grasp, the wrist targets
+        """The scripted roll (harness/loop/resets.py): fingers hold the grasp, the wrist targets
         move linearly to `wrist_goal` over `roll_moving_steps`, then hold there."""
         r = self.arts.manifest["reset"]
         goal, n = np.asarray(r["wrist_goal"], np.float64), int(r["roll_moving_steps"])

@@ -9,7 +9,7 @@ prior rows), then one VICE step (goal images vs replay observations).
 With VICE rewards (log p <= 0) the transition of a drop is valued as an absorbing state,
 its frame's reward (and the entropy bonus) for ever (`run.vice_terminal`): a zero value
 after it would make dropping the object the cheapest way out of an episode. A NaN restart
-is stored as a truncation, not as a drop (`harness.transitions`). No NaN or inf reaches the
+is stored as a truncation, not as a drop (`harness.loop.transitions`). No NaN or inf reaches the
 ring or a parameter: a non-finite action becomes the zero action, a non-finite row is not
 stored, a non-finite update is not applied, and each is counted (`transitions.FAULTS`, in
 the results rows).
@@ -72,10 +72,10 @@ from envs import batching
 from harness.config import TrainConfig
 from harness.evaluate import make_evaluate
 from harness.prior import OBJECT_FIELD
-from harness.relabel import make_relabel
-from harness.resets import bc_reset_program
-from harness.seed_groups import in_groups
-from harness.transitions import (add_faults, example_transition, finite_rows,
+from harness.loop.relabel import make_relabel
+from harness.loop.resets import bc_reset_program
+from harness.loop.seed_groups import in_groups
+from harness.loop.transitions import (add_faults, example_transition, finite_rows,
                                  keep_if_finite, no_faults, transition)
 
 TASK_IDS = {name: i for i, name in enumerate(envs.ALL_TASKS)}  # new tasks go last: ids stay
