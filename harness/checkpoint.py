@@ -125,7 +125,7 @@ def restore(run_dir, like):
         raise CheckpointError(f"{path}: missing (ckpt/LATEST names it)")
     verify(path)
     # each array comes back where `like`'s lives (split over devices for a run whose lanes
-    # are; harness/placement.py), whatever devices wrote it
+    # are; harness/engines/devices.py), whatever devices wrote it
     target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(
         () if _empty(x) else x.shape, x.dtype,
         sharding=None if _empty(x) else getattr(x, "sharding", None))
@@ -144,7 +144,7 @@ def restore(run_dir, like):
 
 def _as_committed(x, ref):
     """A restored array committed to a device only where `ref` is (an array split over
-    devices, placement.py): orbax commits what it restores, and a jitted program called
+    devices, engines/devices.py): orbax commits what it restores, and a jitted program called
     with committed arrays where a fresh run's were not compiles again (a resumed run's
     first iteration took 21 s instead of 0.6 on the CPU, 2026-12-24)."""
     committed = (ref.committed if isinstance(ref, jax.Array)

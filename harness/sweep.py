@@ -26,9 +26,9 @@ from harness.config import TrainConfig
 
 # how a sweep's runs are placed: "local", one after another on jax's default device;
 # "devices", the same order with each run's lanes split over every local device
-# (harness/placement.py), so 2, 4 or 8 GPUs of one host run one program a run; "ray", one
+# (harness/engines/devices.py), so 2, 4 or 8 GPUs of one host run one program a run; "ray", one
 # Ray task a run (a GPU each where the cluster has them), after the runs it reads
-# (harness/ray_engine.py)
+# (harness/engines/ray_cluster.py)
 ENGINES = ("local", "devices", "ray")
 
 
@@ -235,10 +235,10 @@ def run(name: str, out, preset: str = "small", seeds: int | None = None,
         log(f"sweep {name}: run {i + 1}/{len(steps)} {s.name}{both} ({s.cfg.task}) -> {s.out}")
 
     if engine == "ray":  # every run is handed to Ray at once; Ray orders them
-        from harness import ray_engine
+        from harness.engines import ray_cluster
         for i, s in enumerate(steps):
             announce(i, s)
-        ray_engine.run_steps(steps, train_fn, finished, address=ray_address, log=log)
+        ray_cluster.run_steps(steps, train_fn, finished, address=ray_address, log=log)
     else:
         for i, s in enumerate(steps):
             announce(i, s)  # just before the run it names

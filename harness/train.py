@@ -25,7 +25,8 @@ import numpy as np
 import yaml
 
 from envs import batching
-from harness import atomic, checkpoint, lanes as lanes_lib, placement, prior as prior_lib, rundir
+from harness import atomic, checkpoint, lanes as lanes_lib, prior as prior_lib, rundir
+from harness.engines import devices as placement
 from harness.config import TrainConfig, lane_count
 from harness.lanes import Compiled, arm_names, compiled, eval_keys, initial_carry
 from harness.rundir import RunError, write_results
@@ -284,7 +285,7 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     `demos`: a DEMO_FILE that trains the BC resets (`check_demos`), copied into
     RUN_DIR/demos.npz where `load_resets`, a resumed run, reads it.
     `devices` (jax devices, or a count of this host's): the lanes split over them
-    (harness/placement.py); None: jax's default device.
+    (harness/engines/devices.py); None: jax's default device.
 
     `progress(event, info)` (default: a `ProgressBar`), as Brax's `progress_fn`, is told
     where the run is, each event before the work it names unless it says otherwise:

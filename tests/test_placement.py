@@ -1,4 +1,4 @@
-"""A run's lanes split over several devices of one host (harness/placement.py): the same
+"""A run's lanes split over several devices of one host (harness/engines/devices.py): the same
 vmapped iteration partitioned by jax.jit, checked against the one-device run on the CPU
 with forced host devices, and sizes that cannot split refused before anything is written."""
 
@@ -13,7 +13,8 @@ import textwrap
 import jax
 import pytest
 
-from harness import cli, placement, sweep
+from harness import cli, sweep
+from harness.engines import devices as placement
 
 STATE_GT = {"run.pixels": False, "run.reward": "ground_truth", "env.privileged": True}
 
@@ -48,7 +49,8 @@ _CHECKPOINT_ACROSS = textwrap.dedent("""
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
                                + " --xla_force_host_platform_device_count=2")
     import jax, jax.numpy as jnp, numpy as np
-    from harness import checkpoint, placement
+    from harness import checkpoint
+    from harness.engines import devices as placement
     two, one = placement.over(2, 4), placement.single()
     carry = {"w": jnp.arange(4 * 3, dtype=jnp.float32).reshape(4, 3),
              "n": jnp.arange(4, dtype=jnp.int32)}
@@ -84,7 +86,8 @@ _TWO_DEVICES = textwrap.dedent("""
                                + " --xla_force_host_platform_device_count=2")
     import envs  # noqa: F401 - sizes jax's CPU pool first
     import jax
-    from harness import config, placement, train
+    from harness import config, train
+    from harness.engines import devices as placement
     assert len(jax.local_devices()) == 2, jax.local_devices()
     cfg = config.build("smoke", "valve_pose_a", json.loads(sys.argv[2]))
     out, quiet = sys.argv[1], dict(log=lambda s: None, progress=lambda e, i: None)
