@@ -21,6 +21,9 @@ from algos.vice import VICEConfig
 from envs.config import misfit
 
 REWARDS = ("vice", "ground_truth")
+# env fields whose one home is the run section: `env_overrides` hands them to every env
+RUN_HOMED = {"pixels": "run.pixels", "image_size": "run.image_size",
+             "episode_length": "run.episode_length"}
 VICE_TERMINALS = ("absorbing", "zero")
 
 
@@ -231,6 +234,9 @@ class TrainConfig:
         # the loop vmaps seeds, evaluation episodes and reset programs at different sizes;
         # a Warp render context holds one fixed batch (checked first: the env's own check
         # would ask for that batch size instead)
+        for key, value in self.env:  # one home each: the loop reads them from run
+            _need(key not in RUN_HOMED, "env", key, value,
+                  f"unset here: set {RUN_HOMED.get(key)} (the run's envs and its loop share it)")
         renderer = dict(self.env).get("renderer", "jax")
         _need(renderer == "jax", "env", "renderer", renderer, "'jax' in training runs")
         try:
