@@ -21,10 +21,10 @@ from algos.vice import VICEConfig
 from envs.config import misfit
 
 REWARDS = ("vice", "ground_truth")
+VICE_TERMINALS = ("absorbing", "zero")
 # env fields whose one home is the run section: `env_overrides` hands them to every env
 RUN_HOMED = {"pixels": "run.pixels", "image_size": "run.image_size",
              "episode_length": "run.episode_length"}
-VICE_TERMINALS = ("absorbing", "zero")
 
 
 def _need(ok: bool, where: str, field: str, value, allowed: str):
@@ -231,12 +231,12 @@ class TrainConfig:
         _need(self.reset.oracle or not self.run.auto_reset, "run", "auto_reset",
               self.run.auto_reset, "False with BC pick-up resets (reset.oracle=False): an "
               "env is reset inside the step loop only by the oracle")
-        # the loop vmaps seeds, evaluation episodes and reset programs at different sizes;
-        # a Warp render context holds one fixed batch (checked first: the env's own check
-        # would ask for that batch size instead)
         for key, value in self.env:  # one home each: the loop reads them from run
             _need(key not in RUN_HOMED, "env", key, value,
                   f"unset here: set {RUN_HOMED.get(key)} (the run's envs and its loop share it)")
+        # the loop vmaps seeds, evaluation episodes and reset programs at different sizes;
+        # a Warp render context holds one fixed batch (checked first: the env's own check
+        # would ask for that batch size instead)
         renderer = dict(self.env).get("renderer", "jax")
         _need(renderer == "jax", "env", "renderer", renderer, "'jax' in training runs")
         try:

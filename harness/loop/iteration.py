@@ -9,10 +9,10 @@ prior rows), then one VICE step (goal images vs replay observations).
 With VICE rewards (log p <= 0) the transition of a drop is valued as an absorbing state,
 its frame's reward (and the entropy bonus) for ever (`run.vice_terminal`): a zero value
 after it would make dropping the object the cheapest way out of an episode. A NaN restart
-is stored as a truncation, not as a drop (`harness.loop.transitions`). No NaN or inf reaches the
-ring or a parameter: a non-finite action becomes the zero action, a non-finite row is not
-stored, a non-finite update is not applied, and each is counted (`transitions.FAULTS`, in
-the results rows).
+is stored as a truncation, not as a drop (`harness.loop.transitions`). No NaN or inf
+reaches the ring or a parameter: a non-finite action becomes the zero action, a non-finite
+row is not stored, a non-finite update is not applied, and each is counted
+(`transitions.FAULTS`, in the results rows).
 
 Episodes end early when the object leaves the palm (the env's `done`). The episode is a
 `while_loop` that runs until every seed's episode has ended (at most `episode_length` steps):
@@ -71,12 +71,12 @@ from algos.vice import make_vice, sample_goals
 from envs import batching
 from harness.config import TrainConfig
 from harness.evaluate import make_evaluate
-from harness.prior import OBJECT_FIELD
 from harness.loop.relabel import make_relabel
 from harness.loop.resets import bc_reset_program
 from harness.loop.seed_groups import in_groups
 from harness.loop.transitions import (add_faults, example_transition, finite_rows,
-                                 keep_if_finite, no_faults, transition)
+                                      keep_if_finite, no_faults, transition)
+from harness.prior import OBJECT_FIELD
 
 TASK_IDS = {name: i for i, name in enumerate(envs.ALL_TASKS)}  # new tasks go last: ids stay
 
