@@ -34,9 +34,10 @@ def reset(env, key: jax.Array, n: int):
 
 
 def rows_where(mask: jax.Array, a, b):
-    """Per env: `a`'s leaves where `mask` [n] holds, else `b`'s (leaves of any rank)."""
-    return jax.tree.map(
-        lambda x, y: jnp.where(mask.reshape((-1,) + (1,) * (x.ndim - 1)), x, y), a, b)
+    """Per env: `a`'s leaves where `mask` holds, else `b`'s. The mask's axes lead the
+    leaves' (`[n]` for n envs, a scalar for one unbatched env); leaves may have any rank."""
+    return jax.tree.map(lambda x, y: jnp.where(
+        mask.reshape(mask.shape + (1,) * (x.ndim - mask.ndim)), x, y), a, b)
 
 
 def rollout(env, policy: Callable, state, xs: Any = None, record: Callable | None = None, *,
@@ -63,9 +64,7 @@ def rollout(env, policy: Callable, state, xs: Any = None, record: Callable | Non
         nxt = step(s, action)
         out = None if record is None else record(s, action, aux, nxt, x)
         if ended == "restart":
-            done = nxt.done > 0
-            nxt = rows_where(done, first, nxt) if batched else jax.tree.map(
-                lambda f, n: jnp.where(done, f, n), first, nxt)
+            nxt = rows_where(nxt.done > 0, first, nxt)
         return nxt, out
 
     return jax.lax.scan(body, state, xs, length=length)

@@ -68,7 +68,7 @@ import envs
 from algos import replay
 from algos.rlpd import make_rlpd
 from algos.vice import make_vice, sample_goals
-from envs import batching
+from envs import batching, rollout
 from harness.config import TrainConfig
 from harness.evaluate import make_evaluate
 from harness.loop.relabel import make_relabel
@@ -298,11 +298,11 @@ def make_programs(cfg: TrainConfig, prior_capacity: int,
                 fresh = jax.lax.cond(reset_now,
                                      lambda: reset_envs(env_keys(reset_keys[t], E), {}),
                                      lambda: nxt)
-                nxt = jax.tree.map(lambda a, b: jnp.where(rows_of(last, a), a, b), fresh, nxt)
+                nxt = rollout.rows_where(last, fresh, nxt)
                 ret = jnp.where(ended, 0.0, ret)
             else:
                 alive = alive & ~last
-            state = jax.tree.map(lambda a, b: jnp.where(rows_of(c[4], a), a, b), nxt, state)
+            state = rollout.rows_where(c[4], nxt, state)
             return (t + 1, agent_state, buf, state, alive, ret,
                     taken + jnp.sum(c[4]).astype(jnp.int32), ticks + any_alive, sums)
 
@@ -458,8 +458,3 @@ def over_envs(fn: Callable, n: int, in_axes=0) -> Callable:
         return jax.tree.map(lambda x: jnp.asarray(x)[None], fn(*args))
 
     return one
-
-
-def rows_of(mask: jax.Array, leaf: jax.Array) -> jax.Array:
-    """A per-env mask `[E]` shaped to broadcast over `leaf` `[E, ...]`."""
-    return mask.reshape(mask.shape + (1,) * (leaf.ndim - mask.ndim))
