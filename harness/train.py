@@ -320,6 +320,10 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
         if not rows:
             raise RunError(f"{out}: finished (DONE) but its results.jsonl is missing or "
                            "empty")
+        lack = rundir.missing_rows(rows, -(-cfg.run.total_env_steps // cfg.run.eval_every),
+                                   lane_count(cfg))
+        if lack:
+            raise RunError(f"{out}: finished (DONE) but its results.jsonl holds {lack}")
         log(f"{out}: run {cfg.run_id} already finished")
         return rows
     setup = prepare(cfg, out, meta, resume, priors, init_transitions, demos, log)

@@ -56,3 +56,31 @@ def test_the_population_covers_every_family_and_reader(exported):
         assert cmd in commands, cmd
     damaged = {rel for c in cases for rel, _ in c.corrupt}
     assert {"config.yaml", "ckpt/LATEST", "buffer-seed0.npz", "manifest.json"} <= damaged
+
+
+@pytest.mark.parametrize("mode", ["lines", "truncate"])
+def test_a_finished_runs_short_or_torn_results_are_refused(exported, tmp_path, mode):
+    """`reboot train` on a finished RUN_DIR hands its rows on (a sweep collects them): rows
+    lost at a line end parse, so they are counted against the run's evaluations x lanes;
+    a cut inside a line is a JSON error. Either way one line, and the files stay."""
+    run_dir, art_dir = exported
+    case = bad_input_cases.Case("run_dir", bad_input_cases._READER_ARGV["finished"],
+                                (("results.jsonl", mode),), "run")
+    r = bad_input.run_case(case, {"run": str(run_dir), "art": str(art_dir)}, tmp_path, 0)
+    assert r["ok"], r
+    assert "results.jsonl" in r["message"], r["message"]
+    if mode == "lines":
+        assert "of the finished run" in r["message"], r["message"]
+
+
+def test_truncate_cuts_inside_a_line(tmp_path):
+    """The damage `truncate` means a torn line: a cut that would fall on a line end (so the
+    rest would still parse) moves into the line before."""
+    rng = random.Random(0)
+    for text in (b"ab\ncd\n", b"abc\nd\n", b"ab\ncd\nef\n", b'{"x": 1}\n{"y": 22}\n'):
+        p = tmp_path / "f"
+        p.write_bytes(text)
+        bad_input._damage(p, "truncate", rng)
+        cut = p.read_bytes()
+        assert text.startswith(cut) and 0 < len(cut) < len(text)
+        assert not cut.endswith(b"\n") and text[len(cut):len(cut) + 1] != b"\n", (text, cut)

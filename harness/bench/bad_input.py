@@ -34,9 +34,13 @@ def _damage(path: pathlib.Path, mode: str, rng: random.Random) -> None:
     elif mode == "truncate":
         data = path.read_bytes()
         cut = len(data) // 2
-        if data[cut - 1:cut] == b"\n":  # into the line: whole lines would still be a file
-            cut -= 2
+        # into a line, not at either end of one: whole lines would still be a file
+        while cut > 1 and b"\n" in data[cut - 1:cut + 1]:
+            cut -= 1
         path.write_bytes(data[:cut])
+    elif mode == "lines":  # the first half of its lines, each whole: a file that parses
+        lines = path.read_bytes().splitlines(keepends=True)
+        path.write_bytes(b"".join(lines[:len(lines) // 2]))
     elif mode == "garbage":
         path.write_bytes(bytes(rng.randrange(256) for _ in range(max(path.stat().st_size,
                                                                       64) // 4 or 16)))

@@ -325,6 +325,9 @@ def run_dir_cases(run_dir: pathlib.Path) -> list[Case]:
                     corrupt.append(("DONE", "delete"))
                 cases.append(Case("run_dir", _READER_ARGV[reader], tuple(corrupt), "run",
                                   note=f"{rel} {mode} -> {reader}"))
+    # rows lost at a line end: the file parses, the finished run's rows are short
+    cases.append(Case("run_dir", _READER_ARGV["finished"], (("results.jsonl", "lines"),),
+                      "run", note="results.jsonl whole lines lost -> finished"))
     for text in ("format: 2\nrun: [1, 2]", "format: 2\nconfig: {run: {seeds: abc}}",
                  "format: 2\nconfig: 5", "format: 2\nconfig: {task: valve_pose_a, nope: 1}",
                  "format: 2\nconfig: {task: nope}", "format: 2\nconfig: {run: 7}",
