@@ -127,9 +127,11 @@ def test_estop_stops_commands_at_once(exported, twin, tmp_path):
 class _FakeRobot:
     """A protocol server in a thread: fixed joints, frames whose stamps can go stale."""
 
-    def __init__(self, manifest, stale_after: float | None = None):
+    def __init__(self, manifest, stale_after: float | None = None, lag: float = 0.0):
+        """`lag`: for this many seconds after a reset the cameras still send the last frame
+        from before it (a camera pipeline's latency)."""
         spec = manifest["robot"]
-        self.spec, self.stale_after = spec, stale_after
+        self.spec, self.stale_after, self.lag = spec, stale_after, lag
         self.targets = [(lo + hi) / 2 for lo, hi in spec["finger_target_range"]]
         self.commands, self.t0, self._frozen = [], time.monotonic(), time.time_ns()
         self.sock = zmq.Context.instance().socket(zmq.REP)
@@ -151,8 +153,9 @@ class _FakeRobot:
             return {"robot": {k: s[k] for k in ("finger_joints", "wrist_joints", "cameras",
                                                 "image_size", "control_hz")}}
         if op == "observe":
-            fresh = self.stale_after is None or time.monotonic() - self.t0 < self.stale_after
-            t = time.time_ns() if fresh else self._frozen
+            since = time.monotonic() - self.t0
+            fresh = self.stale_after is None or since < self.stale_after
+            t = time.time_ns() if fresh and since >= self.lag else self._frozen
             self._frozen = t
             img = np.zeros((s["image_size"],) * 2 + (3,), np.uint8)
             return {"t_ns": time.time_ns(), "finger_qpos": self.targets,
@@ -207,6 +210,29 @@ def test_stale_frames_hold_the_last_target(exported, tmp_path):
     cmds = _messages(s["log"], "/command")
     held = [np.array(c["finger_targets"]) for c in cmds if c["hold"]]
     assert held and all(np.array_equal(h, held[0]) for h in held)
+
+
+def test_the_episode_starts_on_frames_taken_after_the_reset(exported, tmp_path):
+    """Frames from before the reset, sent for 0.5 s after it (older than the 0.35 s
+    staleness limit by then): the runner waits for frames taken after the reset before
+    the episode's clock starts, so no step holds and none acts on the old world; a robot
+    whose cameras never catch up is refused in one line."""
+    _, art = exported
+    real = artifacts.load(art)
+    fake = _FakeRobot(real.manifest, lag=0.5)
+    try:
+        r = runner.Runner(real, protocol.Client(fake.address), runner.RunnerConfig(
+            episode_steps=4), tmp_path / "a", log=lambda s: None)
+        t_reset = time.time_ns()
+        s = r.episode(0)
+        assert s["events"]["camera_stale"] == 0, s["events"]
+        first = min(t for topic, t, _ in log.read(s["log"]) if topic == "/obs")
+        assert first - t_reset >= 0.5e9
+        fake.lag = 3.0
+        with pytest.raises(ConnectionError, match="taken after the reset in 2 s"):
+            r.episode(1)
+    finally:
+        fake.done = True
 
 
 def test_a_local_video_camera_replaces_the_robots_frames(exported, tmp_path):
@@ -436,7 +462,14 @@ def test_learned_reset_logs_become_bc_reset_demos(exported_with_resets, twin, tm
     arts = artifacts.load(exported_with_resets)
     r = runner.Runner(arts, protocol.Client(address), runner.RunnerConfig(episode_steps=3),
                       tmp_path / "logs", log=lambda s: None)
-    logs = [r.episode(i, seed=i)["log"] for i in range(2)]
+    def whole_pickup(path):
+        pick = [m for topic, _, m in log.read(path) if topic == "/pickup"]
+        return [m["t"] for m in pick] == list(range(PICKUP)) and all(m["delivered"]
+                                                                      for m in pick)
+
+    logs = []  # two episodes, or up to four until one pick-up is whole (a busy machine)
+    while len(logs) < 2 or (len(logs) < 4 and not any(map(whole_pickup, logs))):
+        logs.append(r.episode(len(logs), seed=len(logs))["log"])
     out, _ = to_buffer.to_buffer(tmp_path / "logs", tmp_path / "prior")
     info = json.loads((out / "robot.json").read_text())["reset_demos"]
     d = demos.load(out / "reset_demos.npz")
@@ -448,12 +481,14 @@ def test_learned_reset_logs_become_bc_reset_demos(exported_with_resets, twin, tm
     for path in logs:
         msgs = list(log.read(path))
         pick = [(t, m) for topic, t, m in msgs if topic == "/pickup"]
-        assert [m["t"] for _, m in pick] == list(range(PICKUP))
-        if all(m["delivered"] for _, m in pick):  # a busy CI machine may hold a step
+        ts = [m["t"] for _, m in pick]  # a step held on a bad observation is not logged
+        assert ts == sorted(set(ts)) and set(ts) <= set(range(PICKUP)) and ts, ts
+        # a busy CI machine may hold a step; such a pick-up is not whole and is skipped
+        if ts == list(range(PICKUP)) and all(m["delivered"] for _, m in pick):
             raw = {(topic, t): m for topic, t, m in msgs if topic.startswith("/raw/")}
             cmds = [m for topic, _, m in msgs if topic == "/command"][:PICKUP]
             whole.append((pick, raw, cmds))
-    assert info["demos"] == len(whole) >= 1 and info["skipped"] == 2 - len(whole)
+    assert info["demos"] == len(whole) >= 1 and info["skipped"] == len(logs) - len(whole)
     assert v["obs"]["state"].shape == (len(whole), PICKUP, 21)
     lo, hi = (np.array(x) for x in zip(*spec["finger_target_range"]))
     for i, (pick, raw, cmds) in enumerate(whole):

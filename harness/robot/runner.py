@@ -37,6 +37,7 @@ from harness.robot.mapping import (executed_action, normalized, pickup_action, p
 HOLD_EVENTS = ("link_stale", "camera_stale", "policy_overrun", "bad_reply")
 RESETS = ("learned", "robot")
 RESET_TIMEOUT_S = 30.0  # a reset may take a robot (or a person) a while
+FRESH_FRAMES_TIMEOUT_S = 2.0  # from the reset's end to a frame of every camera after it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,6 +172,7 @@ class Runner:
         if first is None or not first.get("ok"):
             raise ConnectionError(f"{self.client.address}: no observation after the reset "
                                   f"({'no reply in 2 s' if first is None else first['error']})")
+        self._await_frames_after(first.get("t_ns"))
         self._last_f = np.asarray(first["finger_targets"], np.float64)
         self._last_w = (np.asarray(first["wrist_targets"], np.float64)
                         if first.get("wrist_targets") is not None else None)
@@ -250,6 +252,27 @@ class Runner:
             return ("link_stale" if reply is None else "bad_reply"), reply, None, now
         frames, stale = self._frames(reply, now)
         return ("camera_stale" if stale else None), reply, frames, now
+
+    def _await_frames_after(self, since_ns) -> None:
+        """Poll until each of the robot's cameras has a frame taken after `since_ns` (robot
+        clock: the first observation after the reset). A frame from before the reset can
+        still be young enough to pass the staleness check, and the episode's first step
+        would then act on (and log, as a BC reset demo's first image) the world the reset
+        replaced; on a busy machine it can also be old enough to hold that step."""
+        cams = [c for c in self.spec["cameras"] if c not in self.cameras]
+        if not cams or since_ns is None:
+            return
+        end = time.monotonic() + FRESH_FRAMES_TIMEOUT_S
+        while True:
+            reply = self.client.request("observe", timeout_s=self.link_timeout)
+            frames = (reply or {}).get("frames") or {}
+            if all(c in frames and int(frames[c]["t_ns"]) >= int(since_ns) for c in cams):
+                return
+            if time.monotonic() > end:
+                raise ConnectionError(
+                    f"{self.client.address}: no frame of every camera ({', '.join(cams)}) "
+                    f"taken after the reset in {FRESH_FRAMES_TIMEOUT_S:.0f} s")
+            time.sleep(0.005)
 
     @staticmethod
     def _log_look(ep, k, phase, now, reply, frames):
