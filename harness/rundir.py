@@ -17,6 +17,7 @@ RUN_DIR layout:
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import json
 import pathlib
@@ -168,17 +169,15 @@ def missing_rows(rows: list[dict], chunks: int, lanes: int) -> str | None:
     """What a finished run's rows lack (None: one row per lane for each of its `chunks`
     evaluations). A results file cut at a line end still parses, so the rows themselves
     are counted before a finished run's results are handed on."""
-    per_chunk: dict = {}
-    for r in rows:
-        per_chunk[r.get("chunk")] = per_chunk.get(r.get("chunk"), 0) + 1
-    want = {c: lanes for c in range(chunks)}
-    if per_chunk == want:
+    per_chunk = collections.Counter(r.get("chunk") for r in rows)
+    if per_chunk == {c: lanes for c in range(chunks)}:
         return None
-    short = [c for c in range(chunks) if per_chunk.get(c, 0) != lanes]
-    extra = sorted(str(c) for c in per_chunk if c not in want)
+    off = [c for c in range(chunks) if per_chunk.get(c, 0) != lanes]
+    alien = sorted(str(c) for c in per_chunk if c not in range(chunks))
     return (f"{len(rows)} rows, not the {chunks} evaluations x {lanes} lanes = "
-            f"{chunks * lanes} of the finished run" + (f"; chunks short or over: {short[:5]}" if short else "")
-            + (f"; chunks not of this run: {extra[:5]}" if extra else ""))
+            f"{chunks * lanes} of the finished run"
+            + (f"; chunks short or over: {off[:5]}" if off else "")
+            + (f"; chunks not of this run: {alien[:5]}" if alien else ""))
 
 
 BC_PARAMS = "bc_params.msgpack"

@@ -84,3 +84,14 @@ def test_truncate_cuts_inside_a_line(tmp_path):
         cut = p.read_bytes()
         assert text.startswith(cut) and 0 < len(cut) < len(text)
         assert not cut.endswith(b"\n") and text[len(cut):len(cut) + 1] != b"\n", (text, cut)
+
+
+def test_a_finished_runs_rows_are_counted_by_evaluation_and_lane():
+    from harness.rundir import missing_rows
+    rows = [{"chunk": c, "lane": i} for c in range(3) for i in range(2)]
+    assert missing_rows(rows, 3, 2) is None
+    assert "3 rows, not the 3 evaluations x 2 lanes = 6" in missing_rows(rows[:3], 3, 2)
+    # as many rows as a finished run has, one of chunk 1 lost and one of chunk 2 twice
+    assert "6 rows" in missing_rows(rows[:3] + rows[4:] + rows[5:], 3, 2)
+    assert "short or over: [1, 2]" in missing_rows(rows[:3] + rows[4:] + rows[5:], 3, 2)
+    assert "not of this run: ['7']" in missing_rows(rows + [{"chunk": 7}], 3, 2)
