@@ -42,8 +42,10 @@ KEYS = ["d", "dw", "rc", "cc", "f", "oy"] + ["", "a", "c", "", "", ""]
 
 
 def _episodes(spy):
-    """-> per episode: (start targets after the reset, [(command fields, observe reply)])."""
-    eps, cur, start = [], None, None
+    """-> per episode: (start targets after the reset, [(command fields, observe reply)]).
+    A step's observation is the last one before its command (the ones before the first
+    step are the wait for frames taken after the reset)."""
+    eps, cur, start, last = [], None, None, None
     for op, fields, reply in spy.log:
         if op == "reset":
             cur = []
@@ -53,9 +55,9 @@ def _episodes(spy):
             start = reply
             cur.append(("start", reply))
         elif op == "observe" and fields.get("frames", True):
-            cur.append(("obs", reply))
+            last = reply
         elif op == "command":
-            cur.append(("cmd", fields))
+            cur += [("obs", last), ("cmd", fields)]
     return eps
 
 

@@ -91,6 +91,7 @@ def record_episode(client: protocol.Client, spec: dict, phase: dict, hand: Hand,
     if first.get("wrist_targets") is None:
         raise ConnectionError(f"{client.address}: observe replies carry no wrist_targets, "
                               "which recording a pick-up needs (PROTOCOL.md)")
+    runner.await_frames_after(client, list(spec["cameras"]), first.get("t_ns"), period)
     last_f = np.asarray(first["finger_targets"], np.float64)
     last_w = np.asarray(first["wrist_targets"], np.float64)
     views, actions, lifted, marks = [], [], [], []

@@ -172,7 +172,9 @@ class Runner:
         if first is None or not first.get("ok"):
             raise ConnectionError(f"{self.client.address}: no observation after the reset "
                                   f"({'no reply in 2 s' if first is None else first['error']})")
-        self._await_frames_after(first.get("t_ns"))
+        await_frames_after(self.client, [c for c in self.spec["cameras"]
+                                         if c not in self.cameras], first.get("t_ns"),
+                           self.link_timeout)
         self._last_f = np.asarray(first["finger_targets"], np.float64)
         self._last_w = (np.asarray(first["wrist_targets"], np.float64)
                         if first.get("wrist_targets") is not None else None)
@@ -252,27 +254,6 @@ class Runner:
             return ("link_stale" if reply is None else "bad_reply"), reply, None, now
         frames, stale = self._frames(reply, now)
         return ("camera_stale" if stale else None), reply, frames, now
-
-    def _await_frames_after(self, since_ns) -> None:
-        """Poll until each of the robot's cameras has a frame taken after `since_ns` (robot
-        clock: the first observation after the reset). A frame from before the reset can
-        still be young enough to pass the staleness check, and the episode's first step
-        would then act on (and log, as a BC reset demo's first image) the world the reset
-        replaced; on a busy machine it can also be old enough to hold that step."""
-        cams = [c for c in self.spec["cameras"] if c not in self.cameras]
-        if not cams or since_ns is None:
-            return
-        end = time.monotonic() + FRESH_FRAMES_TIMEOUT_S
-        while True:
-            reply = self.client.request("observe", timeout_s=self.link_timeout)
-            frames = (reply or {}).get("frames") or {}
-            if all(c in frames and int(frames[c]["t_ns"]) >= int(since_ns) for c in cams):
-                return
-            if time.monotonic() > end:
-                raise ConnectionError(
-                    f"{self.client.address}: no frame of every camera ({', '.join(cams)}) "
-                    f"taken after the reset in {FRESH_FRAMES_TIMEOUT_S:.0f} s")
-            time.sleep(0.005)
 
     @staticmethod
     def _log_look(ep, k, phase, now, reply, frames):
@@ -416,6 +397,27 @@ class Runner:
             tally.steps[name] = tally.steps.get(name, 0) + 1
             self._k += 1
         return True
+
+
+def await_frames_after(client, cameras, since_ns, link_timeout_s: float) -> None:
+    """Poll until each of the robot's `cameras` sends a frame taken at or after `since_ns`
+    (robot clock: the first observation after a reset). A frame from before the reset can
+    still be young enough to pass the staleness check: the episode's first step would then
+    act on (and log, as a demo's first image) the world the reset replaced; on a busy
+    machine it can also be old enough to hold that step."""
+    if not cameras or since_ns is None:
+        return
+    end = time.monotonic() + FRESH_FRAMES_TIMEOUT_S
+    while True:
+        reply = client.request("observe", timeout_s=link_timeout_s)
+        frames = (reply or {}).get("frames") or {}
+        if all(c in frames and int(frames[c]["t_ns"]) >= int(since_ns) for c in cameras):
+            return
+        if time.monotonic() > end:
+            raise ConnectionError(f"{client.address}: no frame of every camera "
+                                  f"({', '.join(cameras)}) taken after the reset in "
+                                  f"{FRESH_FRAMES_TIMEOUT_S:.0f} s")
+        time.sleep(0.005)
 
 
 class Command(NamedTuple):
