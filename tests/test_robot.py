@@ -462,6 +462,7 @@ def test_learned_reset_logs_become_bc_reset_demos(exported_with_resets, twin, tm
     arts = artifacts.load(exported_with_resets)
     r = runner.Runner(arts, protocol.Client(address), runner.RunnerConfig(episode_steps=3),
                       tmp_path / "logs", log=lambda s: None)
+
     def whole_pickup(path):
         pick = [m for topic, _, m in log.read(path) if topic == "/pickup"]
         return [m["t"] for m in pick] == list(range(PICKUP)) and all(m["delivered"]
