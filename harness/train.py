@@ -315,13 +315,13 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
              else placement.over(devices, lane_count(cfg)))
     meta = rundir.meta(cfg, priors, init_transitions, finetune_from)
     resume = rundir.check(out, meta)
+    n_chunks = -(-cfg.run.total_env_steps // cfg.run.eval_every)  # evaluations of the run
     if resume and (out / "DONE").exists():
         rows = rundir.read_results(out)
         if not rows:
             raise RunError(f"{out}: finished (DONE) but its results.jsonl is missing or "
                            "empty")
-        lack = rundir.missing_rows(rows, -(-cfg.run.total_env_steps // cfg.run.eval_every),
-                                   lane_count(cfg))
+        lack = rundir.missing_rows(rows, n_chunks, lane_count(cfg))
         if lack:
             raise RunError(f"{out}: finished (DONE) but its results.jsonl holds {lack}")
         log(f"{out}: run {cfg.run_id} already finished")
@@ -351,7 +351,6 @@ def train(cfg: TrainConfig, out, priors=(), init_transitions: int | None = None,
     L = r.episode_length
     per_iter = L * r.envs_per_seed  # env steps an iteration takes at most
     warm_eps = -(-r.start_steps // per_iter)  # all in chunk 0 (start_steps <= eval_every)
-    n_chunks = -(-r.total_env_steps // r.eval_every)
     if resume and checkpoint.latest(out) is not None:
         chunk, carry, rows = checkpoint.restore(out, like)
         carry = place.lanes(jax.tree.map(jnp.asarray, carry))
